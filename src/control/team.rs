@@ -1,0 +1,149 @@
+//! The team controller: the leader flies PID toward the point above the goal from which the
+//! payload hangs at the goal; the followers hold formation around the leader. A slow integral on
+//! the payload's own error moves the leader's target, so that steady wind drag on the payload
+//! does not leave it off the goal.
+
+use super::formation::FormationLaw;
+use super::pid::{PositionPid, Reference};
+use super::stick::{Stick, StickMapper};
+use super::Controller;
+use crate::scenario::Scenario;
+use crate::sim::layout::hover_layout;
+use crate::sim::state::TeamState;
+use rapier3d::glamx::Vec3;
+
+/// Leader PID to the waypoint plus followers in formation (thesis §3.4–3.5).
+#[derive(Debug, Clone)]
+pub struct TeamController {
+    leader: usize,
+    leader_pid: PositionPid,
+    followers: Vec<Option<FormationLaw>>,
+    leader_from_payload_m: Vec3,
+    has_payload: bool,
+    payload_ki: f32,
+    payload_correction_limit_m: f32,
+    payload_correction_m: Vec3,
+    swing_damping: f32,
+    reference: Option<Reference>,
+    reference_speed_m_s: f32,
+    reference_accel_m_s2: f32,
+    dt_s: f32,
+}
+
+/// The map from acceleration to stick of each drone in a scenario (nominal masses).
+pub fn stick_mappers(s: &Scenario) -> Vec<StickMapper> {
+    let share = if s.payload.enabled {
+        s.payload.mass_kg / s.team.drones as f32
+    } else {
+        0.0
+    };
+    let mapper = StickMapper {
+        carried_mass_kg: s.drone.mass_kg + share,
+        gravity_m_s2: s.world.gravity_m_s2,
+        max_tilt_rad: s.drone.max_tilt_deg.to_radians(),
+        max_thrust_n: 4.0 * s.drone.rotor_max_thrust_n,
+    };
+    vec![mapper; s.team.drones]
+}
+
+/// The formation law of each drone (None for the leader).
+pub fn formation_laws(s: &Scenario) -> Vec<Option<FormationLaw>> {
+    let mappers = stick_mappers(s);
+    s.formation_offsets()
+        .iter()
+        .enumerate()
+        .map(|(i, o)| {
+            (i != s.team.leader)
+                .then(|| FormationLaw::new(&s.formation, &s.pid, Vec3::from_array(*o), mappers[i]))
+        })
+        .collect()
+}
+
+impl TeamController {
+    /// The team controller of a scenario.
+    pub fn new(s: &Scenario) -> TeamController {
+        let mappers = stick_mappers(s);
+        let layout = hover_layout(s).expect("a validated scenario has a hover layout");
+        TeamController {
+            leader: s.team.leader,
+            leader_pid: PositionPid::new(&s.pid, mappers[s.team.leader]),
+            followers: formation_laws(s),
+            leader_from_payload_m: layout.leader_from_payload_m,
+            has_payload: s.payload.enabled,
+            payload_ki: s.pid.payload_ki,
+            payload_correction_limit_m: s.pid.payload_correction_limit_m,
+            payload_correction_m: Vec3::ZERO,
+            swing_damping: s.pid.swing_damping,
+            reference: None,
+            reference_speed_m_s: s.pid.reference_speed_m_s,
+            reference_accel_m_s2: s.pid.reference_accel_m_s2,
+            dt_s: s.world.control_dt_s,
+        }
+    }
+
+    /// Where the leader is being sent now, for a goal of the carried point.
+    pub fn leader_target_m(&self, goal_m: Vec3) -> Vec3 {
+        if self.has_payload {
+            goal_m + self.leader_from_payload_m + self.payload_correction_m
+        } else {
+            goal_m
+        }
+    }
+}
+
+impl Controller for TeamController {
+    fn name(&self) -> &'static str {
+        "pid"
+    }
+
+    fn reset(&mut self) {
+        self.leader_pid.reset();
+        self.payload_correction_m = Vec3::ZERO;
+        self.reference = None;
+    }
+
+    fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
+        if let Some(p) = &state.payload {
+            let error = goal_m - p.position_m;
+            // Integrate only near the goal: in transit the error is the route, not a bias.
+            if error.length() < 1.5 {
+                self.payload_correction_m = (self.payload_correction_m
+                    + error * self.payload_ki * self.dt_s)
+                    .clamp_length_max(self.payload_correction_limit_m);
+            }
+        }
+        let leader = state.drones[self.leader];
+        let target = self.leader_target_m(goal_m);
+        // The leader follows a smooth reference from where it is to the target.
+        let reference = self
+            .reference
+            .get_or_insert(Reference::at(leader.position_m));
+        reference.advance(
+            target,
+            self.reference_speed_m_s,
+            self.reference_accel_m_s2,
+            self.dt_s,
+        );
+        let reference = *reference;
+        // Swing damping: move with the payload's motion relative to the leader, which damps the
+        // pendulum (its angular rate is that relative velocity over the cable length).
+        let damping = match &state.payload {
+            Some(p) => ((p.velocity_m_s - leader.velocity_m_s) * self.swing_damping)
+                .truncate()
+                .extend(0.0),
+            None => Vec3::ZERO,
+        };
+        for (i, action) in actions.iter_mut().enumerate() {
+            *action = match &self.followers[i] {
+                None => self.leader_pid.stick_tracking(
+                    &leader,
+                    reference.position_m,
+                    reference.velocity_m_s,
+                    damping,
+                    self.dt_s,
+                ),
+                Some(law) => law.stick(&state.drones[i], &leader),
+            };
+        }
+    }
+}

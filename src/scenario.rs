@@ -1,0 +1,1093 @@
+//! Scenarios: everything that defines a flight, read from TOML.
+//!
+//! A scenario file names the team, the bodies, the cables, the world, the disturbances, the goals,
+//! the seeds, the reward weights and the controller gains. Every section has defaults (those of
+//! `scenarios/default.toml`), so a file may set only what it changes — but an unknown field or an
+//! out-of-range value is an error that names the file, the field and the line.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The default scenario, embedded in the binary so that `skyhaul` runs with no files at all.
+pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../scenarios/default.toml");
+
+/// The most drones a team may have.
+pub const MAX_DRONES: usize = 8;
+
+/// A scenario file that could not be used, with where the problem is.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// The file could not be read at all.
+    #[error("{file}: cannot read scenario: {source}")]
+    Io {
+        /// The file's path as given.
+        file: String,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML, or a field has the wrong type, or a field is unknown.
+    #[error("{file}:{line}:{column}: {message}")]
+    Parse {
+        /// The file's path (or `<embedded default>`).
+        file: String,
+        /// 1-based line of the problem.
+        line: usize,
+        /// 1-based column of the problem.
+        column: usize,
+        /// What TOML/serde said, including the field name.
+        message: String,
+    },
+    /// A field holds a value outside its allowed range, or fields contradict each other.
+    #[error("{file}:{line}: field `{field}`: {message}")]
+    Invalid {
+        /// The file's path.
+        file: String,
+        /// 1-based line where the field is set (0 when the field was left at its default).
+        line: usize,
+        /// Dotted path of the field, e.g. `drone.mass_kg`.
+        field: String,
+        /// What is wrong with it.
+        message: String,
+    },
+}
+
+/// A whole scenario. See `scenarios/default.toml` for every field with its meaning.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name, used in recording file names.
+    pub name: String,
+    /// One line for humans.
+    #[serde(default)]
+    pub description: String,
+    /// Team size, leader, formation and start.
+    #[serde(default)]
+    pub team: TeamConfig,
+    /// One quadrotor's body, rotors and onboard attitude controller.
+    #[serde(default)]
+    pub drone: DroneConfig,
+    /// The carried payload.
+    #[serde(default)]
+    pub payload: PayloadConfig,
+    /// The cables between drones and payload.
+    #[serde(default)]
+    pub cable: CableConfig,
+    /// Gravity, time steps, bounds.
+    #[serde(default)]
+    pub world: WorldConfig,
+    /// Seeded wind gusts.
+    #[serde(default)]
+    pub wind: WindConfig,
+    /// Noise added to what controllers observe.
+    #[serde(default)]
+    pub sensor_noise: SensorNoiseConfig,
+    /// Optional per-episode randomization of physical parameters.
+    #[serde(default)]
+    pub randomization: RandomizationConfig,
+    /// Episode length and success rule.
+    #[serde(default)]
+    pub episode: EpisodeConfig,
+    /// Where the payload is to be carried.
+    #[serde(default)]
+    pub goal: GoalConfig,
+    /// Seeds of the random streams.
+    #[serde(default)]
+    pub seeds: SeedConfig,
+    /// Reward function and weights.
+    #[serde(default)]
+    pub reward: RewardConfig,
+    /// PID gains of the leader (or single drone).
+    #[serde(default)]
+    pub pid: PidConfig,
+    /// Leader–follower formation law gains.
+    #[serde(default)]
+    pub formation: FormationConfig,
+}
+
+/// Team size, leader, formation and start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TeamConfig {
+    /// Number of drones, 1 to 8.
+    pub drones: usize,
+    /// Index of the leader drone.
+    pub leader: usize,
+    /// Each drone's slot relative to the leader, world frame, metres (one per drone; the leader's
+    /// is zero). Empty: a regular polygon of radius `formation_radius_m` is generated.
+    pub formation_offsets_m: Vec<[f32; 3]>,
+    /// Radius of the generated polygon formation, metres (used when the offsets are empty).
+    pub formation_radius_m: f32,
+    /// Where the carried point (the payload, or the leader when there is none) starts, hovering.
+    pub start_position_m: [f32; 3],
+}
+
+/// One quadrotor: body, rotors and the onboard attitude controller behind the stick input.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DroneConfig {
+    /// Mass, kg.
+    pub mass_kg: f32,
+    /// Distance from the centre to each rotor, m (X configuration).
+    pub arm_length_m: f32,
+    /// Principal moments of inertia about body x, y, z, kg·m².
+    pub inertia_kg_m2: [f32; 3],
+    /// Largest thrust of one rotor, N.
+    pub rotor_max_thrust_n: f32,
+    /// Smallest thrust of one rotor, N (idle).
+    pub rotor_min_thrust_n: f32,
+    /// First-order motor lag time constant, s.
+    pub motor_time_constant_s: f32,
+    /// Reaction torque per newton of thrust, N·m/N (sign alternates between rotors).
+    pub yaw_moment_per_thrust_m: f32,
+    /// Linear aerodynamic drag, N per m/s of airspeed.
+    pub drag_n_s_per_m: f32,
+    /// Radius of the collision sphere, m.
+    pub collision_radius_m: f32,
+    /// Roll/pitch angle at full stick, degrees.
+    pub max_tilt_deg: f32,
+    /// Yaw rate at full stick, degrees/s.
+    pub max_yaw_rate_deg_s: f32,
+    /// Attitude loop stiffness, 1/s² (angular acceleration per radian of error).
+    pub attitude_kp: f32,
+    /// Attitude loop damping, 1/s (angular acceleration per rad/s of body rate).
+    pub attitude_kd: f32,
+    /// Yaw-rate loop gain, 1/s.
+    pub yaw_rate_kp: f32,
+}
+
+/// The carried payload: a box hanging from the cables.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PayloadConfig {
+    /// Whether there is a payload at all.
+    pub enabled: bool,
+    /// Mass, kg.
+    pub mass_kg: f32,
+    /// Full size of the box along x, y, z, m.
+    pub size_m: [f32; 3],
+    /// Linear aerodynamic drag, N per m/s of airspeed.
+    pub drag_n_s_per_m: f32,
+    /// Cable attachment points in the payload frame, one per drone, m. Empty: on the top face's
+    /// edge, towards each drone's slot.
+    pub attachment_points_m: Vec<[f32; 3]>,
+}
+
+/// The cables: rope joints, taut when stretched to their length, slack otherwise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CableConfig {
+    /// Cable length, m.
+    pub length_m: f32,
+    /// Attachment point on each drone, drone frame, m.
+    pub drone_attachment_m: [f32; 3],
+}
+
+/// Gravity, time steps, bounds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorldConfig {
+    /// Gravitational acceleration, m/s² (pointing down, −z).
+    pub gravity_m_s2: f32,
+    /// Physics time step, s.
+    pub physics_dt_s: f32,
+    /// Control period (controllers act, stick input held between), s; a multiple of the physics step.
+    pub control_dt_s: f32,
+    /// Lower corner of the flight volume, m. Leaving it ends the episode.
+    pub bounds_min_m: [f32; 3],
+    /// Upper corner of the flight volume, m.
+    pub bounds_max_m: [f32; 3],
+    /// A drone touching the ground faster than this crashes, m/s.
+    pub crash_speed_m_s: f32,
+    /// Velocity solver iterations of the physics engine.
+    pub solver_iterations: usize,
+}
+
+/// Wind: a mean plus an Ornstein–Uhlenbeck gust per axis, uniform in space.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WindConfig {
+    /// Whether there is wind.
+    pub enabled: bool,
+    /// Mean wind velocity, m/s.
+    pub mean_m_s: [f32; 3],
+    /// Stationary standard deviation of the gust per axis, m/s (vertical is a third of it).
+    pub gust_std_m_s: f32,
+    /// Correlation time of the gusts, s.
+    pub correlation_time_s: f32,
+}
+
+/// Gaussian noise on what the controllers observe (the truth is kept for metrics).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorNoiseConfig {
+    /// Whether observations are noisy.
+    pub enabled: bool,
+    /// Position noise, m.
+    pub position_std_m: f32,
+    /// Velocity noise, m/s.
+    pub velocity_std_m_s: f32,
+    /// Attitude noise, degrees.
+    pub attitude_std_deg: f32,
+    /// Body-rate noise, degrees/s.
+    pub rate_std_deg_s: f32,
+}
+
+/// Per-episode randomization of physical parameters (uniform, ± fraction of nominal).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomizationConfig {
+    /// Whether parameters are randomized.
+    pub enabled: bool,
+    /// Drone mass spread, fraction.
+    pub drone_mass_fraction: f32,
+    /// Payload mass spread, fraction.
+    pub payload_mass_fraction: f32,
+    /// Cable length spread, fraction.
+    pub cable_length_fraction: f32,
+}
+
+/// Episode length and success rule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EpisodeConfig {
+    /// Episode length in simulated seconds.
+    pub duration_s: f32,
+    /// The carried point counts as arrived within this distance of the goal, m.
+    pub success_radius_m: f32,
+    /// ... held for this long, s.
+    pub success_hold_s: f32,
+    /// End the episode as soon as it has succeeded (otherwise fly on to the time-out).
+    pub stop_on_success: bool,
+}
+
+/// Where the carried point is to go: a list of waypoints (cycled per episode) or a box to draw from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GoalConfig {
+    /// Fixed waypoints, m; episode k flies to waypoint k mod len.
+    pub waypoints_m: Vec<[f32; 3]>,
+    /// Lower corner of the random waypoint box, m.
+    pub box_min_m: Option<[f32; 3]>,
+    /// Upper corner of the random waypoint box, m.
+    pub box_max_m: Option<[f32; 3]>,
+}
+
+/// Seeds. Episode k of a run with seed S uses seed S + k for all its streams.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SeedConfig {
+    /// Base seed (overridden by `--seed`).
+    pub base: u64,
+}
+
+/// Which reward the episode scores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardKind {
+    /// Thesis eq. 3.6: distance, velocity and action penalties of the leader.
+    Navigation,
+    /// Thesis eq. 3.7: eq. 3.6 plus the leader's cable swing.
+    Payload,
+    /// The team: payload to goal, payload velocity, actions, swing of all cables, formation.
+    Team,
+}
+
+/// Reward function and weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    /// Which reward.
+    pub kind: RewardKind,
+    /// Weight of the squared normalized distance to the goal.
+    pub distance_weight: f32,
+    /// Weight of the squared normalized velocity.
+    pub velocity_weight: f32,
+    /// Weight of the squared action (stick input).
+    pub action_weight: f32,
+    /// Weight of the swing angle, per radian.
+    pub swing_weight: f32,
+    /// Weight of the squared formation error, per m².
+    pub formation_weight: f32,
+    /// Distances are divided by this before squaring, m.
+    pub position_scale_m: f32,
+    /// Velocities are divided by this before squaring, m/s.
+    pub velocity_scale_m_s: f32,
+}
+
+/// Gains of one PID loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PidGains {
+    /// Proportional gain.
+    pub kp: f32,
+    /// Integral gain.
+    pub ki: f32,
+    /// Derivative gain (on the measured rate).
+    pub kd: f32,
+}
+
+/// PID controller of the leader (or the single drone), per axis in the drone's yaw frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PidConfig {
+    /// Forward and lateral axes: error in m → desired acceleration in m/s².
+    pub horizontal: PidGains,
+    /// Vertical axis: error in m → desired acceleration in m/s².
+    pub vertical: PidGains,
+    /// Yaw: error in rad → yaw-rate stick.
+    pub yaw: PidGains,
+    /// Horizontal position error is clipped to this length before the P term, m (bounds the
+    /// cruise speed to about kp/kd times it).
+    pub max_position_error_m: f32,
+    /// Vertical position error is clipped to this, m (bounds the climb and descent speed).
+    pub max_vertical_error_m: f32,
+    /// Desired horizontal acceleration is clipped to this, m/s² (bounds the tilt).
+    pub max_horizontal_accel_m_s2: f32,
+    /// Desired vertical acceleration is clipped to this, m/s².
+    pub max_vertical_accel_m_s2: f32,
+    /// Integral terms are clipped to this, m/s².
+    pub integral_limit_m_s2: f32,
+    /// Yaw the leader holds, degrees.
+    pub yaw_setpoint_deg: f32,
+    /// Outer loop of the team: integral gain on the payload's error, 1/s (moves the leader's target).
+    pub payload_ki: f32,
+    /// Largest correction of the leader's target by the payload loop, m.
+    pub payload_correction_limit_m: f32,
+    /// Swing damping: leader acceleration per m/s of payload velocity relative to it, 1/s.
+    pub swing_damping: f32,
+    /// The leader's reference moves toward the target no faster than this, m/s.
+    pub reference_speed_m_s: f32,
+    /// ... and speeds up and slows down no harder than this, m/s² (a gentle start keeps the
+    /// payload from lagging behind and swinging).
+    pub reference_accel_m_s2: f32,
+}
+
+/// Leader–follower formation: followers track `p*_i = p_leader + offset_i` with
+/// `u_i = kp (p*_i − p_i)` read as a desired velocity (thesis table 2.3), flown by a velocity loop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FormationConfig {
+    /// Position gain of the formation law, 1/s.
+    pub kp: f32,
+    /// Add the leader's velocity to the law (consensus feed-forward).
+    pub leader_velocity_feedforward: bool,
+    /// Velocity loop: desired acceleration per m/s of velocity error, 1/s.
+    pub velocity_gain: f32,
+    /// Desired follower speed is clipped to this, m/s.
+    pub max_speed_m_s: f32,
+    /// Desired follower acceleration is clipped to this, m/s² (followers need more than the
+    /// leader to catch up).
+    pub max_accel_m_s2: f32,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Scenario {
+            name: "unnamed".into(),
+            description: String::new(),
+            team: TeamConfig::default(),
+            drone: DroneConfig::default(),
+            payload: PayloadConfig::default(),
+            cable: CableConfig::default(),
+            world: WorldConfig::default(),
+            wind: WindConfig::default(),
+            sensor_noise: SensorNoiseConfig::default(),
+            randomization: RandomizationConfig::default(),
+            episode: EpisodeConfig::default(),
+            goal: GoalConfig::default(),
+            seeds: SeedConfig::default(),
+            reward: RewardConfig::default(),
+            pid: PidConfig::default(),
+            formation: FormationConfig::default(),
+        }
+    }
+}
+
+impl Default for TeamConfig {
+    fn default() -> Self {
+        TeamConfig {
+            drones: 3,
+            leader: 0,
+            formation_offsets_m: vec![[0.0, 0.0, 0.0], [-0.975, 0.563, 0.0], [-0.975, -0.563, 0.0]],
+            formation_radius_m: 0.65,
+            start_position_m: [0.0, 0.0, 2.0],
+        }
+    }
+}
+
+impl Default for DroneConfig {
+    fn default() -> Self {
+        DroneConfig {
+            mass_kg: 1.0,
+            arm_length_m: 0.2,
+            inertia_kg_m2: [0.011, 0.011, 0.02],
+            rotor_max_thrust_n: 7.0,
+            rotor_min_thrust_n: 0.1,
+            motor_time_constant_s: 0.03,
+            yaw_moment_per_thrust_m: 0.016,
+            drag_n_s_per_m: 0.15,
+            collision_radius_m: 0.25,
+            max_tilt_deg: 30.0,
+            max_yaw_rate_deg_s: 90.0,
+            attitude_kp: 150.0,
+            attitude_kd: 24.0,
+            yaw_rate_kp: 8.0,
+        }
+    }
+}
+
+impl Default for PayloadConfig {
+    fn default() -> Self {
+        PayloadConfig {
+            enabled: true,
+            mass_kg: 0.9,
+            size_m: [0.4, 0.4, 0.2],
+            drag_n_s_per_m: 0.1,
+            attachment_points_m: Vec::new(),
+        }
+    }
+}
+
+impl Default for CableConfig {
+    fn default() -> Self {
+        CableConfig {
+            length_m: 2.0,
+            drone_attachment_m: [0.0, 0.0, -0.05],
+        }
+    }
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        WorldConfig {
+            gravity_m_s2: 9.81,
+            physics_dt_s: 0.005,
+            control_dt_s: 0.05,
+            bounds_min_m: [-12.0, -12.0, 0.0],
+            bounds_max_m: [12.0, 12.0, 10.0],
+            crash_speed_m_s: 1.0,
+            solver_iterations: 4,
+        }
+    }
+}
+
+impl Default for WindConfig {
+    fn default() -> Self {
+        WindConfig {
+            enabled: true,
+            mean_m_s: [1.0, 0.5, 0.0],
+            gust_std_m_s: 0.8,
+            correlation_time_s: 2.0,
+        }
+    }
+}
+
+impl Default for SensorNoiseConfig {
+    fn default() -> Self {
+        SensorNoiseConfig {
+            enabled: true,
+            position_std_m: 0.01,
+            velocity_std_m_s: 0.02,
+            attitude_std_deg: 0.2,
+            rate_std_deg_s: 0.5,
+        }
+    }
+}
+
+impl Default for RandomizationConfig {
+    fn default() -> Self {
+        RandomizationConfig {
+            enabled: false,
+            drone_mass_fraction: 0.05,
+            payload_mass_fraction: 0.1,
+            cable_length_fraction: 0.05,
+        }
+    }
+}
+
+impl Default for EpisodeConfig {
+    fn default() -> Self {
+        EpisodeConfig {
+            duration_s: 25.0,
+            success_radius_m: 0.5,
+            success_hold_s: 2.0,
+            stop_on_success: false,
+        }
+    }
+}
+
+impl Default for GoalConfig {
+    fn default() -> Self {
+        GoalConfig {
+            waypoints_m: Vec::new(),
+            box_min_m: Some([-5.0, -5.0, 1.5]),
+            box_max_m: Some([5.0, 5.0, 4.0]),
+        }
+    }
+}
+
+impl Default for SeedConfig {
+    fn default() -> Self {
+        SeedConfig { base: 1 }
+    }
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig {
+            kind: RewardKind::Team,
+            distance_weight: 1.0,
+            velocity_weight: 0.1,
+            action_weight: 0.001,
+            swing_weight: 0.5,
+            formation_weight: 0.5,
+            position_scale_m: 10.0,
+            velocity_scale_m_s: 2.0,
+        }
+    }
+}
+
+impl Default for PidConfig {
+    fn default() -> Self {
+        PidConfig {
+            horizontal: PidGains {
+                kp: 2.5,
+                ki: 0.05,
+                kd: 3.0,
+            },
+            vertical: PidGains {
+                kp: 3.0,
+                ki: 0.8,
+                kd: 2.5,
+            },
+            yaw: PidGains {
+                kp: 1.5,
+                ki: 0.0,
+                kd: 0.0,
+            },
+            max_position_error_m: 1.5,
+            max_vertical_error_m: 0.75,
+            max_horizontal_accel_m_s2: 1.5,
+            max_vertical_accel_m_s2: 3.0,
+            integral_limit_m_s2: 1.0,
+            yaw_setpoint_deg: 0.0,
+            payload_ki: 0.15,
+            payload_correction_limit_m: 1.0,
+            swing_damping: 0.0,
+            reference_speed_m_s: 1.0,
+            reference_accel_m_s2: 0.4,
+        }
+    }
+}
+
+impl Default for FormationConfig {
+    fn default() -> Self {
+        FormationConfig {
+            kp: 1.5,
+            leader_velocity_feedforward: true,
+            velocity_gain: 2.5,
+            max_speed_m_s: 3.0,
+            max_accel_m_s2: 3.0,
+        }
+    }
+}
+
+impl Scenario {
+    /// The embedded default scenario (`scenarios/default.toml`).
+    pub fn embedded_default() -> Scenario {
+        // The embedded file is tested; failing here is a build defect, not a user error.
+        Scenario::from_toml_str(DEFAULT_SCENARIO_TOML, "<embedded default.toml>")
+            .expect("the embedded default scenario is valid")
+    }
+
+    /// Reads and validates a scenario file.
+    pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            file: file.clone(),
+            source,
+        })?;
+        Scenario::from_toml_str(&text, &file)
+    }
+
+    /// Parses and validates scenario text; `file` names it in errors.
+    pub fn from_toml_str(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
+        let scenario: Scenario = toml::from_str(text).map_err(|e| {
+            let (line, column) = e
+                .span()
+                .map(|span| line_column(text, span.start))
+                .unwrap_or((1, 1));
+            ScenarioError::Parse {
+                file: file.to_string(),
+                line,
+                column,
+                message: e.message().trim().to_string(),
+            }
+        })?;
+        scenario
+            .validate()
+            .map_err(|(field, message)| ScenarioError::Invalid {
+                file: file.to_string(),
+                line: find_field_line(text, &field),
+                field,
+                message,
+            })?;
+        Ok(scenario)
+    }
+
+    /// The scenario as TOML text (what recordings store).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).expect("a scenario always serializes")
+    }
+
+    /// Number of control steps in one episode.
+    pub fn control_steps_per_episode(&self) -> u64 {
+        (self.episode.duration_s / self.world.control_dt_s).round() as u64
+    }
+
+    /// Number of physics steps per control step.
+    pub fn physics_steps_per_control(&self) -> u32 {
+        (self.world.control_dt_s / self.world.physics_dt_s).round() as u32
+    }
+
+    /// Each drone's slot relative to the leader (given, or the generated polygon).
+    pub fn formation_offsets(&self) -> Vec<[f32; 3]> {
+        if !self.team.formation_offsets_m.is_empty() {
+            return self.team.formation_offsets_m.clone();
+        }
+        polygon_offsets(
+            self.team.drones,
+            self.team.leader,
+            self.team.formation_radius_m,
+        )
+    }
+
+    /// Checks ranges and consistency; on failure returns (dotted field, message).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let err = |field: &str, message: String| Err((field.to_string(), message));
+        let positive = |field: &str, v: f32| -> Result<(), (String, String)> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                err(field, format!("must be a positive number, got {v}"))
+            }
+        };
+        let non_negative = |field: &str, v: f32| -> Result<(), (String, String)> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                err(field, format!("must be zero or positive, got {v}"))
+            }
+        };
+        let finite3 = |field: &str, v: &[f32; 3]| -> Result<(), (String, String)> {
+            if v.iter().all(|x| x.is_finite()) {
+                Ok(())
+            } else {
+                err(field, format!("must be finite, got {v:?}"))
+            }
+        };
+
+        if self.name.trim().is_empty() {
+            return err("name", "must not be empty".into());
+        }
+        let t = &self.team;
+        if t.drones == 0 || t.drones > MAX_DRONES {
+            return err(
+                "team.drones",
+                format!("must be between 1 and {MAX_DRONES}, got {}", t.drones),
+            );
+        }
+        if t.leader >= t.drones {
+            return err(
+                "team.leader",
+                format!("must be a drone index below {}, got {}", t.drones, t.leader),
+            );
+        }
+        if !t.formation_offsets_m.is_empty() {
+            if t.formation_offsets_m.len() != t.drones {
+                return err(
+                    "team.formation_offsets_m",
+                    format!(
+                        "needs one offset per drone ({}), got {}",
+                        t.drones,
+                        t.formation_offsets_m.len()
+                    ),
+                );
+            }
+            for o in &t.formation_offsets_m {
+                finite3("team.formation_offsets_m", o)?;
+            }
+            if t.formation_offsets_m[t.leader] != [0.0, 0.0, 0.0] {
+                return err(
+                    "team.formation_offsets_m",
+                    "the leader's offset must be [0, 0, 0]".into(),
+                );
+            }
+        }
+        non_negative("team.formation_radius_m", t.formation_radius_m)?;
+        finite3("team.start_position_m", &t.start_position_m)?;
+
+        let d = &self.drone;
+        positive("drone.mass_kg", d.mass_kg)?;
+        positive("drone.arm_length_m", d.arm_length_m)?;
+        for &i in &d.inertia_kg_m2 {
+            positive("drone.inertia_kg_m2", i)?;
+        }
+        positive("drone.rotor_max_thrust_n", d.rotor_max_thrust_n)?;
+        non_negative("drone.rotor_min_thrust_n", d.rotor_min_thrust_n)?;
+        if d.rotor_min_thrust_n >= d.rotor_max_thrust_n {
+            return err(
+                "drone.rotor_min_thrust_n",
+                "must be below drone.rotor_max_thrust_n".into(),
+            );
+        }
+        positive("drone.motor_time_constant_s", d.motor_time_constant_s)?;
+        non_negative("drone.yaw_moment_per_thrust_m", d.yaw_moment_per_thrust_m)?;
+        non_negative("drone.drag_n_s_per_m", d.drag_n_s_per_m)?;
+        positive("drone.collision_radius_m", d.collision_radius_m)?;
+        if !(d.max_tilt_deg > 0.0 && d.max_tilt_deg < 80.0) {
+            return err(
+                "drone.max_tilt_deg",
+                format!("must be in (0, 80), got {}", d.max_tilt_deg),
+            );
+        }
+        positive("drone.max_yaw_rate_deg_s", d.max_yaw_rate_deg_s)?;
+        positive("drone.attitude_kp", d.attitude_kp)?;
+        non_negative("drone.attitude_kd", d.attitude_kd)?;
+        positive("drone.yaw_rate_kp", d.yaw_rate_kp)?;
+
+        let p = &self.payload;
+        if p.enabled {
+            positive("payload.mass_kg", p.mass_kg)?;
+            for &s in &p.size_m {
+                positive("payload.size_m", s)?;
+            }
+            non_negative("payload.drag_n_s_per_m", p.drag_n_s_per_m)?;
+            if !p.attachment_points_m.is_empty() && p.attachment_points_m.len() != t.drones {
+                return err(
+                    "payload.attachment_points_m",
+                    format!(
+                        "needs one point per drone ({}), got {}",
+                        t.drones,
+                        p.attachment_points_m.len()
+                    ),
+                );
+            }
+            for a in &p.attachment_points_m {
+                finite3("payload.attachment_points_m", a)?;
+            }
+            positive("cable.length_m", self.cable.length_m)?;
+            finite3("cable.drone_attachment_m", &self.cable.drone_attachment_m)?;
+            // The team must be able to lift drones and payload with margin for control.
+            let lift = 4.0 * d.rotor_max_thrust_n * t.drones as f32;
+            let weight = (d.mass_kg * t.drones as f32 + p.mass_kg) * self.world.gravity_m_s2;
+            if lift < 1.3 * weight {
+                return err(
+                    "payload.mass_kg",
+                    format!("the team cannot lift it: total thrust {lift:.1} N < 1.3 × weight {weight:.1} N"),
+                );
+            }
+        } else if 4.0 * d.rotor_max_thrust_n < 1.3 * d.mass_kg * self.world.gravity_m_s2 {
+            return err(
+                "drone.rotor_max_thrust_n",
+                "too weak to lift the drone with margin".into(),
+            );
+        }
+
+        let w = &self.world;
+        positive("world.gravity_m_s2", w.gravity_m_s2)?;
+        positive("world.physics_dt_s", w.physics_dt_s)?;
+        if w.physics_dt_s > 0.02 {
+            return err(
+                "world.physics_dt_s",
+                format!(
+                    "must be at most 0.02 s for a stable attitude loop, got {}",
+                    w.physics_dt_s
+                ),
+            );
+        }
+        positive("world.control_dt_s", w.control_dt_s)?;
+        let ratio = w.control_dt_s / w.physics_dt_s;
+        if ratio < 0.999 || (ratio - ratio.round()).abs() > 1e-3 {
+            return err(
+                "world.control_dt_s",
+                format!(
+                    "must be a whole multiple of world.physics_dt_s ({}), got {}",
+                    w.physics_dt_s, w.control_dt_s
+                ),
+            );
+        }
+        finite3("world.bounds_min_m", &w.bounds_min_m)?;
+        finite3("world.bounds_max_m", &w.bounds_max_m)?;
+        for k in 0..3 {
+            if w.bounds_min_m[k] >= w.bounds_max_m[k] {
+                return err(
+                    "world.bounds_max_m",
+                    "must be above world.bounds_min_m on every axis".into(),
+                );
+            }
+        }
+        if w.bounds_min_m[2] < 0.0 {
+            return err(
+                "world.bounds_min_m",
+                "must not reach below the ground (z = 0)".into(),
+            );
+        }
+        positive("world.crash_speed_m_s", w.crash_speed_m_s)?;
+        if w.solver_iterations == 0 || w.solver_iterations > 64 {
+            return err(
+                "world.solver_iterations",
+                format!("must be between 1 and 64, got {}", w.solver_iterations),
+            );
+        }
+
+        finite3("wind.mean_m_s", &self.wind.mean_m_s)?;
+        non_negative("wind.gust_std_m_s", self.wind.gust_std_m_s)?;
+        positive("wind.correlation_time_s", self.wind.correlation_time_s)?;
+
+        let n = &self.sensor_noise;
+        non_negative("sensor_noise.position_std_m", n.position_std_m)?;
+        non_negative("sensor_noise.velocity_std_m_s", n.velocity_std_m_s)?;
+        non_negative("sensor_noise.attitude_std_deg", n.attitude_std_deg)?;
+        non_negative("sensor_noise.rate_std_deg_s", n.rate_std_deg_s)?;
+
+        let r = &self.randomization;
+        for (field, v) in [
+            ("randomization.drone_mass_fraction", r.drone_mass_fraction),
+            (
+                "randomization.payload_mass_fraction",
+                r.payload_mass_fraction,
+            ),
+            (
+                "randomization.cable_length_fraction",
+                r.cable_length_fraction,
+            ),
+        ] {
+            if !(0.0..0.5).contains(&v) {
+                return err(field, format!("must be in [0, 0.5), got {v}"));
+            }
+        }
+
+        let e = &self.episode;
+        positive("episode.duration_s", e.duration_s)?;
+        if e.duration_s < w.control_dt_s {
+            return err(
+                "episode.duration_s",
+                "must be at least one control period".into(),
+            );
+        }
+        positive("episode.success_radius_m", e.success_radius_m)?;
+        non_negative("episode.success_hold_s", e.success_hold_s)?;
+
+        let g = &self.goal;
+        let inside =
+            |v: &[f32; 3]| (0..3).all(|k| v[k] > w.bounds_min_m[k] && v[k] < w.bounds_max_m[k]);
+        match (&g.box_min_m, &g.box_max_m, g.waypoints_m.is_empty()) {
+            (None, None, true) => {
+                return err(
+                    "goal",
+                    "give either goal.waypoints_m or goal.box_min_m and goal.box_max_m".into(),
+                )
+            }
+            (Some(_), None, _) => {
+                return err("goal.box_max_m", "is needed with goal.box_min_m".into())
+            }
+            (None, Some(_), _) => {
+                return err("goal.box_min_m", "is needed with goal.box_max_m".into())
+            }
+            (Some(_), Some(_), false) => {
+                return err(
+                    "goal.waypoints_m",
+                    "give either waypoints or a box, not both".into(),
+                )
+            }
+            (Some(lo), Some(hi), true) => {
+                finite3("goal.box_min_m", lo)?;
+                finite3("goal.box_max_m", hi)?;
+                if (0..3).any(|k| lo[k] > hi[k]) {
+                    return err(
+                        "goal.box_max_m",
+                        "must not be below goal.box_min_m on any axis".into(),
+                    );
+                }
+                if !inside(lo) || !inside(hi) {
+                    return err(
+                        "goal.box_min_m",
+                        "the waypoint box must lie inside the world bounds".into(),
+                    );
+                }
+            }
+            (None, None, false) => {
+                for wp in &g.waypoints_m {
+                    finite3("goal.waypoints_m", wp)?;
+                    if !inside(wp) {
+                        return err(
+                            "goal.waypoints_m",
+                            format!("waypoint {wp:?} is outside the world bounds"),
+                        );
+                    }
+                }
+            }
+        }
+
+        let rw = &self.reward;
+        for (field, v) in [
+            ("reward.distance_weight", rw.distance_weight),
+            ("reward.velocity_weight", rw.velocity_weight),
+            ("reward.action_weight", rw.action_weight),
+            ("reward.swing_weight", rw.swing_weight),
+            ("reward.formation_weight", rw.formation_weight),
+        ] {
+            non_negative(field, v)?;
+        }
+        positive("reward.position_scale_m", rw.position_scale_m)?;
+        positive("reward.velocity_scale_m_s", rw.velocity_scale_m_s)?;
+        if !p.enabled && rw.kind != RewardKind::Navigation {
+            return err(
+                "reward.kind",
+                "must be \"navigation\" when there is no payload".into(),
+            );
+        }
+
+        let pid = &self.pid;
+        for (field, gains) in [
+            ("pid.horizontal", pid.horizontal),
+            ("pid.vertical", pid.vertical),
+            ("pid.yaw", pid.yaw),
+        ] {
+            for (name, v) in [("kp", gains.kp), ("ki", gains.ki), ("kd", gains.kd)] {
+                non_negative(&format!("{field}.{name}"), v)?;
+            }
+        }
+        positive("pid.max_position_error_m", pid.max_position_error_m)?;
+        positive("pid.max_vertical_error_m", pid.max_vertical_error_m)?;
+        positive(
+            "pid.max_horizontal_accel_m_s2",
+            pid.max_horizontal_accel_m_s2,
+        )?;
+        positive("pid.max_vertical_accel_m_s2", pid.max_vertical_accel_m_s2)?;
+        non_negative("pid.integral_limit_m_s2", pid.integral_limit_m_s2)?;
+        if !pid.yaw_setpoint_deg.is_finite() {
+            return err("pid.yaw_setpoint_deg", "must be finite".into());
+        }
+        non_negative("pid.payload_ki", pid.payload_ki)?;
+        non_negative(
+            "pid.payload_correction_limit_m",
+            pid.payload_correction_limit_m,
+        )?;
+        non_negative("pid.swing_damping", pid.swing_damping)?;
+        positive("pid.reference_speed_m_s", pid.reference_speed_m_s)?;
+        positive("pid.reference_accel_m_s2", pid.reference_accel_m_s2)?;
+
+        let f = &self.formation;
+        non_negative("formation.kp", f.kp)?;
+        positive("formation.velocity_gain", f.velocity_gain)?;
+        positive("formation.max_speed_m_s", f.max_speed_m_s)?;
+        positive("formation.max_accel_m_s2", f.max_accel_m_s2)?;
+
+        // The geometry must close: every cable must reach from its slot to the payload.
+        if p.enabled {
+            crate::sim::layout::hover_layout(self)
+                .map_err(|m| ("team.formation_offsets_m".to_string(), m))?;
+        }
+        Ok(())
+    }
+}
+
+/// A regular polygon around the formation centre, with the leader's slot at the origin.
+pub fn polygon_offsets(drones: usize, leader: usize, radius_m: f32) -> Vec<[f32; 3]> {
+    if drones == 1 {
+        return vec![[0.0, 0.0, 0.0]];
+    }
+    let points: Vec<[f32; 3]> = (0..drones)
+        .map(|i| {
+            // The leader sits at the front (+x); the others follow round the circle.
+            let k = (i + drones - leader) % drones;
+            let angle = std::f32::consts::TAU * k as f32 / drones as f32;
+            [radius_m * angle.cos(), radius_m * angle.sin(), 0.0]
+        })
+        .collect();
+    let lead = points[leader];
+    points
+        .iter()
+        .map(|p| [p[0] - lead[0], p[1] - lead[1], 0.0])
+        .collect()
+}
+
+/// 1-based line and column of a byte offset.
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before
+        .rsplit('\n')
+        .next()
+        .map(|l| l.chars().count())
+        .unwrap_or(0)
+        + 1;
+    (line, column)
+}
+
+/// The line where a dotted field (`drone.mass_kg`, or `pid.horizontal.kp`) is set, or 0 if it is
+/// not set in the text (left at its default). A plain scan of `[table]` headers and `key =` lines:
+/// enough for scenario files, which use one table per section.
+fn find_field_line(text: &str, field: &str) -> usize {
+    let (table, key) = match field.rsplit_once('.') {
+        Some((t, k)) => (t.to_string(), k),
+        None => (String::new(), field),
+    };
+    let mut current = String::new();
+    let mut table_line = 0;
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if let Some(header) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            current = header.trim().to_string();
+            if current == table || current == field {
+                table_line = i + 1;
+            }
+            continue;
+        }
+        let Some((k, _)) = line.split_once('=') else {
+            continue;
+        };
+        let k = k.trim();
+        if current == table && k == key {
+            return i + 1;
+        }
+        // Inline tables: `horizontal = { kp = ... }` inside `[pid]`.
+        if let Some((parent, sub)) = table.rsplit_once('.') {
+            if current == parent && k == sub {
+                return i + 1;
+            }
+        }
+        if current == field.rsplit_once('.').map(|x| x.0).unwrap_or("") && k == key {
+            return i + 1;
+        }
+    }
+    table_line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn polygon_puts_leader_at_origin() {
+        let o = polygon_offsets(3, 0, 1.0);
+        assert_eq!(o[0], [0.0, 0.0, 0.0]);
+        assert!((o[1][0] + 1.5).abs() < 1e-5);
+    }
+
+    #[test]
+    fn finds_lines_of_fields() {
+        let text =
+            "name = \"x\"\n[drone]\nmass_kg = -1\n[pid]\nhorizontal = { kp = 1, ki = 0, kd = 1 }\n";
+        assert_eq!(find_field_line(text, "drone.mass_kg"), 3);
+        assert_eq!(find_field_line(text, "pid.horizontal.kp"), 5);
+        assert_eq!(find_field_line(text, "world.gravity_m_s2"), 0);
+    }
+
+    #[test]
+    fn line_column_counts_from_one() {
+        assert_eq!(line_column("ab\ncd", 4), (2, 2));
+    }
+}
