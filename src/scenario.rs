@@ -261,14 +261,18 @@ pub struct EpisodeConfig {
 }
 
 /// Where the carried point is to go: a list of waypoints (cycled per episode) or a box to draw from.
+/// Without a `[goal]` section the default box is used; a `[goal]` section gives one or the other.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct GoalConfig {
     /// Fixed waypoints, m; episode k flies to waypoint k mod len.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub waypoints_m: Vec<[f32; 3]>,
     /// Lower corner of the random waypoint box, m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub box_min_m: Option<[f32; 3]>,
     /// Upper corner of the random waypoint box, m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub box_max_m: Option<[f32; 3]>,
 }
 

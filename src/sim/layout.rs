@@ -128,6 +128,7 @@ mod tests {
     #[test]
     fn too_wide_formation_is_refused() {
         let mut s = Scenario::default();
+        s.team.formation_offsets_m.clear();
         s.team.formation_radius_m = 5.0;
         assert!(hover_layout(&s).is_err());
     }
