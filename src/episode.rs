@@ -1,6 +1,8 @@
-//! Running episodes: the loop observe → act → step → score, and the summary of each episode.
+//! Running episodes: the loop inputs → observe → act → step → score, and the summary of each
+//! episode. [`EpisodeRunner`] is the loop one step at a time (for the UI, replay and recording);
+//! [`run_episode`] runs it to the end.
 
-use crate::control::{Controller, Stick};
+use crate::control::{Controller, OperatorInput, Stick};
 use crate::metrics::{step_metrics, StepMetrics};
 use crate::reward::RewardModel;
 use crate::scenario::Scenario;
@@ -17,7 +19,7 @@ pub struct EpisodeSummary {
     pub episode: u64,
     /// The seed of all its random streams.
     pub seed: u64,
-    /// The controller that flew it.
+    /// The controller that flew it (at the end, for a session that switched modes).
     pub controller: String,
     /// Held within the success radius for the hold time, and did not crash.
     pub success: bool,
@@ -35,33 +37,47 @@ pub struct EpisodeSummary {
     /// Simulated time flown, s.
     pub sim_time_s: f64,
     /// Why it ended: `timeout`, `success`, `out_of_bounds`, `crash_ground`, `crash_collision`,
-    /// `flipped` or `non_finite`.
+    /// `flipped`, `non_finite` or `interrupted`.
     pub termination: String,
     /// The termination with its details.
     pub termination_detail: Termination,
-    /// The goal of the carried point, m.
+    /// The goal of the carried point at the end, m.
     pub goal_m: [f32; 3],
 }
 
-/// What the episode loop reports after each control step (for recording, publishing, drawing).
-#[derive(Debug)]
-pub struct StepReport<'a> {
+/// What one control step did (for recording, publishing, drawing).
+#[derive(Debug, Clone)]
+pub struct StepReport {
     /// Control step index, from 0.
     pub step: u64,
     /// Simulated time after the step, s.
     pub time_s: f64,
+    /// Operator inputs that took effect at the start of this step.
+    pub inputs: Vec<OperatorInput>,
     /// What the controller saw.
-    pub observation: &'a TeamState,
+    pub observation: TeamState,
     /// What it commanded.
-    pub actions: &'a [Stick],
+    pub actions: Vec<Stick>,
     /// The true state after the step.
-    pub state: &'a TeamState,
+    pub state: TeamState,
     /// Reward of the step.
     pub reward: f32,
+    /// Sum of rewards so far.
+    pub return_: f32,
     /// Metrics of the true state after the step.
-    pub metrics: &'a StepMetrics,
-    /// The goal.
+    pub metrics: StepMetrics,
+    /// The goal during the step.
     pub goal_m: Vec3,
+    /// The wind during the step's last physics step, m/s.
+    pub wind_m_s: Vec3,
+    /// Whether each cable is taut after the step.
+    pub cables_taut: Vec<bool>,
+    /// The controller's name and internal signals.
+    pub controller: String,
+    /// The controller's diagnostics (targets, references, integrators).
+    pub diagnostics: serde_json::Value,
+    /// Set when the episode ended in this step.
+    pub termination: Option<Termination>,
 }
 
 /// The seed of episode `episode` in a run with base seed `base`.
@@ -97,6 +113,238 @@ pub fn reward_model(s: &Scenario, sim: &Simulation) -> RewardModel {
     }
 }
 
+/// One episode, advanced a control step at a time.
+pub struct EpisodeRunner {
+    scenario: Scenario,
+    sim: Simulation,
+    episode: u64,
+    seed: u64,
+    goal_m: Vec3,
+    rewards: RewardModel,
+    offsets_m: Vec<[f32; 3]>,
+    steps_max: u64,
+    hold_steps: u64,
+    held: u64,
+    succeeded: bool,
+    max_swing_deg: f32,
+    formation_sum: f64,
+    return_: f64,
+    steps: u64,
+    final_error_m: f32,
+    termination: Option<Termination>,
+    controller_name: String,
+}
+
+impl EpisodeRunner {
+    /// Episode `episode` of a scenario, seeded with `seed`, at its start.
+    pub fn new(s: &Scenario, episode: u64, seed: u64) -> Result<EpisodeRunner, SimError> {
+        let sim = Simulation::new(s, seed)?;
+        let goal_m = episode_goal(s, episode, seed);
+        let rewards = reward_model(s, &sim);
+        let final_error_m = (sim.true_state().carried_position_m(s.team.leader) - goal_m).length();
+        Ok(EpisodeRunner {
+            scenario: s.clone(),
+            episode,
+            seed,
+            goal_m,
+            rewards,
+            offsets_m: s.formation_offsets(),
+            steps_max: s.control_steps_per_episode(),
+            hold_steps: (s.episode.success_hold_s / s.world.control_dt_s).round() as u64,
+            held: 0,
+            succeeded: false,
+            max_swing_deg: 0.0,
+            formation_sum: 0.0,
+            return_: 0.0,
+            steps: 0,
+            final_error_m,
+            termination: None,
+            controller_name: String::new(),
+            sim,
+        })
+    }
+
+    /// The simulation (read-only: observers never reach into it).
+    pub fn sim(&self) -> &Simulation {
+        &self.sim
+    }
+
+    /// The episode's index.
+    pub fn episode(&self) -> u64 {
+        self.episode
+    }
+
+    /// The episode's seed.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// The goal now.
+    pub fn goal_m(&self) -> Vec3 {
+        self.goal_m
+    }
+
+    /// Control steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Why the episode ended, once it has.
+    pub fn termination(&self) -> Option<&Termination> {
+        self.termination.as_ref()
+    }
+
+    /// Whether the episode is over.
+    pub fn is_done(&self) -> bool {
+        self.termination.is_some()
+    }
+
+    /// Ends the episode from outside (Ctrl-C, a reset): the summary says so.
+    pub fn interrupt(&mut self, why: &str) {
+        if self.termination.is_none() {
+            self.termination = Some(Termination::Interrupted {
+                why: why.to_string(),
+            });
+        }
+    }
+
+    /// One control step: apply `inputs` (they take effect now), let `controller` act on a fresh
+    /// observation, step the physics, and score the result.
+    pub fn step(
+        &mut self,
+        controller: &mut dyn Controller,
+        inputs: &[OperatorInput],
+    ) -> Result<StepReport, SimError> {
+        for input in inputs {
+            if let OperatorInput::Waypoint { goal_m } = input {
+                self.goal_m = Vec3::from_array(*goal_m);
+            }
+            controller.on_input(input);
+        }
+        let observation = self.sim.observe();
+        let mut actions = vec![Stick::default(); self.scenario.team.drones];
+        controller.act(&observation, self.goal_m, &mut actions);
+        self.controller_name = controller.name().to_string();
+        let diagnostics = controller.diagnostics();
+        self.step_with_actions(inputs.to_vec(), observation, actions, diagnostics)
+    }
+
+    /// One control step with given actions (replaying a recording): no controller is consulted
+    /// and no observation is drawn.
+    pub fn step_replayed(
+        &mut self,
+        inputs: &[OperatorInput],
+        actions: Vec<Stick>,
+    ) -> Result<StepReport, SimError> {
+        for input in inputs {
+            if let OperatorInput::Waypoint { goal_m } = input {
+                self.goal_m = Vec3::from_array(*goal_m);
+            }
+        }
+        let observation = self.sim.true_state();
+        self.step_with_actions(
+            inputs.to_vec(),
+            observation,
+            actions,
+            serde_json::Value::Null,
+        )
+    }
+
+    fn step_with_actions(
+        &mut self,
+        inputs: Vec<OperatorInput>,
+        observation: TeamState,
+        actions: Vec<Stick>,
+        diagnostics: serde_json::Value,
+    ) -> Result<StepReport, SimError> {
+        let leader = self.scenario.team.leader;
+        let ended = if self.termination.is_some() {
+            self.termination.clone()
+        } else {
+            self.sim.step_control(&actions)?
+        };
+        let state = self.sim.true_state();
+        let metrics = step_metrics(
+            &state,
+            self.sim.cable_geometry(),
+            &self.offsets_m,
+            leader,
+            self.goal_m,
+        );
+        let reward = if state.is_finite() {
+            self.rewards.reward(&state, &actions, self.goal_m)
+        } else {
+            f32::NAN
+        };
+        if metrics.goal_error_m.is_finite() {
+            self.final_error_m = metrics.goal_error_m;
+            self.max_swing_deg = self.max_swing_deg.max(metrics.max_swing_deg());
+            self.formation_sum += metrics.mean_follower_error_m(leader) as f64;
+        }
+        if reward.is_finite() {
+            self.return_ += reward as f64;
+        }
+        self.steps += 1;
+        if ended.is_some() {
+            self.termination = ended;
+        } else {
+            self.held = if metrics.goal_error_m < self.scenario.episode.success_radius_m {
+                self.held + 1
+            } else {
+                0
+            };
+            self.succeeded |= self.held >= self.hold_steps;
+            if self.succeeded && self.scenario.episode.stop_on_success {
+                self.termination = Some(Termination::Success);
+            } else if self.steps >= self.steps_max {
+                self.termination = Some(Termination::Timeout);
+            }
+        }
+        Ok(StepReport {
+            step: self.steps - 1,
+            time_s: self.sim.time_s(),
+            inputs,
+            observation,
+            actions,
+            state,
+            reward,
+            return_: self.return_ as f32,
+            metrics,
+            goal_m: self.goal_m,
+            wind_m_s: self.sim.wind_m_s(),
+            cables_taut: self.sim.cables_taut(),
+            controller: self.controller_name.clone(),
+            diagnostics,
+            termination: self.termination.clone(),
+        })
+    }
+
+    /// The summary so far (final once the episode is done).
+    pub fn summary(&self) -> EpisodeSummary {
+        let termination = self.termination.clone().unwrap_or(Termination::Timeout);
+        let dt = self.scenario.world.control_dt_s as f64;
+        EpisodeSummary {
+            episode: self.episode,
+            seed: self.seed,
+            controller: self.controller_name.clone(),
+            success: self.succeeded && !termination.is_failure(),
+            final_payload_error_m: self.final_error_m,
+            max_swing_deg: self.max_swing_deg,
+            mean_formation_error_m: if self.steps > 0 {
+                (self.formation_sum / self.steps as f64) as f32
+            } else {
+                0.0
+            },
+            return_: self.return_ as f32,
+            steps: self.steps,
+            sim_time_s: self.steps as f64 * dt,
+            termination: termination.name().to_string(),
+            termination_detail: termination,
+            goal_m: self.goal_m.to_array(),
+        }
+    }
+}
+
 /// Flies one episode with `controller` and returns its summary; `on_step` sees every step.
 pub fn run_episode(
     s: &Scenario,
@@ -105,88 +353,11 @@ pub fn run_episode(
     seed: u64,
     on_step: &mut dyn FnMut(&StepReport),
 ) -> Result<EpisodeSummary, SimError> {
-    let mut sim = Simulation::new(s, seed)?;
-    let goal = episode_goal(s, episode, seed);
-    let rewards = reward_model(s, &sim);
-    let offsets = s.formation_offsets();
-    let leader = s.team.leader;
-    let dt = s.world.control_dt_s;
-    let steps_max = s.control_steps_per_episode();
-    let hold_steps = (s.episode.success_hold_s / dt).round() as u64;
-
+    let mut runner = EpisodeRunner::new(s, episode, seed)?;
     controller.reset();
-    let mut actions = vec![Stick::default(); s.team.drones];
-    let mut held = 0u64;
-    let mut succeeded = false;
-    let mut max_swing: f32 = 0.0;
-    let mut formation_sum = 0.0f64;
-    let mut return_ = 0.0f64;
-    let mut steps = 0u64;
-    let mut final_error = (sim.true_state().carried_position_m(leader) - goal).length();
-    let mut termination = Termination::Timeout;
-
-    while steps < steps_max {
-        let observation = sim.observe();
-        controller.act(&observation, goal, &mut actions);
-        let ended = sim.step_control(&actions)?;
-        let state = sim.true_state();
-        let metrics = step_metrics(&state, sim.cable_geometry(), &offsets, leader, goal);
-        let reward = if state.is_finite() {
-            rewards.reward(&state, &actions, goal)
-        } else {
-            f32::NAN
-        };
-        if metrics.goal_error_m.is_finite() {
-            final_error = metrics.goal_error_m;
-            max_swing = max_swing.max(metrics.max_swing_deg());
-            formation_sum += metrics.mean_follower_error_m(leader) as f64;
-        }
-        if reward.is_finite() {
-            return_ += reward as f64;
-        }
-        on_step(&StepReport {
-            step: steps,
-            time_s: sim.time_s(),
-            observation: &observation,
-            actions: &actions,
-            state: &state,
-            reward,
-            metrics: &metrics,
-            goal_m: goal,
-        });
-        steps += 1;
-        if let Some(t) = ended {
-            termination = t;
-            break;
-        }
-        held = if metrics.goal_error_m < s.episode.success_radius_m {
-            held + 1
-        } else {
-            0
-        };
-        succeeded |= held >= hold_steps;
-        if succeeded && s.episode.stop_on_success {
-            termination = Termination::Success;
-            break;
-        }
+    while !runner.is_done() {
+        let report = runner.step(controller, &[])?;
+        on_step(&report);
     }
-    Ok(EpisodeSummary {
-        episode,
-        seed,
-        controller: controller.name().to_string(),
-        success: succeeded && !termination.is_failure(),
-        final_payload_error_m: final_error,
-        max_swing_deg: max_swing,
-        mean_formation_error_m: if steps > 0 {
-            (formation_sum / steps as f64) as f32
-        } else {
-            0.0
-        },
-        return_: return_ as f32,
-        steps,
-        sim_time_s: steps as f64 * dt as f64,
-        termination: termination.name().to_string(),
-        termination_detail: termination,
-        goal_m: goal.to_array(),
-    })
+    Ok(runner.summary())
 }

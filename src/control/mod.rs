@@ -3,24 +3,85 @@
 //! - [`pid`]: per-axis PID in the drone's own yaw frame (thesis §3.4), for the leader or a single drone.
 //! - [`formation`]: the leader–follower law `u_i = kp (p*_i − p_i)` (thesis table 2.3).
 //! - [`team`]: the leader flies PID to the waypoint, the followers hold formation.
+//! - [`teleop`]: the operator flies the leader with stick axes, the followers hold formation.
+//! - [`modal`]: switches between teleop and PID live, on operator input.
 //! - [`stick`]: the stick input and the map from a desired acceleration to it.
 
 pub mod formation;
+pub mod modal;
 pub mod pid;
 pub mod stick;
 pub mod team;
+pub mod teleop;
 
 use crate::sim::state::TeamState;
 use rapier3d::glamx::Vec3;
+use serde::{Deserialize, Serialize};
 pub use stick::{Stick, StickMapper};
 
 /// Something that flies the team: every control step it reads the observation and writes one
 /// stick input per drone. Implementations are deterministic: same inputs, same outputs.
 pub trait Controller {
-    /// A short name for tables and recordings.
+    /// A short name for tables and recordings (the active mode for a modal controller).
     fn name(&self) -> &'static str;
     /// Forgets all internal state (integrators) at the start of an episode.
     fn reset(&mut self);
     /// Writes one stick input per drone into `actions` for the observed `state` and `goal`.
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]);
+    /// Takes an operator input that takes effect at this step (before `act`).
+    fn on_input(&mut self, _input: &OperatorInput) {}
+    /// Internal signals worth recording (targets, references, integrators).
+    fn diagnostics(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
+}
+
+/// Flight modes an operator can switch between.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// The operator flies the leader.
+    Teleop,
+    /// The leader flies PID to the waypoint.
+    Pid,
+}
+
+impl Mode {
+    /// The mode's name as shown and recorded.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Teleop => "teleop",
+            Mode::Pid => "pid",
+        }
+    }
+}
+
+/// Something an operator (keyboard, script, remote command) did, recorded at the control step it
+/// took effect so that replay reproduces it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum OperatorInput {
+    /// A new goal for the carried point, m.
+    Waypoint {
+        /// The goal, m.
+        goal_m: [f32; 3],
+    },
+    /// Switch the flight mode.
+    Mode {
+        /// The new mode.
+        mode: Mode,
+    },
+    /// The operator's stick axes for the leader, each in [-1, 1] (held until the next).
+    Sticks {
+        /// Roll axis.
+        roll: f32,
+        /// Pitch axis.
+        pitch: f32,
+        /// Yaw-rate axis.
+        yaw_rate: f32,
+        /// Climb axis (0 holds altitude).
+        climb: f32,
+    },
+    /// Centre the sticks: level and hover where the leader is.
+    Hover,
 }

@@ -102,6 +102,14 @@ impl Controller for TeamController {
         self.reference = None;
     }
 
+    fn diagnostics(&self) -> serde_json::Value {
+        serde_json::json!({
+            "payload_correction_m": self.payload_correction_m.to_array(),
+            "reference_m": self.reference.map(|r| r.position_m.to_array()),
+            "reference_velocity_m_s": self.reference.map(|r| r.velocity_m_s.to_array()),
+        })
+    }
+
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
         if let Some(p) = &state.payload {
             let error = goal_m - p.position_m;

@@ -56,6 +56,11 @@ pub enum Termination {
         /// What was not finite.
         what: String,
     },
+    /// The session was stopped from outside (Ctrl-C, SIGTERM, a reset, a panic).
+    Interrupted {
+        /// Why.
+        why: String,
+    },
 }
 
 impl Termination {
@@ -69,12 +74,16 @@ impl Termination {
             Termination::CrashCollision { .. } => "crash_collision",
             Termination::Flipped { .. } => "flipped",
             Termination::NonFinite { .. } => "non_finite",
+            Termination::Interrupted { .. } => "interrupted",
         }
     }
 
     /// Whether this end is a failure of the flight (crash, loss, numerical blow-up).
     pub fn is_failure(&self) -> bool {
-        !matches!(self, Termination::Timeout | Termination::Success)
+        !matches!(
+            self,
+            Termination::Timeout | Termination::Success | Termination::Interrupted { .. }
+        )
     }
 }
 
