@@ -75,3 +75,93 @@ pub fn bench_simulation(
         realtime_factor: sim_time / wall,
     })
 }
+
+/// Recording cost on the 3-drone default scenario.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordingBenchResult {
+    /// Simulated time flown per run, s.
+    pub sim_time_s: f64,
+    /// Real-time factor flying without recording.
+    pub realtime_factor_plain: f64,
+    /// Real-time factor flying and recording.
+    pub realtime_factor_recording: f64,
+    /// Slow-down from recording, % of the plain simulation speed.
+    pub overhead_percent: f64,
+    /// Recording size per simulated minute, bytes.
+    pub bytes_per_sim_minute: f64,
+    /// Speed of `replay --verify` (read, re-simulate, compare), simulated seconds per wall second.
+    pub replay_verify_realtime_factor: f64,
+}
+
+/// Flies the default scenario with and without recording, then verifies the recording.
+pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<RecordingBenchResult> {
+    use crate::control::modal::ModalController;
+    use crate::control::{Controller, Mode};
+    use crate::episode::EpisodeRunner;
+    use crate::record::{replay, Recorder, Recording, SessionInfo};
+    let s = base.clone();
+    let episodes = (sim_seconds / s.episode.duration_s as f64).ceil().max(1.0) as u64;
+    let info = SessionInfo {
+        scenario_toml: s.to_toml_string(),
+        scenario_name: s.name.clone(),
+        base_seed: 1,
+        episodes,
+        controller: "pid".into(),
+        command_line: "skyhaul bench".into(),
+    };
+    let dir = std::env::temp_dir().join(format!("skyhaul-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join("bench.mcap");
+    let run = |record: bool| -> anyhow::Result<(f64, f64)> {
+        let mut recorder = if record {
+            Some(Recorder::create(&path, &s, &info)?)
+        } else {
+            None
+        };
+        let mut controller = ModalController::new(&s, Mode::Pid);
+        let mut sim_time = 0.0;
+        let start = Instant::now();
+        for episode in 0..episodes {
+            let mut runner = EpisodeRunner::new(&s, episode, episode_seed(1, episode))?;
+            controller.reset();
+            if let Some(r) = recorder.as_mut() {
+                r.episode_start(&runner, controller.name())?;
+            }
+            while !runner.is_done() {
+                let report = runner.step(&mut controller, &[])?;
+                if let Some(r) = recorder.as_mut() {
+                    r.step(episode, &report, "bench")?;
+                }
+            }
+            if let Some(r) = recorder.as_mut() {
+                r.episode_end(&runner.summary())?;
+            }
+            sim_time += runner.summary().sim_time_s;
+        }
+        if let Some(r) = recorder {
+            r.finish()?;
+        }
+        Ok((sim_time, start.elapsed().as_secs_f64()))
+    };
+    let (sim_time, plain_wall) = run(false)?;
+    let (_, recording_wall) = run(true)?;
+    let bytes = std::fs::metadata(&path)?.len() as f64;
+    let start = Instant::now();
+    let rec = Recording::read(&path)?;
+    let outcome = replay(&rec, "bench", false)?;
+    let verify_wall = start.elapsed().as_secs_f64();
+    anyhow::ensure!(
+        outcome.first_difference.is_none(),
+        "bench recording does not replay: {:?}",
+        outcome.first_difference
+    );
+    std::fs::remove_dir_all(&dir).ok();
+    Ok(RecordingBenchResult {
+        sim_time_s: sim_time,
+        realtime_factor_plain: sim_time / plain_wall,
+        realtime_factor_recording: sim_time / recording_wall,
+        overhead_percent: 100.0 * (recording_wall - plain_wall) / plain_wall,
+        bytes_per_sim_minute: bytes / (sim_time / 60.0),
+        replay_verify_realtime_factor: sim_time / verify_wall,
+    })
+}

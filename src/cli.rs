@@ -1,15 +1,22 @@
 //! The command line: `skyhaul` and its subcommands.
 
 use crate::bench::bench_simulation;
-use crate::control::team::TeamController;
-use crate::control::Controller;
-use crate::episode::{episode_seed, run_episode, EpisodeSummary};
+use crate::control::modal::ModalController;
+use crate::control::{Controller, Mode, OperatorInput};
+use crate::episode::{episode_seed, EpisodeRunner, EpisodeSummary};
+use crate::record::reader::Inspection;
+use crate::record::{
+    default_recording_path, inspect, recover, replay, Recorder, Recording, SessionInfo,
+};
 use crate::scenario::Scenario;
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
+use serde::Deserialize;
 use std::io::Write;
-use std::path::PathBuf;
+use std::panic::AssertUnwindSafe;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// skyhaul: a team of quadrotors carries a cable-suspended payload.
 #[derive(Debug, Parser)]
@@ -23,8 +30,26 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Fly episodes headless and print one summary per episode.
+    /// Fly episodes headless, print one summary per episode, record the session.
     Fly(FlyArgs),
+    /// Play a recording back (`--verify`: prove it replays bit for bit).
+    Replay(ReplayArgs),
+    /// Show a recording's channels, counts, duration, scenario and episodes.
+    Inspect {
+        /// The recording.
+        file: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write every complete message of a damaged recording to a new, valid file.
+    Recover {
+        /// The damaged recording.
+        file: PathBuf,
+        /// Where to write the recovered file.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// Measure simulation speed (steps per second, real-time factor) for 1, 3 and 8 drones.
     Bench(BenchArgs),
     /// Check scenario files and report the first problem of each.
@@ -40,15 +65,17 @@ pub enum Command {
 pub enum ControllerKind {
     /// Leader PID to the waypoint, followers in formation.
     Pid,
+    /// The leader flies by operator input (from `--script`), followers in formation.
+    Teleop,
 }
 
 /// Arguments of `skyhaul fly`.
-#[derive(Debug, clap::Args)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct FlyArgs {
     /// Scenario file (TOML); default: the embedded default scenario.
     #[arg(long)]
     pub scenario: Option<PathBuf>,
-    /// Controller.
+    /// Controller (the mode the session starts in).
     #[arg(long, value_enum, default_value = "pid")]
     pub controller: ControllerKind,
     /// Number of episodes.
@@ -57,7 +84,35 @@ pub struct FlyArgs {
     /// Base seed (episode k uses seed + k); default: the scenario's `seeds.base`.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Episode length in simulated seconds (overrides the scenario's `episode.duration_s`).
+    #[arg(long)]
+    pub duration: Option<f32>,
+    /// Operator inputs to apply at given steps (TOML `[[input]]` list; see README).
+    #[arg(long)]
+    pub script: Option<PathBuf>,
     /// One JSON object per episode on stdout instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Record to this file (default: `recordings/<UTC time>-<scenario>-<seed>.mcap`).
+    #[arg(long, conflicts_with = "no_record")]
+    pub record: Option<PathBuf>,
+    /// Do not record.
+    #[arg(long)]
+    pub no_record: bool,
+}
+
+/// Arguments of `skyhaul replay`.
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// The recording.
+    pub file: PathBuf,
+    /// Compare every replayed state with the recording bit for bit; exit 1 at the first difference.
+    #[arg(long)]
+    pub verify: bool,
+    /// Re-run the controllers too and compare their actions bit for bit (implies --verify).
+    #[arg(long)]
+    pub replan: bool,
+    /// Print JSON.
     #[arg(long)]
     pub json: bool,
 }
@@ -68,9 +123,17 @@ pub struct BenchArgs {
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
-    /// Simulated seconds flown per team size.
+    /// Simulated seconds flown per measurement.
     #[arg(long, default_value_t = 120.0)]
     pub sim_seconds: f64,
+}
+
+/// Set by Ctrl-C or SIGTERM; the flight loop ends the episode and closes the recording.
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+fn install_interrupt_handler() {
+    // Fails only if a handler is already installed, which is fine.
+    let _ = ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst));
 }
 
 /// Runs the command line; errors are printed and give a non-zero exit.
@@ -89,16 +152,26 @@ pub fn main() -> ExitCode {
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         None => {
-            eprintln!("skyhaul {}: headless PID flight of the embedded default scenario (see `skyhaul --help`)", crate::VERSION);
+            eprintln!(
+                "skyhaul {}: headless PID flight of the embedded default scenario (see `skyhaul --help`)",
+                crate::VERSION
+            );
             fly(FlyArgs {
                 scenario: None,
                 controller: ControllerKind::Pid,
                 episodes: 3,
                 seed: None,
+                duration: None,
+                script: None,
                 json: false,
+                record: None,
+                no_record: false,
             })
         }
         Some(Command::Fly(args)) => fly(args),
+        Some(Command::Replay(args)) => replay_cmd(args),
+        Some(Command::Inspect { file, json }) => inspect_cmd(&file, json),
+        Some(Command::Recover { file, output }) => recover_cmd(&file, &output),
         Some(Command::Bench(args)) => bench(args),
         Some(Command::Check { files }) => check(&files),
     }
@@ -112,12 +185,85 @@ pub fn load_scenario(path: Option<&PathBuf>) -> anyhow::Result<Scenario> {
     }
 }
 
+/// One scripted operator input: at control step `step` of episode `episode` (every episode when
+/// left out).
+#[derive(Debug, Clone, Deserialize)]
+pub struct ScriptEntry {
+    /// Episode it applies to (all when absent).
+    pub episode: Option<u64>,
+    /// Control step at whose start it takes effect.
+    pub step: u64,
+    /// The input (`kind = "sticks" | "hover" | "waypoint" | "mode"` and its fields).
+    #[serde(flatten)]
+    pub input: OperatorInput,
+}
+
+/// A script of operator inputs (`[[input]]` tables).
+#[derive(Debug, Clone, Default, Deserialize)]
+pub struct InputScript {
+    /// The inputs.
+    #[serde(default)]
+    pub input: Vec<ScriptEntry>,
+}
+
+impl InputScript {
+    /// Reads a script file.
+    pub fn from_file(path: &Path) -> anyhow::Result<InputScript> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+        toml::from_str(&text)
+            .with_context(|| format!("{}: not a valid input script", path.display()))
+    }
+
+    /// The inputs that take effect at `step` of `episode`.
+    pub fn at(&self, episode: u64, step: u64) -> Vec<OperatorInput> {
+        self.input
+            .iter()
+            .filter(|e| e.step == step && e.episode.is_none_or(|x| x == episode))
+            .map(|e| e.input.clone())
+            .collect()
+    }
+}
+
+fn command_line() -> String {
+    std::env::args().collect::<Vec<_>>().join(" ")
+}
+
 fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
-    let scenario = load_scenario(args.scenario.as_ref())?;
-    let base_seed = args.seed.unwrap_or(scenario.seeds.base);
-    let mut controller: Box<dyn Controller> = match args.controller {
-        ControllerKind::Pid => Box::new(TeamController::new(&scenario)),
+    let mut scenario = load_scenario(args.scenario.as_ref())?;
+    if let Some(d) = args.duration {
+        scenario.episode.duration_s = d;
+        scenario
+            .validate()
+            .map_err(|(f, m)| anyhow::anyhow!("--duration: field `{f}`: {m}"))?;
+    }
+    let script = match &args.script {
+        Some(p) => InputScript::from_file(p)?,
+        None => InputScript::default(),
     };
+    let base_seed = args.seed.unwrap_or(scenario.seeds.base);
+    let mode = match args.controller {
+        ControllerKind::Pid => Mode::Pid,
+        ControllerKind::Teleop => Mode::Teleop,
+    };
+    let mut controller = ModalController::new(&scenario, mode);
+    let info = SessionInfo {
+        scenario_toml: scenario.to_toml_string(),
+        scenario_name: scenario.name.clone(),
+        base_seed,
+        episodes: args.episodes,
+        controller: mode.name().to_string(),
+        command_line: command_line(),
+    };
+    let mut recorder = if args.no_record {
+        None
+    } else {
+        let path = args.record.clone().unwrap_or_else(|| {
+            default_recording_path(Path::new("recordings"), &scenario.name, base_seed)
+        });
+        Some(Recorder::create(&path, &scenario, &info)?)
+    };
+    install_interrupt_handler();
+
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     if !args.json {
@@ -126,42 +272,97 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
             "scenario {} ({} drones), controller {}",
             scenario.name,
             scenario.team.drones,
-            controller.name()
+            mode.name()
         )?;
         writeln!(out, "{}", table_header())?;
     }
     let mut summaries = Vec::new();
+    let mut interrupted = false;
     for episode in 0..args.episodes {
         let seed = episode_seed(base_seed, episode);
-        let summary = run_episode(&scenario, controller.as_mut(), episode, seed, &mut |_| {})
+        let mut runner = EpisodeRunner::new(&scenario, episode, seed)
             .with_context(|| format!("episode {episode}"))?;
+        controller.reset();
+        if let Some(r) = recorder.as_mut() {
+            r.episode_start(&runner, controller.name())?;
+        }
+        // A panic inside the loop still ends the episode in the recording, then propagates.
+        let flown = std::panic::catch_unwind(AssertUnwindSafe(|| -> anyhow::Result<()> {
+            while !runner.is_done() {
+                if INTERRUPTED.load(Ordering::SeqCst) {
+                    runner.interrupt("interrupted by signal (Ctrl-C or SIGTERM)");
+                    break;
+                }
+                let inputs = script.at(episode, runner.steps());
+                let report = runner.step(&mut controller, &inputs)?;
+                if let Some(r) = recorder.as_mut() {
+                    r.step(episode, &report, "script")?;
+                }
+            }
+            Ok(())
+        }));
+        match flown {
+            Ok(result) => result.with_context(|| format!("episode {episode}"))?,
+            Err(panic) => {
+                let why = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "panic".into());
+                runner.interrupt(&format!("panic: {why}"));
+                if let Some(r) = recorder.as_mut() {
+                    let _ = r.episode_end(&runner.summary());
+                }
+                drop(recorder);
+                std::panic::resume_unwind(panic);
+            }
+        }
+        let summary = runner.summary();
+        if let Some(r) = recorder.as_mut() {
+            r.episode_end(&summary)?;
+        }
         if args.json {
             writeln!(out, "{}", serde_json::to_string(&summary)?)?;
         } else {
             writeln!(out, "{}", table_row(&summary))?;
         }
         out.flush()?;
+        interrupted = summary.termination == "interrupted";
         summaries.push(summary);
+        if interrupted {
+            break;
+        }
     }
     if !args.json && !summaries.is_empty() {
-        let n = summaries.len() as f32;
-        let ok = summaries.iter().filter(|s| s.success).count();
-        let mean_err = summaries
-            .iter()
-            .map(|s| s.final_payload_error_m)
-            .sum::<f32>()
-            / n;
-        let max_swing = summaries
-            .iter()
-            .map(|s| s.max_swing_deg)
-            .fold(0.0, f32::max);
-        writeln!(
-            out,
-            "success {ok}/{} · mean final error {mean_err:.3} m · max swing {max_swing:.1}°",
-            summaries.len()
-        )?;
+        writeln!(out, "{}", totals(&summaries))?;
     }
-    Ok(ExitCode::SUCCESS)
+    if let Some(r) = recorder {
+        let path = r.finish()?;
+        eprintln!("recorded to {}", path.display());
+    }
+    Ok(if interrupted {
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn totals(summaries: &[EpisodeSummary]) -> String {
+    let n = summaries.len() as f32;
+    let ok = summaries.iter().filter(|s| s.success).count();
+    let mean_err = summaries
+        .iter()
+        .map(|s| s.final_payload_error_m)
+        .sum::<f32>()
+        / n;
+    let max_swing = summaries
+        .iter()
+        .map(|s| s.max_swing_deg)
+        .fold(0.0, f32::max);
+    format!(
+        "success {ok}/{} · mean final error {mean_err:.3} m · max swing {max_swing:.1}°",
+        summaries.len()
+    )
 }
 
 fn table_header() -> String {
@@ -196,6 +397,154 @@ fn table_row(s: &EpisodeSummary) -> String {
     )
 }
 
+fn read_recording(file: &Path) -> anyhow::Result<Recording> {
+    let rec = Recording::read(file)?;
+    if let Some(damage) = &rec.damage {
+        eprintln!(
+            "warning: {}: {damage}; using the {} messages before it",
+            file.display(),
+            rec.messages.len()
+        );
+    }
+    Ok(rec)
+}
+
+fn replay_cmd(args: ReplayArgs) -> anyhow::Result<ExitCode> {
+    let rec = read_recording(&args.file)?;
+    let name = args.file.display().to_string();
+    let outcome = replay(&rec, &name, args.replan)?;
+    let verifying = args.verify || args.replan;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&outcome)?);
+    } else if !verifying {
+        println!("{}", table_header());
+        for s in &outcome.summaries {
+            println!("{}", table_row(s));
+        }
+        if !outcome.summaries.is_empty() {
+            println!("{}", totals(&outcome.summaries));
+        }
+    }
+    if let Some(d) = &outcome.first_difference {
+        eprintln!("{name}: replay differs: {d}");
+        return Ok(ExitCode::from(1));
+    }
+    if verifying && !args.json {
+        println!(
+            "{name}: {} episodes, {} steps replayed bit for bit ({})",
+            outcome.episodes,
+            outcome.steps,
+            if args.replan {
+                "physics and controllers"
+            } else {
+                "physics"
+            }
+        );
+    }
+    Ok(if rec.damage.is_some() {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn print_inspection(file: &Path, i: &Inspection) {
+    println!(
+        "{}: {} bytes, {} messages, {:.2} s of simulated time",
+        file.display(),
+        i.size_bytes,
+        i.messages,
+        i.duration_s
+    );
+    let s = &i.session;
+    let get = |k: &str| s.get(k).map(String::as_str).unwrap_or("?");
+    println!(
+        "session: scenario {}, seed {}, {} episodes planned, controller {}, skyhaul {}, format {}",
+        get("scenario_name"),
+        get("base_seed"),
+        get("episodes"),
+        get("controller"),
+        get("skyhaul_version"),
+        get("format_version")
+    );
+    println!("command: {}", get("command_line"));
+    println!("channels:");
+    for c in &i.channels {
+        println!(
+            "  {:<26} {:<32} {:>8} messages",
+            c.topic, c.schema, c.messages
+        );
+    }
+    for (name, media, bytes) in &i.attachments {
+        println!("attachment: {name} ({media}, {bytes} bytes)");
+    }
+    println!("episodes:");
+    for e in &i.episodes {
+        match &e.summary {
+            Some(s) => println!(
+                "  {:>3} seed {:<6} {:<12} success {:<5} final error {:.3} m, max swing {:.1}°, formation {:.3} m, return {:.2}, {} steps",
+                e.episode,
+                e.seed,
+                s.termination,
+                s.success,
+                s.final_payload_error_m,
+                s.max_swing_deg,
+                s.mean_formation_error_m,
+                s.return_,
+                s.steps
+            ),
+            None => println!("  {:>3} seed {:<6} incomplete (no end recorded)", e.episode, e.seed),
+        }
+    }
+    for p in &i.problems {
+        println!("problem: {p}");
+    }
+    if let Some(d) = &i.damage {
+        println!("damage: {d}");
+    }
+}
+
+fn inspect_cmd(file: &Path, json: bool) -> anyhow::Result<ExitCode> {
+    let rec = Recording::read(file)?;
+    let report = inspect(&rec);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_inspection(file, &report);
+    }
+    if let Err(e) = rec.session(&file.display().to_string()) {
+        eprintln!("error: {e}");
+        return Ok(ExitCode::from(1));
+    }
+    if let Some(d) = &report.damage {
+        eprintln!("error: {}: {d}", file.display());
+        return Ok(ExitCode::from(1));
+    }
+    Ok(if report.problems.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn recover_cmd(file: &Path, output: &Path) -> anyhow::Result<ExitCode> {
+    let rec = Recording::read(file)?;
+    let written = recover(&rec, output).map_err(anyhow::Error::msg)?;
+    match &rec.damage {
+        Some(d) => println!(
+            "{}: {d}; recovered {written} messages to {}",
+            file.display(),
+            output.display()
+        ),
+        None => println!(
+            "{}: no damage found; copied {written} messages to {}",
+            file.display(),
+            output.display()
+        ),
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let base = Scenario::embedded_default();
     let mut results = Vec::new();
@@ -209,13 +558,27 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
         }
         results.push(r);
     }
+    let recording = crate::bench::bench_recording(&base, args.sim_seconds)?;
+    if !args.json {
+        println!(
+            "recording (3 drones): {:.0}× real time recording vs {:.0}× without ({:.1}% overhead), {:.0} bytes per simulated minute; replay --verify {:.0}× real time",
+            recording.realtime_factor_recording,
+            recording.realtime_factor_plain,
+            recording.overhead_percent,
+            recording.bytes_per_sim_minute,
+            recording.replay_verify_realtime_factor
+        );
+    }
     if args.json {
         let profile = if cfg!(debug_assertions) {
             "debug"
         } else {
             "release"
         };
-        let doc = serde_json::json!({ "bench": "simulation", "profile": profile, "threads": 1, "results": results });
+        let doc = serde_json::json!({
+            "bench": "simulation", "profile": profile, "threads": 1,
+            "results": results, "recording": recording,
+        });
         println!("{}", serde_json::to_string_pretty(&doc)?);
     }
     Ok(ExitCode::SUCCESS)

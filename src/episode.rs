@@ -217,7 +217,7 @@ impl EpisodeRunner {
     ) -> Result<StepReport, SimError> {
         for input in inputs {
             if let OperatorInput::Waypoint { goal_m } = input {
-                self.goal_m = Vec3::from_array(*goal_m);
+                self.goal_m = Vec3::new(goal_m[0] as f32, goal_m[1] as f32, goal_m[2] as f32);
             }
             controller.on_input(input);
         }
@@ -238,7 +238,7 @@ impl EpisodeRunner {
     ) -> Result<StepReport, SimError> {
         for input in inputs {
             if let OperatorInput::Waypoint { goal_m } = input {
-                self.goal_m = Vec3::from_array(*goal_m);
+                self.goal_m = Vec3::new(goal_m[0] as f32, goal_m[1] as f32, goal_m[2] as f32);
             }
         }
         let observation = self.sim.true_state();
@@ -322,7 +322,7 @@ impl EpisodeRunner {
     /// The summary so far (final once the episode is done).
     pub fn summary(&self) -> EpisodeSummary {
         let termination = self.termination.clone().unwrap_or(Termination::Timeout);
-        let dt = self.scenario.world.control_dt_s as f64;
+        let dt = (self.scenario.world.control_dt_s as f64 * 1e9).round() * 1e-9;
         EpisodeSummary {
             episode: self.episode,
             seed: self.seed,

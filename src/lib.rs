@@ -8,6 +8,7 @@ pub mod cli;
 pub mod control;
 pub mod episode;
 pub mod metrics;
+pub mod record;
 pub mod reward;
 pub mod scenario;
 pub mod sim;

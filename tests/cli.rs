@@ -8,8 +8,24 @@ fn skyhaul() -> Command {
 
 #[test]
 fn fly_json_prints_one_object_per_episode() {
-    let out = skyhaul().args(["fly", "--controller", "pid", "--episodes", "2", "--seed", "5", "--json"]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = skyhaul()
+        .args([
+            "fly",
+            "--controller",
+            "pid",
+            "--episodes",
+            "2",
+            "--seed",
+            "5",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines.len(), 2, "{text}");
@@ -37,34 +53,57 @@ fn fly_json_prints_one_object_per_episode() {
 #[test]
 fn fly_table_on_a_scenario_file() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/single.toml");
-    let out = skyhaul().args(["fly", "--scenario", path]).output().unwrap();
+    let out = skyhaul()
+        .args(["fly", "--scenario", path])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let text = String::from_utf8(out.stdout).unwrap();
-    assert!(text.contains("final_err") && text.contains("success 1/1"), "{text}");
+    assert!(
+        text.contains("final_err") && text.contains("success 1/1"),
+        "{text}"
+    );
 }
 
 #[test]
 fn bad_scenario_exits_nonzero_naming_the_field() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/invalid_scenarios/negative_mass.toml");
-    let out = skyhaul().args(["fly", "--scenario", path]).output().unwrap();
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/invalid_scenarios/negative_mass.toml"
+    );
+    let out = skyhaul()
+        .args(["fly", "--scenario", path])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8(out.stderr).unwrap();
-    assert!(err.contains("drone.mass_kg") && err.contains("negative_mass.toml:7"), "{err}");
+    assert!(
+        err.contains("drone.mass_kg") && err.contains("negative_mass.toml:7"),
+        "{err}"
+    );
 }
 
 #[test]
 fn check_reports_each_file() {
     let good = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/quad.toml");
-    let bad = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/invalid_scenarios/too_heavy.toml");
+    let bad = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/invalid_scenarios/too_heavy.toml"
+    );
     let out = skyhaul().args(["check", good, bad]).output().unwrap();
     assert_eq!(out.status.code(), Some(1));
     let text = String::from_utf8(out.stdout).unwrap();
-    assert!(text.contains("quad.toml: ok") && text.contains("payload.mass_kg"), "{text}");
+    assert!(
+        text.contains("quad.toml: ok") && text.contains("payload.mass_kg"),
+        "{text}"
+    );
 }
 
 #[test]
 fn no_arguments_flies_the_default_scenario() {
     let out = skyhaul().output().unwrap();
     assert!(out.status.success());
-    assert!(String::from_utf8(out.stdout).unwrap().contains("scenario default"));
+    assert!(String::from_utf8(out.stdout)
+        .unwrap()
+        .contains("scenario default"));
 }

@@ -15,7 +15,12 @@ fn flight_bits(s: &Scenario, seed: u64) -> Vec<u32> {
     run_episode(s, &mut controller, 0, seed, &mut |r| {
         bits.extend(r.state.to_vector().iter().map(|x| x.to_bits()));
         bits.extend(r.observation.to_vector().iter().map(|x| x.to_bits()));
-        bits.extend(r.actions.iter().flat_map(|a| a.to_array()).map(|x| x.to_bits()));
+        bits.extend(
+            r.actions
+                .iter()
+                .flat_map(|a| a.to_array())
+                .map(|x| x.to_bits()),
+        );
         bits.push(r.reward.to_bits());
     })
     .unwrap();

@@ -10,7 +10,16 @@ fn fly(name: &str, episodes: u64, base_seed: u64) -> Vec<EpisodeSummary> {
     let s = shipped(name);
     let mut controller = TeamController::new(&s);
     (0..episodes)
-        .map(|e| run_episode(&s, &mut controller, e, episode_seed(base_seed, e), &mut |_| {}).unwrap())
+        .map(|e| {
+            run_episode(
+                &s,
+                &mut controller,
+                e,
+                episode_seed(base_seed, e),
+                &mut |_| {},
+            )
+            .unwrap()
+        })
         .collect()
 }
 
@@ -18,13 +27,30 @@ fn fly(name: &str, episodes: u64, base_seed: u64) -> Vec<EpisodeSummary> {
 fn pid_team_reaches_ten_random_waypoints_in_a_row_in_wind() {
     let summaries = fly("default", 10, 1);
     for s in &summaries {
-        assert!(s.success, "episode {} (seed {}) failed: {s:?}", s.episode, s.seed);
-        assert!(s.final_payload_error_m < 0.5, "episode {}: final error {} m", s.episode, s.final_payload_error_m);
-        assert!(s.max_swing_deg < 20.0, "episode {}: swing {}°", s.episode, s.max_swing_deg);
+        assert!(
+            s.success,
+            "episode {} (seed {}) failed: {s:?}",
+            s.episode, s.seed
+        );
+        assert!(
+            s.final_payload_error_m < 0.5,
+            "episode {}: final error {} m",
+            s.episode,
+            s.final_payload_error_m
+        );
+        assert!(
+            s.max_swing_deg < 20.0,
+            "episode {}: swing {}°",
+            s.episode,
+            s.max_swing_deg
+        );
         assert_eq!(s.termination, "timeout");
     }
     // The goals really are different places.
-    let goals: std::collections::BTreeSet<_> = summaries.iter().map(|s| format!("{:?}", s.goal_m)).collect();
+    let goals: std::collections::BTreeSet<_> = summaries
+        .iter()
+        .map(|s| format!("{:?}", s.goal_m))
+        .collect();
     assert_eq!(goals.len(), 10);
 }
 
@@ -55,7 +81,16 @@ fn waypoint_lists_are_flown_in_turn() {
     s.goal.box_min_m = None;
     s.goal.box_max_m = None;
     s.goal.waypoints_m = vec![[1.0, 1.0, 2.0], [-2.0, 0.0, 3.0]];
-    assert_eq!(skyhaul::episode::episode_goal(&s, 0, 7).to_array(), [1.0, 1.0, 2.0]);
-    assert_eq!(skyhaul::episode::episode_goal(&s, 1, 7).to_array(), [-2.0, 0.0, 3.0]);
-    assert_eq!(skyhaul::episode::episode_goal(&s, 2, 7).to_array(), [1.0, 1.0, 2.0]);
+    assert_eq!(
+        skyhaul::episode::episode_goal(&s, 0, 7).to_array(),
+        [1.0, 1.0, 2.0]
+    );
+    assert_eq!(
+        skyhaul::episode::episode_goal(&s, 1, 7).to_array(),
+        [-2.0, 0.0, 3.0]
+    );
+    assert_eq!(
+        skyhaul::episode::episode_goal(&s, 2, 7).to_array(),
+        [1.0, 1.0, 2.0]
+    );
 }

@@ -18,13 +18,34 @@ fn hovering_drone_holds_payload_one_cable_length_below() {
     let drone = state.drones[0];
     let payload = state.payload.unwrap();
     let span = sim.cable_spans_m()[0];
-    assert!((span - s.cable.length_m).abs() < 1e-3, "cable span {span} m, length {}", s.cable.length_m);
+    assert!(
+        (span - s.cable.length_m).abs() < 1e-3,
+        "cable span {span} m, length {}",
+        s.cable.length_m
+    );
     let below = drone.position_m - payload.position_m;
-    assert!(below.truncate().length() < 0.01, "payload is {:?} off the vertical", below.truncate());
-    let expected_drop = s.cable.length_m + s.payload.size_m[2] / 2.0 - s.cable.drone_attachment_m[2];
-    assert!((below.z - expected_drop).abs() < 2e-3, "drop {} m, expected {expected_drop} m", below.z);
-    assert!(drone.velocity_m_s.length() < 0.01, "drone drifts at {:?}", drone.velocity_m_s);
-    assert!(payload.velocity_m_s.length() < 0.01, "payload moves at {:?}", payload.velocity_m_s);
+    assert!(
+        below.truncate().length() < 0.01,
+        "payload is {:?} off the vertical",
+        below.truncate()
+    );
+    let expected_drop =
+        s.cable.length_m + s.payload.size_m[2] / 2.0 - s.cable.drone_attachment_m[2];
+    assert!(
+        (below.z - expected_drop).abs() < 2e-3,
+        "drop {} m, expected {expected_drop} m",
+        below.z
+    );
+    assert!(
+        drone.velocity_m_s.length() < 0.01,
+        "drone drifts at {:?}",
+        drone.velocity_m_s
+    );
+    assert!(
+        payload.velocity_m_s.length() < 0.01,
+        "payload moves at {:?}",
+        payload.velocity_m_s
+    );
     assert!(sim.cables_taut()[0]);
 }
 
@@ -37,7 +58,13 @@ fn team_falls_freely_at_g_with_rotors_off() {
     s.drone.motor_time_constant_s = 0.005;
     s.team.start_position_m = [0.0, 0.0, 6.0];
     let mut sim = Simulation::new(&s, 1).unwrap();
-    let off = vec![Stick { throttle: -1.0, ..Stick::default() }; 3];
+    let off = vec![
+        Stick {
+            throttle: -1.0,
+            ..Stick::default()
+        };
+        3
+    ];
     // Let the motors spin down (0.2 s = 40 time constants).
     for _ in 0..4 {
         sim.step_control(&off).unwrap();
@@ -55,7 +82,10 @@ fn team_falls_freely_at_g_with_rotors_off() {
     }
     let (pb, pa) = (before.payload.unwrap(), after.payload.unwrap());
     let accel = (pa.velocity_m_s.z - pb.velocity_m_s.z) / dt;
-    assert!((accel + g).abs() < 0.01 * g, "payload falls at {accel} m/s²");
+    assert!(
+        (accel + g).abs() < 0.01 * g,
+        "payload falls at {accel} m/s²"
+    );
 }
 
 #[test]
@@ -91,7 +121,10 @@ fn cable_goes_slack_when_payload_is_tossed_up_and_taut_when_it_falls_back() {
     }
     assert!(slack_seen, "cable never went slack (min span {min_span} m)");
     assert!(taut_again, "cable never went taut again");
-    assert!(max_span < length + 0.01, "rope over-stretched to {max_span} m");
+    assert!(
+        max_span < length + 0.01,
+        "rope over-stretched to {max_span} m"
+    );
 }
 
 #[test]
@@ -108,7 +141,10 @@ fn rope_stays_within_its_length_during_a_windy_flight() {
         controller.act(&obs, goal, &mut actions);
         assert_eq!(sim.step_control(&actions).unwrap(), None);
         for span in sim.cable_spans_m() {
-            assert!(span < s.cable.length_m + 0.01, "cable stretched to {span} m");
+            assert!(
+                span < s.cable.length_m + 0.01,
+                "cable stretched to {span} m"
+            );
         }
     }
 }

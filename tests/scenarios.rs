@@ -19,16 +19,28 @@ fn files_in(dir: &str) -> Vec<PathBuf> {
 fn shipped_scenarios_parse() {
     let names: Vec<String> = files_in("scenarios")
         .iter()
-        .map(|f| Scenario::from_file(f).unwrap_or_else(|e| panic!("{e}")).name)
+        .map(|f| {
+            Scenario::from_file(f)
+                .unwrap_or_else(|e| panic!("{e}"))
+                .name
+        })
         .collect();
     for wanted in ["default", "single", "single_payload", "quad"] {
-        assert!(names.iter().any(|n| n == wanted), "scenario {wanted} missing: {names:?}");
+        assert!(
+            names.iter().any(|n| n == wanted),
+            "scenario {wanted} missing: {names:?}"
+        );
     }
 }
 
 #[test]
 fn shipped_scenarios_have_the_promised_teams() {
-    let load = |n: &str| Scenario::from_file(&Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenarios/{n}.toml"))).unwrap();
+    let load = |n: &str| {
+        Scenario::from_file(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenarios/{n}.toml")),
+        )
+        .unwrap()
+    };
     let d = load("default");
     assert_eq!(d.team.drones, 3);
     assert!(d.wind.enabled && d.payload.enabled);
@@ -43,7 +55,10 @@ fn shipped_scenarios_have_the_promised_teams() {
 
 #[test]
 fn embedded_default_is_the_shipped_default() {
-    let shipped = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/default.toml")).unwrap();
+    let shipped = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/default.toml"),
+    )
+    .unwrap();
     assert_eq!(shipped, DEFAULT_SCENARIO_TOML);
     assert_eq!(Scenario::embedded_default().name, "default");
 }
@@ -51,7 +66,8 @@ fn embedded_default_is_the_shipped_default() {
 #[test]
 fn defaults_equal_the_default_file() {
     // A file that sets only the name gets the same values as default.toml.
-    let mut minimal = Scenario::from_toml_str("name = \"default\"\ndescription = \"x\"\n", "mem").unwrap();
+    let mut minimal =
+        Scenario::from_toml_str("name = \"default\"\ndescription = \"x\"\n", "mem").unwrap();
     let mut full = Scenario::embedded_default();
     minimal.description.clear();
     full.description.clear();
@@ -78,18 +94,32 @@ fn invalid_fixtures_are_refused_with_the_field_and_line() {
             Err(e) => e,
         };
         let message = err.to_string();
-        assert!(message.starts_with(&f.display().to_string()), "error does not name the file: {message}");
+        assert!(
+            message.starts_with(&f.display().to_string()),
+            "error does not name the file: {message}"
+        );
         for line in text.lines() {
             if let Some(want) = line.strip_prefix("# expect: ") {
-                assert!(message.contains(want), "{}: error {message:?} lacks {want:?}", f.display());
+                assert!(
+                    message.contains(want),
+                    "{}: error {message:?} lacks {want:?}",
+                    f.display()
+                );
             }
             if let Some(n) = line.strip_prefix("# line: ") {
                 let n: usize = n.parse().unwrap();
                 let got = match &err {
-                    ScenarioError::Parse { line, .. } | ScenarioError::Invalid { line, .. } => *line,
+                    ScenarioError::Parse { line, .. } | ScenarioError::Invalid { line, .. } => {
+                        *line
+                    }
                     ScenarioError::Io { .. } => 0,
                 };
-                assert_eq!(got, n, "{}: error {message:?} at the wrong line", f.display());
+                assert_eq!(
+                    got,
+                    n,
+                    "{}: error {message:?} at the wrong line",
+                    f.display()
+                );
             }
         }
     }

@@ -19,9 +19,15 @@ fn run_until_end(sim: &mut Simulation, sticks: &[Stick], steps: usize) -> Option
 fn cutting_the_rotors_crashes_into_the_ground() {
     let s = calm(shipped("single"));
     let mut sim = Simulation::new(&s, 1).unwrap();
-    let off = [Stick { throttle: -1.0, ..Stick::default() }];
+    let off = [Stick {
+        throttle: -1.0,
+        ..Stick::default()
+    }];
     match run_until_end(&mut sim, &off, 100) {
-        Some(Termination::CrashGround { drone: 0, speed_m_s }) => assert!(speed_m_s > s.world.crash_speed_m_s),
+        Some(Termination::CrashGround {
+            drone: 0,
+            speed_m_s,
+        }) => assert!(speed_m_s > s.world.crash_speed_m_s),
         other => panic!("expected a ground crash, got {other:?}"),
     }
 }
@@ -30,10 +36,15 @@ fn cutting_the_rotors_crashes_into_the_ground() {
 fn full_throttle_leaves_the_bounds() {
     let s = calm(shipped("single"));
     let mut sim = Simulation::new(&s, 1).unwrap();
-    let up = [Stick { throttle: 1.0, ..Stick::default() }];
+    let up = [Stick {
+        throttle: 1.0,
+        ..Stick::default()
+    }];
     assert_eq!(
         run_until_end(&mut sim, &up, 200),
-        Some(Termination::OutOfBounds { body: "drone 0".into() })
+        Some(Termination::OutOfBounds {
+            body: "drone 0".into()
+        })
     );
 }
 
@@ -42,11 +53,15 @@ fn drones_flown_into_each_other_collide() {
     let s = calm(shipped("default"));
     let mut sim = Simulation::new(&s, 1).unwrap();
     let mut state = sim.true_state();
-    state.drones[1].position_m = state.drones[2].position_m + rapier3d::glamx::Vec3::new(0.0, 0.6, 0.0);
+    state.drones[1].position_m =
+        state.drones[2].position_m + rapier3d::glamx::Vec3::new(0.0, 0.6, 0.0);
     state.drones[1].velocity_m_s = rapier3d::glamx::Vec3::new(0.0, -3.0, 0.0);
     sim.set_state(&state);
     let hover = vec![hover_stick(&s); 3];
-    assert_eq!(run_until_end(&mut sim, &hover, 20), Some(Termination::CrashCollision { a: 1, b: 2 }));
+    assert_eq!(
+        run_until_end(&mut sim, &hover, 20),
+        Some(Termination::CrashCollision { a: 1, b: 2 })
+    );
 }
 
 #[test]
@@ -68,7 +83,10 @@ fn full_roll_flips_the_drone() {
 fn nan_action_ends_the_episode_cleanly() {
     let s = calm(shipped("single"));
     let mut sim = Simulation::new(&s, 1).unwrap();
-    let bad = [Stick { throttle: f32::NAN, ..Stick::default() }];
+    let bad = [Stick {
+        throttle: f32::NAN,
+        ..Stick::default()
+    }];
     let t = sim.step_control(&bad).unwrap();
     assert!(matches!(t, Some(Termination::NonFinite { .. })), "{t:?}");
     // Once ended, it stays ended and takes no more steps.

@@ -64,7 +64,7 @@ pub enum OperatorInput {
     /// A new goal for the carried point, m.
     Waypoint {
         /// The goal, m.
-        goal_m: [f32; 3],
+        goal_m: [f64; 3],
     },
     /// Switch the flight mode.
     Mode {
@@ -72,15 +72,16 @@ pub enum OperatorInput {
         mode: Mode,
     },
     /// The operator's stick axes for the leader, each in [-1, 1] (held until the next).
+    /// (f64 so that a recording's JSON gives back exactly the same values.)
     Sticks {
         /// Roll axis.
-        roll: f32,
+        roll: f64,
         /// Pitch axis.
-        pitch: f32,
+        pitch: f64,
         /// Yaw-rate axis.
-        yaw_rate: f32,
+        yaw_rate: f64,
         /// Climb axis (0 holds altitude).
-        climb: f32,
+        climb: f64,
     },
     /// Centre the sticks: level and hover where the leader is.
     Hover,

@@ -94,7 +94,7 @@ impl Controller for TeleopController {
             } => {
                 self.axes = [roll, pitch, yaw_rate, climb].map(|a| {
                     if a.is_finite() {
-                        a.clamp(-1.0, 1.0)
+                        (a as f32).clamp(-1.0, 1.0)
                     } else {
                         0.0
                     }

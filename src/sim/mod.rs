@@ -263,7 +263,9 @@ impl Simulation {
 
     /// Simulated time since the start, s (step count × step: no wall clock).
     pub fn time_s(&self) -> f64 {
-        self.physics_step as f64 * self.scenario.world.physics_dt_s as f64
+        // Through whole nanoseconds, so that times print as the round numbers they are.
+        let dt_ns = (self.scenario.world.physics_dt_s as f64 * 1e9).round();
+        self.physics_step as f64 * dt_ns * 1e-9
     }
 
     /// Physics steps taken so far.

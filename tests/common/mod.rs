@@ -7,7 +7,9 @@ use std::path::PathBuf;
 
 /// A shipped scenario by name (`default`, `single`, ...).
 pub fn shipped(name: &str) -> Scenario {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(format!("{name}.toml"));
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("scenarios")
+        .join(format!("{name}.toml"));
     Scenario::from_file(&path).unwrap_or_else(|e| panic!("{e}"))
 }
 
@@ -21,7 +23,16 @@ pub fn calm(mut s: Scenario) -> Scenario {
 
 /// The stick that holds the whole team's weight with level drones (no feedback).
 pub fn hover_stick(s: &Scenario) -> Stick {
-    let payload = if s.payload.enabled { s.payload.mass_kg } else { 0.0 };
+    let payload = if s.payload.enabled {
+        s.payload.mass_kg
+    } else {
+        0.0
+    };
     let per_drone_n = (s.drone.mass_kg + payload / s.team.drones as f32) * s.world.gravity_m_s2;
-    Stick { roll: 0.0, pitch: 0.0, yaw_rate: 0.0, throttle: 2.0 * per_drone_n / (4.0 * s.drone.rotor_max_thrust_n) - 1.0 }
+    Stick {
+        roll: 0.0,
+        pitch: 0.0,
+        yaw_rate: 0.0,
+        throttle: 2.0 * per_drone_n / (4.0 * s.drone.rotor_max_thrust_n) - 1.0,
+    }
 }

@@ -1,0 +1,321 @@
+//! The JSON messages of skyhaul's own topics. Every simulation value is an [`F32`]: written as
+//! the shortest decimal that reads back to the same bits, so a recording gives back every value
+//! bit for bit; a non-finite value is written as `null` and read back as NaN.
+
+use crate::control::{OperatorInput, Stick};
+use crate::episode::{EpisodeSummary, StepReport};
+use crate::sim::state::{DroneState, PayloadState, TeamState};
+use crate::sim::EpisodeParams;
+use rapier3d::glamx::Vec3;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+/// An f32 as stored in a recording (see the module docs).
+#[derive(Debug, Clone, Copy)]
+pub struct F32(pub f32);
+
+impl PartialEq for F32 {
+    fn eq(&self, other: &F32) -> bool {
+        self.0.to_bits() == other.0.to_bits() || (self.0.is_nan() && other.0.is_nan())
+    }
+}
+
+impl Serialize for F32 {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let x = self.0;
+        if !x.is_finite() {
+            return s.serialize_none();
+        }
+        // JSON readers parse numbers as f64; the short f32 decimal is used only when that f64,
+        // narrowed, is the same f32 (checked here with the reader's own parser). Otherwise the
+        // exact f64 of the value is written.
+        // (ryu is what serde_json prints floats with; std's parse rounds correctly, as serde_json
+        // with `float_roundtrip` does.)
+        let mut buffer = ryu::Buffer::new();
+        let back = buffer.format_finite(x).parse::<f64>().map(|v| v as f32);
+        if back.is_ok_and(|b| b.to_bits() == x.to_bits()) {
+            s.serialize_f32(x)
+        } else {
+            s.serialize_f64(x as f64)
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for F32 {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<F32, D::Error> {
+        let v: Option<f64> = Deserialize::deserialize(d)?;
+        Ok(F32(v.map(|v| v as f32).unwrap_or(f32::NAN)))
+    }
+}
+
+fn wide(v: Vec3) -> [F32; 3] {
+    [F32(v.x), F32(v.y), F32(v.z)]
+}
+
+fn narrow(v: [F32; 3]) -> Vec3 {
+    Vec3::new(v[0].0, v[1].0, v[2].0)
+}
+
+/// One drone's state in a message.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DroneStateMsg {
+    /// m.
+    pub position_m: [F32; 3],
+    /// m/s.
+    pub velocity_m_s: [F32; 3],
+    /// roll, pitch, yaw, rad.
+    pub attitude_rad: [F32; 3],
+    /// p, q, r, rad/s.
+    pub body_rates_rad_s: [F32; 3],
+}
+
+/// The payload's state in a message.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PayloadStateMsg {
+    /// m.
+    pub position_m: [F32; 3],
+    /// m/s.
+    pub velocity_m_s: [F32; 3],
+    /// rad.
+    pub attitude_rad: [F32; 3],
+}
+
+/// `/skyhaul/state`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateMsg {
+    /// Episode index.
+    pub episode: u64,
+    /// Control step (the state is the one after this step).
+    pub step: u64,
+    /// Simulated time since the episode start, s.
+    pub time_s: f64,
+    /// Every drone.
+    pub drones: Vec<DroneStateMsg>,
+    /// The payload, if any.
+    pub payload: Option<PayloadStateMsg>,
+}
+
+impl StateMsg {
+    /// The message of a state.
+    pub fn new(episode: u64, step: u64, time_s: f64, s: &TeamState) -> StateMsg {
+        StateMsg {
+            episode,
+            step,
+            time_s,
+            drones: s
+                .drones
+                .iter()
+                .map(|d| DroneStateMsg {
+                    position_m: wide(d.position_m),
+                    velocity_m_s: wide(d.velocity_m_s),
+                    attitude_rad: wide(d.attitude_rad),
+                    body_rates_rad_s: wide(d.body_rates_rad_s),
+                })
+                .collect(),
+            payload: s.payload.map(|p| PayloadStateMsg {
+                position_m: wide(p.position_m),
+                velocity_m_s: wide(p.velocity_m_s),
+                attitude_rad: wide(p.attitude_rad),
+            }),
+        }
+    }
+
+    /// The state it holds (exactly the recorded f32 values).
+    pub fn to_state(&self) -> TeamState {
+        TeamState {
+            drones: self
+                .drones
+                .iter()
+                .map(|d| DroneState {
+                    position_m: narrow(d.position_m),
+                    velocity_m_s: narrow(d.velocity_m_s),
+                    attitude_rad: narrow(d.attitude_rad),
+                    body_rates_rad_s: narrow(d.body_rates_rad_s),
+                })
+                .collect(),
+            payload: self.payload.as_ref().map(|p| PayloadState {
+                position_m: narrow(p.position_m),
+                velocity_m_s: narrow(p.velocity_m_s),
+                attitude_rad: narrow(p.attitude_rad),
+            }),
+        }
+    }
+
+    /// Every value with its field name (`drones[1].velocity_m_s[2]`), in a fixed order.
+    pub fn named_values(&self) -> Vec<(String, f32)> {
+        let mut out = Vec::new();
+        let mut push = |name: String, v: &[F32; 3]| {
+            for (k, x) in v.iter().enumerate() {
+                out.push((format!("{name}[{k}]"), x.0));
+            }
+        };
+        for (i, d) in self.drones.iter().enumerate() {
+            push(format!("drones[{i}].position_m"), &d.position_m);
+            push(format!("drones[{i}].velocity_m_s"), &d.velocity_m_s);
+            push(format!("drones[{i}].attitude_rad"), &d.attitude_rad);
+            push(format!("drones[{i}].body_rates_rad_s"), &d.body_rates_rad_s);
+        }
+        if let Some(p) = &self.payload {
+            push("payload.position_m".into(), &p.position_m);
+            push("payload.velocity_m_s".into(), &p.velocity_m_s);
+            push("payload.attitude_rad".into(), &p.attitude_rad);
+        }
+        out
+    }
+}
+
+/// `/skyhaul/action`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActionMsg {
+    /// Episode index.
+    pub episode: u64,
+    /// Control step the action was held for.
+    pub step: u64,
+    /// Simulated time at the start of the step, s.
+    pub time_s: f64,
+    /// The controller (mode) that chose it.
+    pub controller: String,
+    /// Each drone's (roll, pitch, yaw_rate, throttle).
+    pub sticks: Vec<[F32; 4]>,
+}
+
+impl ActionMsg {
+    /// The sticks it holds.
+    pub fn to_sticks(&self) -> Vec<Stick> {
+        self.sticks
+            .iter()
+            .map(|a| Stick::from_array(a.map(|x| x.0)))
+            .collect()
+    }
+
+    /// The message of a step's actions.
+    pub fn new(
+        episode: u64,
+        step: u64,
+        time_s: f64,
+        controller: &str,
+        sticks: &[Stick],
+    ) -> ActionMsg {
+        ActionMsg {
+            episode,
+            step,
+            time_s,
+            controller: controller.to_string(),
+            sticks: sticks.iter().map(|s| s.to_array().map(F32)).collect(),
+        }
+    }
+}
+
+/// `/skyhaul/operator_input`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputMsg {
+    /// Episode index.
+    pub episode: u64,
+    /// The control step at whose start the input took effect.
+    pub step: u64,
+    /// Simulated time at that moment, s.
+    pub time_s: f64,
+    /// The input.
+    pub input: OperatorInput,
+    /// Where it came from (keyboard, script, remote).
+    pub source: String,
+}
+
+/// `/skyhaul/reward`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RewardMsg {
+    /// Episode index.
+    pub episode: u64,
+    /// Control step.
+    pub step: u64,
+    /// Simulated time after the step, s.
+    pub time_s: f64,
+    /// Reward of the step (null when the state was not finite).
+    pub reward: F32,
+    /// Sum of rewards so far.
+    #[serde(rename = "return")]
+    pub return_: F32,
+}
+
+/// `/skyhaul/metrics`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MetricsMsg {
+    /// Episode index.
+    pub episode: u64,
+    /// Control step.
+    pub step: u64,
+    /// Simulated time after the step, s.
+    pub time_s: f64,
+    /// Swing of each cable from the vertical, degrees.
+    pub swing_deg: Vec<F32>,
+    /// Largest swing, degrees.
+    pub max_swing_deg: F32,
+    /// Each drone's distance from its slot, m.
+    pub formation_error_m: Vec<F32>,
+    /// Distance of the carried point from the goal, m.
+    pub goal_error_m: F32,
+    /// The goal, m.
+    pub goal_m: [F32; 3],
+    /// The wind, m/s.
+    pub wind_m_s: [F32; 3],
+    /// Whether each cable is taut.
+    pub cables_taut: Vec<bool>,
+}
+
+impl MetricsMsg {
+    /// The metrics of a step.
+    pub fn new(episode: u64, r: &StepReport) -> MetricsMsg {
+        MetricsMsg {
+            episode,
+            step: r.step,
+            time_s: r.time_s,
+            swing_deg: r.metrics.swing_deg.iter().map(|x| F32(*x)).collect(),
+            max_swing_deg: F32(r.metrics.max_swing_deg()),
+            formation_error_m: r
+                .metrics
+                .formation_error_m
+                .iter()
+                .map(|x| F32(*x))
+                .collect(),
+            goal_error_m: F32(r.metrics.goal_error_m),
+            goal_m: wide(r.goal_m),
+            wind_m_s: wide(r.wind_m_s),
+            cables_taut: r.cables_taut.clone(),
+        }
+    }
+}
+
+/// `/skyhaul/episode`: start and end of an episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeEventMsg {
+    /// "start" or "end".
+    pub event: String,
+    /// Episode index.
+    pub episode: u64,
+    /// Its seed.
+    pub seed: u64,
+    /// Simulated time since the episode start, s.
+    pub time_s: f64,
+    /// The goal at that moment, m.
+    pub goal_m: [F32; 3],
+    /// The controller (mode) flying.
+    pub controller: String,
+    /// Physical parameters (start events).
+    pub params: Option<EpisodeParams>,
+    /// The summary (end events).
+    pub summary: Option<EpisodeSummary>,
+}
+
+/// `/skyhaul/controller`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControllerMsg {
+    /// Episode index.
+    pub episode: u64,
+    /// Control step.
+    pub step: u64,
+    /// Simulated time at the start of the step, s.
+    pub time_s: f64,
+    /// The controller (mode).
+    pub controller: String,
+    /// Its internal signals.
+    pub diagnostics: serde_json::Value,
+}

@@ -1,0 +1,237 @@
+//! Replaying a recording: rebuild the world from the recorded scenario and seeds, apply the
+//! recorded operator inputs at their steps and the recorded actions, and compare every state bit
+//! for bit. With `replan`, the controllers are re-run too and their actions compared.
+
+use super::messages::{ActionMsg, EpisodeEventMsg, InputMsg, StateMsg};
+use super::reader::{ReadError, Recording};
+use super::schema;
+use crate::control::modal::ModalController;
+use crate::control::{Controller, Mode, OperatorInput};
+use crate::episode::{EpisodeRunner, EpisodeSummary};
+use crate::scenario::Scenario;
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// The first place where the replay differs from the recording.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Difference {
+    /// Episode.
+    pub episode: u64,
+    /// Control step.
+    pub step: u64,
+    /// Topic.
+    pub channel: String,
+    /// Field within the message.
+    pub field: String,
+    /// What the recording holds.
+    pub recorded: String,
+    /// What the replay gave.
+    pub replayed: String,
+}
+
+impl std::fmt::Display for Difference {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "episode {} step {}: {} field {}: recorded {}, replayed {}",
+            self.episode, self.step, self.channel, self.field, self.recorded, self.replayed
+        )
+    }
+}
+
+/// The outcome of a replay.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReplayOutcome {
+    /// Episodes replayed.
+    pub episodes: u64,
+    /// Control steps compared.
+    pub steps: u64,
+    /// Whether the controllers were re-run.
+    pub replanned: bool,
+    /// The first difference, if any.
+    pub first_difference: Option<Difference>,
+    /// The replayed episodes' summaries.
+    pub summaries: Vec<EpisodeSummary>,
+    /// What was wrong with the file (the replay covers what could be read).
+    pub damage: Option<String>,
+}
+
+/// A recording that cannot be replayed.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The file is not a usable recording.
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    /// The recording's contents do not make sense.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+fn bits_equal(recorded: f32, replayed: f32) -> bool {
+    // A non-finite value is recorded as null (read back as NaN): any NaN matches it.
+    recorded.to_bits() == replayed.to_bits() || (recorded.is_nan() && replayed.is_nan())
+}
+
+fn show(x: f32) -> String {
+    format!("{x:e} (bits {:#010x})", x.to_bits())
+}
+
+/// The controller a session starts with, rebuilt for `--replan`.
+pub fn session_controller(scenario: &Scenario, name: &str) -> Result<Box<dyn Controller>, String> {
+    let mode = match name {
+        "pid" => Mode::Pid,
+        "teleop" => Mode::Teleop,
+        other => return Err(format!("cannot re-run controller `{other}`")),
+    };
+    Ok(Box::new(ModalController::new(scenario, mode)))
+}
+
+/// Replays a recording. `path` names it in errors.
+pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome, ReplayError> {
+    let session = rec.session(path)?;
+    let scenario = Scenario::from_toml_str(
+        &session.scenario_toml,
+        &format!("{path} (recorded scenario)"),
+    )
+    .map_err(|e| ReplayError::Invalid(e.to_string()))?;
+    let invalid = ReplayError::Invalid;
+    let events: Vec<EpisodeEventMsg> = rec.decode(schema::EPISODE.name).map_err(invalid)?;
+    let actions: Vec<ActionMsg> = rec.decode(schema::ACTION.name).map_err(invalid)?;
+    let states: Vec<StateMsg> = rec.decode(schema::STATE.name).map_err(invalid)?;
+    let inputs: Vec<InputMsg> = rec.decode(schema::INPUT.name).map_err(invalid)?;
+    let mut actions_at: BTreeMap<(u64, u64), &ActionMsg> = BTreeMap::new();
+    for a in &actions {
+        actions_at.insert((a.episode, a.step), a);
+    }
+    let mut states_at: BTreeMap<(u64, u64), &StateMsg> = BTreeMap::new();
+    for s in &states {
+        states_at.insert((s.episode, s.step), s);
+    }
+    let mut inputs_at: BTreeMap<(u64, u64), Vec<OperatorInput>> = BTreeMap::new();
+    for i in &inputs {
+        inputs_at
+            .entry((i.episode, i.step))
+            .or_default()
+            .push(i.input.clone());
+    }
+    let mut controller = if replan {
+        Some(session_controller(&scenario, &session.controller).map_err(invalid)?)
+    } else {
+        None
+    };
+
+    let mut outcome = ReplayOutcome {
+        episodes: 0,
+        steps: 0,
+        replanned: replan,
+        first_difference: None,
+        summaries: Vec::new(),
+        damage: rec.damage.clone(),
+    };
+    for start in events.iter().filter(|e| e.event == "start") {
+        let episode = start.episode;
+        let mut runner = EpisodeRunner::new(&scenario, episode, start.seed)
+            .map_err(|e| ReplayError::Invalid(format!("episode {episode}: {e}")))?;
+        if let Some(c) = controller.as_mut() {
+            c.reset();
+        }
+        outcome.episodes += 1;
+        let mut step = 0u64;
+        while let Some(recorded_action) = actions_at.get(&(episode, step)) {
+            if runner.is_done() {
+                return Err(ReplayError::Invalid(format!(
+                    "episode {episode}: the replay ended at step {step} but the recording goes on"
+                )));
+            }
+            let step_inputs = inputs_at.get(&(episode, step)).cloned().unwrap_or_default();
+            let recorded_sticks = recorded_action.to_sticks();
+            let report = match controller.as_mut() {
+                Some(c) => {
+                    let report = runner
+                        .step(c.as_mut(), &step_inputs)
+                        .map_err(|e| ReplayError::Invalid(e.to_string()))?;
+                    let replanned = ActionMsg::new(episode, step, 0.0, c.name(), &report.actions);
+                    for (d, (rec_stick, new_stick)) in recorded_action
+                        .sticks
+                        .iter()
+                        .zip(&replanned.sticks)
+                        .enumerate()
+                    {
+                        for (k, name) in
+                            ["roll", "pitch", "yaw_rate", "throttle"].iter().enumerate()
+                        {
+                            if !bits_equal(rec_stick[k].0, new_stick[k].0) {
+                                outcome.first_difference = Some(Difference {
+                                    episode,
+                                    step,
+                                    channel: schema::ACTION.name.into(),
+                                    field: format!("sticks[{d}].{name}"),
+                                    recorded: show(rec_stick[k].0),
+                                    replayed: show(new_stick[k].0),
+                                });
+                                return Ok(outcome);
+                            }
+                        }
+                    }
+                    report
+                }
+                None => runner
+                    .step_replayed(&step_inputs, recorded_sticks)
+                    .map_err(|e| ReplayError::Invalid(e.to_string()))?,
+            };
+            outcome.steps += 1;
+            if let Some(recorded_state) = states_at.get(&(episode, step)) {
+                let replayed = StateMsg::new(episode, step, report.time_s, &report.state);
+                let want = recorded_state.named_values();
+                let got = replayed.named_values();
+                if want.len() != got.len() {
+                    outcome.first_difference = Some(Difference {
+                        episode,
+                        step,
+                        channel: schema::STATE.name.into(),
+                        field: "(number of values)".into(),
+                        recorded: want.len().to_string(),
+                        replayed: got.len().to_string(),
+                    });
+                    return Ok(outcome);
+                }
+                for ((name, w), (_, g)) in want.iter().zip(&got) {
+                    if !bits_equal(*w, *g) {
+                        outcome.first_difference = Some(Difference {
+                            episode,
+                            step,
+                            channel: schema::STATE.name.into(),
+                            field: name.clone(),
+                            recorded: show(*w),
+                            replayed: show(*g),
+                        });
+                        return Ok(outcome);
+                    }
+                }
+            }
+            step += 1;
+        }
+        // A complete episode must also end the same way.
+        let recorded_end = events
+            .iter()
+            .find(|e| e.event == "end" && e.episode == episode)
+            .and_then(|e| e.summary.clone());
+        let summary = runner.summary();
+        if let Some(end) = recorded_end {
+            let interrupted = end.termination == "interrupted";
+            if !interrupted && end.termination != summary.termination {
+                outcome.first_difference = Some(Difference {
+                    episode,
+                    step,
+                    channel: schema::EPISODE.name.into(),
+                    field: "summary.termination".into(),
+                    recorded: end.termination.clone(),
+                    replayed: summary.termination.clone(),
+                });
+                return Ok(outcome);
+            }
+        }
+        outcome.summaries.push(summary);
+    }
+    Ok(outcome)
+}

@@ -1,0 +1,324 @@
+//! Recording and replay, end to end through the command line: every shipped scenario records and
+//! replays bit for bit, golden recordings still replay, kill -9 and SIGTERM leave readable
+//! files, and bad files get clear errors.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn skyhaul() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_skyhaul"))
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn run(args: &[&str]) -> Output {
+    skyhaul().args(args).output().expect("skyhaul runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn every_shipped_scenario_records_and_replays_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["default", "single", "single_payload", "quad"] {
+        let file = dir.path().join(format!("{name}.mcap"));
+        let scenario = root().join(format!("scenarios/{name}.toml"));
+        let fly = run(&[
+            "fly",
+            "--scenario",
+            s(&scenario),
+            "--episodes",
+            "2",
+            "--duration",
+            "4",
+            "--json",
+            "--record",
+            s(&file),
+        ]);
+        assert!(fly.status.success(), "{name}: {}", text(&fly));
+        let verify = run(&["replay", s(&file), "--verify"]);
+        assert!(verify.status.success(), "{name}: {}", text(&verify));
+        assert!(
+            text(&verify).contains("2 episodes, 160 steps replayed bit for bit"),
+            "{}",
+            text(&verify)
+        );
+        let replan = run(&["replay", s(&file), "--replan"]);
+        assert!(replan.status.success(), "{name}: {}", text(&replan));
+    }
+}
+
+#[test]
+fn golden_recordings_replay_bit_for_bit() {
+    let dir = root().join("recordings/golden");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    files.sort();
+    assert!(
+        files.len() >= 5,
+        "golden recordings missing in {}",
+        dir.display()
+    );
+    assert!(
+        files.iter().any(|f| s(f).contains("teleop")),
+        "no teleoperation golden recording"
+    );
+    for f in files {
+        let out = run(&["replay", s(&f), "--replan"]);
+        assert!(out.status.success(), "{}: {}", f.display(), text(&out));
+    }
+}
+
+#[test]
+fn replay_names_the_first_differing_step_and_field() {
+    use skyhaul::record::messages::StateMsg;
+    use skyhaul::record::{replay, Recording};
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("a.mcap");
+    let fly = run(&[
+        "fly",
+        "--episodes",
+        "1",
+        "--duration",
+        "2",
+        "--json",
+        "--record",
+        s(&file),
+    ]);
+    assert!(fly.status.success());
+    let mut rec = Recording::read(&file).unwrap();
+    // Nudge one recorded value of step 7 by one ulp.
+    let state_channel = *rec
+        .channels
+        .iter()
+        .find(|(_, (c, _))| c.topic == "/skyhaul/state")
+        .unwrap()
+        .0;
+    let m = rec
+        .messages
+        .iter_mut()
+        .filter(|m| m.channel_id == state_channel)
+        .nth(7)
+        .unwrap();
+    let mut msg: StateMsg = serde_json::from_slice(&m.data).unwrap();
+    let v = &mut msg.drones[1].velocity_m_s[2];
+    v.0 = f32::from_bits(v.0.to_bits() + 1);
+    m.data = serde_json::to_vec(&msg).unwrap();
+    let outcome = replay(&rec, "edited", false).unwrap();
+    let d = outcome.first_difference.expect("a difference");
+    assert_eq!(
+        (d.episode, d.step, d.channel.as_str(), d.field.as_str()),
+        (0, 7, "/skyhaul/state", "drones[1].velocity_m_s[2]")
+    );
+}
+
+/// Starts a long flight that records to `file` and waits until some chunks are on disk.
+fn start_long_flight(file: &Path) -> std::process::Child {
+    let child = skyhaul()
+        .args(["fly", "--episodes", "100000", "--json", "--record", s(file)])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    // Flushed at least once a second: wait for data beyond the header, and at least 1.5 s.
+    while start.elapsed() < Duration::from_millis(1500)
+        || std::fs::metadata(file).map(|m| m.len()).unwrap_or(0) < 100_000
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "recording never grew"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    child
+}
+
+#[test]
+fn sigkill_mid_flight_leaves_a_readable_file_that_recovers() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("killed.mcap");
+    let mut child = start_long_flight(&file);
+    child.kill().unwrap(); // SIGKILL on Unix
+    child.wait().unwrap();
+
+    let inspect = run(&["inspect", s(&file)]);
+    assert_eq!(inspect.status.code(), Some(1), "{}", text(&inspect));
+    let report = text(&inspect);
+    assert!(report.contains("damage:"), "{report}");
+    assert!(report.contains("/skyhaul/state"), "{report}");
+
+    let recovered = dir.path().join("recovered.mcap");
+    let rec = run(&["recover", s(&file), "-o", s(&recovered)]);
+    assert!(rec.status.success(), "{}", text(&rec));
+    let inspect = run(&["inspect", s(&recovered), "--json"]);
+    assert!(inspect.status.success(), "{}", text(&inspect));
+    let report: serde_json::Value = serde_json::from_slice(&inspect.stdout).unwrap();
+    assert!(report["messages"].as_u64().unwrap() > 1000);
+    assert!(report["damage"].is_null());
+    let verify = run(&["replay", s(&recovered), "--verify"]);
+    assert!(verify.status.success(), "{}", text(&verify));
+}
+
+#[test]
+fn sigterm_finishes_the_recording_and_names_the_interruption() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("terminated.mcap");
+    let mut child = start_long_flight(&file);
+    let kill = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    let inspect = run(&["inspect", s(&file), "--json"]);
+    assert!(inspect.status.success(), "{}", text(&inspect));
+    let report: serde_json::Value = serde_json::from_slice(&inspect.stdout).unwrap();
+    let episodes = report["episodes"].as_array().unwrap();
+    let last = episodes.last().unwrap();
+    assert_eq!(last["summary"]["termination"], "interrupted", "{last}");
+    let verify = run(&["replay", s(&file), "--verify"]);
+    assert!(verify.status.success(), "{}", text(&verify));
+}
+
+#[test]
+fn not_an_mcap_file_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("x.mcap");
+    std::fs::write(&file, b"name = \"a scenario, not a recording\"\n").unwrap();
+    for cmd in ["inspect", "replay"] {
+        let out = run(&[cmd, s(&file)]);
+        assert_eq!(out.status.code(), Some(2), "{cmd}: {}", text(&out));
+        assert!(text(&out).contains("not an MCAP file"), "{}", text(&out));
+    }
+    let missing = run(&["inspect", "/nonexistent/y.mcap"]);
+    assert_eq!(missing.status.code(), Some(2));
+    assert!(text(&missing).contains("/nonexistent/y.mcap"));
+}
+
+#[test]
+fn recording_of_another_format_version_is_refused() {
+    use skyhaul::record::{recover, Recording};
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("a.mcap");
+    assert!(run(&[
+        "fly",
+        "--episodes",
+        "1",
+        "--duration",
+        "1",
+        "--json",
+        "--record",
+        s(&file)
+    ])
+    .status
+    .success());
+    let mut rec = Recording::read(&file).unwrap();
+    let session = rec.metadata.get_mut("skyhaul.session").unwrap();
+    session.insert("format_version".into(), "999".into());
+    session.insert("skyhaul_version".into(), "9.9.9".into());
+    let old = dir.path().join("old.mcap");
+    recover(&rec, &old).unwrap();
+    let out = run(&["replay", s(&old), "--verify"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out).contains("format 999") && text(&out).contains("reads format 1"),
+        "{}",
+        text(&out)
+    );
+    let out = run(&["inspect", s(&old)]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        text(&out).contains("episodes:"),
+        "inspect still reports: {}",
+        text(&out)
+    );
+}
+
+#[test]
+fn truncated_and_bit_flipped_files_get_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("a.mcap");
+    assert!(run(&[
+        "fly",
+        "--episodes",
+        "2",
+        "--duration",
+        "5",
+        "--json",
+        "--record",
+        s(&file)
+    ])
+    .status
+    .success());
+    let bytes = std::fs::read(&file).unwrap();
+
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let out = run(&["inspect", s(&cut)]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out).contains("cut short"), "{}", text(&out));
+    let out = run(&["replay", s(&cut), "--verify"]);
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out));
+    assert!(text(&out).contains("cut short"), "{}", text(&out));
+
+    let mut flipped = bytes.clone();
+    let at = bytes.len() / 2;
+    flipped[at] ^= 0x5a;
+    let bad = dir.path().join("flipped.mcap");
+    std::fs::write(&bad, &flipped).unwrap();
+    let out = run(&["inspect", s(&bad)]);
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out));
+    assert!(text(&out).contains("damage:"), "{}", text(&out));
+}
+
+#[test]
+fn recorder_dropped_without_finish_still_writes_a_valid_file() {
+    use skyhaul::control::modal::ModalController;
+    use skyhaul::control::Mode;
+    use skyhaul::episode::EpisodeRunner;
+    use skyhaul::record::{Recorder, Recording, SessionInfo};
+    use skyhaul::scenario::Scenario;
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("dropped.mcap");
+    let s = Scenario::embedded_default();
+    let info = SessionInfo {
+        scenario_toml: s.to_toml_string(),
+        scenario_name: s.name.clone(),
+        base_seed: 1,
+        episodes: 1,
+        controller: "pid".into(),
+        command_line: "test".into(),
+    };
+    {
+        let mut recorder = Recorder::create(&file, &s, &info).unwrap();
+        let mut runner = EpisodeRunner::new(&s, 0, 1).unwrap();
+        let mut controller = ModalController::new(&s, Mode::Pid);
+        recorder.episode_start(&runner, "pid").unwrap();
+        for _ in 0..10 {
+            let report = runner.step(&mut controller, &[]).unwrap();
+            recorder.step(0, &report, "test").unwrap();
+        }
+        // Dropped here, as during a panic's unwinding.
+    }
+    let rec = Recording::read(&file).unwrap();
+    assert_eq!(rec.damage, None);
+    assert_eq!(rec.messages_on("/skyhaul/state").count(), 10);
+}
