@@ -30,6 +30,8 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Open the live terminal dashboard (what `skyhaul` alone does).
+    Tui(TuiArgs),
     /// Fly episodes headless, print one summary per episode, record the session.
     Fly(FlyArgs),
     /// Play a recording back (`--verify`: prove it replays bit for bit).
@@ -101,6 +103,38 @@ pub struct FlyArgs {
     pub no_record: bool,
 }
 
+/// Arguments of `skyhaul tui`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TuiArgs {
+    /// Scenario file (TOML); default: the embedded default scenario.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Base seed; default: the scenario's `seeds.base`.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// The mode to start in.
+    #[arg(long, value_enum, default_value = "pid")]
+    pub controller: ControllerKind,
+    /// Record to this file (default: `recordings/<UTC time>-<scenario>-<seed>.mcap`).
+    #[arg(long, conflicts_with = "no_record")]
+    pub record: Option<PathBuf>,
+    /// Do not record.
+    #[arg(long)]
+    pub no_record: bool,
+}
+
+impl Default for TuiArgs {
+    fn default() -> Self {
+        TuiArgs {
+            scenario: None,
+            seed: None,
+            controller: ControllerKind::Pid,
+            record: None,
+            no_record: false,
+        }
+    }
+}
+
 /// Arguments of `skyhaul replay`.
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {
@@ -115,6 +149,9 @@ pub struct ReplayArgs {
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
+    /// Play it back in the terminal dashboard (pause, step, speed, seek).
+    #[arg(long, conflicts_with_all = ["verify", "replan", "json"])]
+    pub tui: bool,
 }
 
 /// Arguments of `skyhaul bench`.
@@ -151,23 +188,8 @@ pub fn main() -> ExitCode {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        None => {
-            eprintln!(
-                "skyhaul {}: headless PID flight of the embedded default scenario (see `skyhaul --help`)",
-                crate::VERSION
-            );
-            fly(FlyArgs {
-                scenario: None,
-                controller: ControllerKind::Pid,
-                episodes: 3,
-                seed: None,
-                duration: None,
-                script: None,
-                json: false,
-                record: None,
-                no_record: false,
-            })
-        }
+        None => tui(TuiArgs::default()),
+        Some(Command::Tui(args)) => tui(args),
         Some(Command::Fly(args)) => fly(args),
         Some(Command::Replay(args)) => replay_cmd(args),
         Some(Command::Inspect { file, json }) => inspect_cmd(&file, json),
@@ -222,6 +244,48 @@ impl InputScript {
             .map(|e| e.input.clone())
             .collect()
     }
+}
+
+/// Refuses to open the UI without a terminal (CI, pipes) instead of hanging.
+fn require_terminal() -> anyhow::Result<()> {
+    use std::io::IsTerminal;
+    if std::io::stdout().is_terminal() && std::io::stdin().is_terminal() {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "the terminal UI needs a terminal, and stdin/stdout is not one (CI, a pipe?).\n\
+         Headless: `skyhaul fly` flies episodes and prints their summaries (`skyhaul fly --help`);\n\
+         `skyhaul replay FILE` plays a recording back; `skyhaul --help` lists everything."
+    )
+}
+
+fn tui(args: TuiArgs) -> anyhow::Result<ExitCode> {
+    require_terminal()?;
+    let scenario = load_scenario(args.scenario.as_ref())?;
+    let seed = args.seed.unwrap_or(scenario.seeds.base);
+    let record = if args.no_record {
+        None
+    } else {
+        Some(args.record.clone().unwrap_or_else(|| {
+            default_recording_path(Path::new("recordings"), &scenario.name, seed)
+        }))
+    };
+    install_interrupt_handler();
+    let opts = crate::tui::LiveOptions {
+        scenario,
+        seed,
+        record,
+        mode: match args.controller {
+            ControllerKind::Pid => Mode::Pid,
+            ControllerKind::Teleop => Mode::Teleop,
+        },
+        command_line: command_line(),
+        speed: crate::tui::live::REAL_TIME,
+    };
+    if let Some(path) = crate::tui::run_live(opts, &INTERRUPTED)? {
+        eprintln!("recorded to {}", path.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn command_line() -> String {
@@ -412,6 +476,13 @@ fn read_recording(file: &Path) -> anyhow::Result<Recording> {
 fn replay_cmd(args: ReplayArgs) -> anyhow::Result<ExitCode> {
     let rec = read_recording(&args.file)?;
     let name = args.file.display().to_string();
+    if args.tui {
+        require_terminal()?;
+        let player = crate::tui::replay::Player::new(&rec, &name)?;
+        install_interrupt_handler();
+        crate::tui::replay::run_replay(&player, &INTERRUPTED)?;
+        return Ok(ExitCode::SUCCESS);
+    }
     let outcome = replay(&rec, &name, args.replan)?;
     let verifying = args.verify || args.replan;
     if args.json {

@@ -12,6 +12,7 @@ pub mod record;
 pub mod reward;
 pub mod scenario;
 pub mod sim;
+pub mod tui;
 
 /// The skyhaul version, stored in recordings.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -11,6 +11,7 @@ fn fly_json_prints_one_object_per_episode() {
     let out = skyhaul()
         .args([
             "fly",
+            "--no-record",
             "--controller",
             "pid",
             "--episodes",
@@ -54,7 +55,7 @@ fn fly_json_prints_one_object_per_episode() {
 fn fly_table_on_a_scenario_file() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/single.toml");
     let out = skyhaul()
-        .args(["fly", "--scenario", path])
+        .args(["fly", "--scenario", path, "--no-record"])
         .output()
         .unwrap();
     assert!(out.status.success());
@@ -72,7 +73,7 @@ fn bad_scenario_exits_nonzero_naming_the_field() {
         "/tests/invalid_scenarios/negative_mass.toml"
     );
     let out = skyhaul()
-        .args(["fly", "--scenario", path])
+        .args(["fly", "--scenario", path, "--no-record"])
         .output()
         .unwrap();
     assert!(!out.status.success());
@@ -100,10 +101,42 @@ fn check_reports_each_file() {
 }
 
 #[test]
-fn no_arguments_flies_the_default_scenario() {
-    let out = skyhaul().output().unwrap();
+fn no_arguments_without_a_terminal_points_to_headless_commands() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = skyhaul()
+        .current_dir(dir.path())
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains("needs a terminal") && err.contains("skyhaul fly"),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("recordings").exists(),
+        "nothing recorded without a UI"
+    );
+}
+
+#[test]
+fn fly_records_by_default_to_recordings_utc_scenario_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = skyhaul()
+        .current_dir(dir.path())
+        .args(["fly", "--duration", "1", "--seed", "4"])
+        .output()
+        .unwrap();
     assert!(out.status.success());
-    assert!(String::from_utf8(out.stdout)
+    let files: Vec<String> = std::fs::read_dir(dir.path().join("recordings"))
         .unwrap()
-        .contains("scenario default"));
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let name = &files[0];
+    assert!(
+        name.ends_with("-default-4.mcap") && name.starts_with("20") && name.contains('T'),
+        "{name}"
+    );
 }

@@ -1,0 +1,221 @@
+//! The dashboard's model: everything the UI draws, filled by the simulation thread (live) or the
+//! replay player, read by the drawing code. Drawing never reaches into the simulation.
+
+use crate::episode::StepReport;
+use crate::metrics::StepMetrics;
+use crate::sim::state::{rotation_from_attitude, TeamState};
+use crate::sim::CableGeometry;
+use rapier3d::glamx::Vec3;
+use std::collections::VecDeque;
+
+/// Seconds of history the charts show.
+pub const HISTORY_S: f64 = 20.0;
+/// Points of the carried point's trail.
+pub const TRAIL_POINTS: usize = 400;
+
+/// One sample of the charts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Simulated time, s.
+    pub time_s: f64,
+    /// Mean follower formation error, m.
+    pub formation_error_m: f64,
+    /// Largest cable swing, degrees.
+    pub swing_deg: f64,
+    /// Reward of the step.
+    pub reward: f64,
+}
+
+/// What the dashboard shows.
+#[derive(Debug, Clone)]
+pub struct Dashboard {
+    /// TELEOP, PID, MPC or REPLAY.
+    pub mode: String,
+    /// Scenario name.
+    pub scenario: String,
+    /// Episode index.
+    pub episode: u64,
+    /// Episode seed.
+    pub seed: u64,
+    /// Simulated time in the episode, s.
+    pub sim_time_s: f64,
+    /// Measured simulated seconds per wall second.
+    pub realtime_factor: f64,
+    /// The speed setting ("1×", "max", ...).
+    pub speed: String,
+    /// Whether the simulation is paused.
+    pub paused: bool,
+    /// Time the controller took for the last step, ms.
+    pub planning_ms: f64,
+    /// Learning progress (or why there is none).
+    pub learning: String,
+    /// Recording file (or "off").
+    pub recording: String,
+    /// Zenoh endpoint (or "off").
+    pub zenoh: String,
+    /// The true state now.
+    pub state: TeamState,
+    /// The goal of the carried point.
+    pub goal_m: Vec3,
+    /// Each cable as (drone anchor, payload anchor), world frame.
+    pub cables: Vec<(Vec3, Vec3)>,
+    /// Whether each cable is taut.
+    pub cables_taut: Vec<bool>,
+    /// Past positions of the carried point.
+    pub trail: VecDeque<Vec3>,
+    /// Chart samples over the last `HISTORY_S` seconds.
+    pub history: VecDeque<Sample>,
+    /// Index of the leader.
+    pub leader: usize,
+    /// The operator's teleop axes (roll, pitch, yaw rate, climb).
+    pub teleop_axes: [f32; 4],
+    /// Latest metrics.
+    pub metrics: Option<StepMetrics>,
+    /// Return so far.
+    pub return_: f64,
+    /// A message for the operator (mode refused, episode ended, ...).
+    pub message: String,
+    /// World bounds (min, max), m.
+    pub bounds_m: (Vec3, Vec3),
+    /// Replay position: (step, steps in total), when replaying.
+    pub replay_position: Option<(usize, usize)>,
+    /// Bumped at every change, so the UI redraws only when needed.
+    pub version: u64,
+}
+
+impl Dashboard {
+    /// An empty dashboard for a scenario starting in `state`.
+    pub fn new(scenario: &crate::scenario::Scenario, state: TeamState, goal_m: Vec3) -> Dashboard {
+        Dashboard {
+            mode: "PID".into(),
+            scenario: scenario.name.clone(),
+            episode: 0,
+            seed: 0,
+            sim_time_s: 0.0,
+            realtime_factor: 0.0,
+            speed: "1×".into(),
+            paused: false,
+            planning_ms: 0.0,
+            learning: "off".into(),
+            recording: "off".into(),
+            zenoh: "off".into(),
+            cables: Vec::new(),
+            cables_taut: Vec::new(),
+            state,
+            goal_m,
+            trail: VecDeque::new(),
+            history: VecDeque::new(),
+            leader: scenario.team.leader,
+            teleop_axes: [0.0; 4],
+            metrics: None,
+            return_: 0.0,
+            message: String::new(),
+            bounds_m: (
+                Vec3::from_array(scenario.world.bounds_min_m),
+                Vec3::from_array(scenario.world.bounds_max_m),
+            ),
+            replay_position: None,
+            version: 0,
+        }
+    }
+
+    /// Starts a new episode: clears trail and charts.
+    pub fn start_episode(
+        &mut self,
+        episode: u64,
+        seed: u64,
+        state: TeamState,
+        goal_m: Vec3,
+        cables: &CableGeometry,
+    ) {
+        self.episode = episode;
+        self.seed = seed;
+        self.sim_time_s = 0.0;
+        self.return_ = 0.0;
+        self.trail.clear();
+        self.history.clear();
+        self.metrics = None;
+        self.goal_m = goal_m;
+        self.cables = cable_segments(&state, cables);
+        self.state = state;
+        self.version += 1;
+    }
+
+    /// Takes one step's results (from a live report or a recorded frame).
+    #[allow(clippy::too_many_arguments)]
+    pub fn push_step(
+        &mut self,
+        time_s: f64,
+        state: TeamState,
+        metrics: StepMetrics,
+        reward: f32,
+        return_: f32,
+        goal_m: Vec3,
+        cables: &CableGeometry,
+        cables_taut: Vec<bool>,
+    ) {
+        self.sim_time_s = time_s;
+        self.goal_m = goal_m;
+        self.cables = cable_segments(&state, cables);
+        self.cables_taut = cables_taut;
+        self.trail.push_back(state.carried_position_m(self.leader));
+        while self.trail.len() > TRAIL_POINTS {
+            self.trail.pop_front();
+        }
+        self.history.push_back(Sample {
+            time_s,
+            formation_error_m: metrics.mean_follower_error_m(self.leader) as f64,
+            swing_deg: metrics.max_swing_deg() as f64,
+            reward: reward as f64,
+        });
+        while self
+            .history
+            .front()
+            .is_some_and(|s| s.time_s < time_s - HISTORY_S)
+        {
+            self.history.pop_front();
+        }
+        self.return_ = return_ as f64;
+        self.metrics = Some(metrics);
+        self.state = state;
+        self.version += 1;
+    }
+
+    /// Takes a live step report.
+    pub fn push_report(&mut self, r: &StepReport, cables: &CableGeometry) {
+        self.push_step(
+            r.time_s,
+            r.state.clone(),
+            r.metrics.clone(),
+            r.reward,
+            r.return_,
+            r.goal_m,
+            cables,
+            r.cables_taut.clone(),
+        );
+    }
+}
+
+/// Each cable's two anchors in the world frame.
+pub fn cable_segments(state: &TeamState, cables: &CableGeometry) -> Vec<(Vec3, Vec3)> {
+    let Some(p) = &state.payload else {
+        return Vec::new();
+    };
+    let world_from_payload = rotation_from_attitude(p.attitude_rad);
+    state
+        .drones
+        .iter()
+        .enumerate()
+        .map(|(i, d)| {
+            let a = d.position_m + rotation_from_attitude(d.attitude_rad) * cables.drone_anchor_m;
+            let b = p.position_m
+                + world_from_payload
+                    * cables
+                        .payload_anchors_m
+                        .get(i)
+                        .copied()
+                        .unwrap_or(Vec3::ZERO);
+            (a, b)
+        })
+        .collect()
+}

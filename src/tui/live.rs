@@ -1,0 +1,399 @@
+//! The live dashboard: the simulation runs at a fixed rate in its own thread (the controllers,
+//! and later the planner, run there, so a slow plan never freezes input or drawing); the UI
+//! thread reads keys, sends them over a channel and redraws at most 30 times a second, only when
+//! something changed.
+
+use super::dashboard::Dashboard;
+use super::draw::{draw, LIVE_KEYS};
+use super::keys::{live_action, KeyAction, TeleopAxes};
+use crate::control::modal::ModalController;
+use crate::control::{Controller, Mode, OperatorInput};
+use crate::episode::{episode_seed, EpisodeRunner};
+use crate::record::{Recorder, SessionInfo};
+use crate::scenario::Scenario;
+use crate::sim::rng::uniform;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use ratatui::crossterm::event::{
+    self, Event, KeyboardEnhancementFlags, PopKeyboardEnhancementFlags,
+    PushKeyboardEnhancementFlags,
+};
+use ratatui::crossterm::execute;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Simulation speeds the operator steps through; `INFINITY` runs flat out.
+pub const SPEEDS: [f64; 8] = [0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, f64::INFINITY];
+/// Index of 1× in [`SPEEDS`].
+pub const REAL_TIME: usize = 2;
+
+/// How a live session starts.
+#[derive(Debug, Clone)]
+pub struct LiveOptions {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// Base seed.
+    pub seed: u64,
+    /// Record to this file (None: no recording).
+    pub record: Option<PathBuf>,
+    /// The mode the session starts in.
+    pub mode: Mode,
+    /// The command line, for the recording.
+    pub command_line: String,
+    /// Start at this speed index of [`SPEEDS`].
+    pub speed: usize,
+}
+
+/// Messages from the UI thread to the simulation thread.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SimCommand {
+    /// A key's action.
+    Key(KeyAction),
+    /// The terminal reports key releases (kitty protocol).
+    ReleasesReported(bool),
+    /// Stop, finish the recording.
+    Quit,
+}
+
+/// Speed label for the status line.
+pub fn speed_label(i: usize) -> String {
+    let s = SPEEDS[i];
+    if s.is_infinite() {
+        "max".into()
+    } else {
+        format!("{s}×")
+    }
+}
+
+fn mode_label(c: &ModalController) -> String {
+    c.name().to_uppercase()
+}
+
+/// The simulation thread: flies, records, fills the dashboard. Returns the recording's path.
+pub fn simulation_loop(
+    opts: LiveOptions,
+    dashboard: Arc<Mutex<Dashboard>>,
+    commands: Receiver<SimCommand>,
+) -> anyhow::Result<Option<PathBuf>> {
+    let s = &opts.scenario;
+    let mut controller = ModalController::new(s, opts.mode);
+    let info = SessionInfo {
+        scenario_toml: s.to_toml_string(),
+        scenario_name: s.name.clone(),
+        base_seed: opts.seed,
+        episodes: 0,
+        controller: opts.mode.name().to_string(),
+        command_line: opts.command_line.clone(),
+    };
+    let mut recorder = match &opts.record {
+        Some(p) => Some(Recorder::create(p, s, &info)?),
+        None => None,
+    };
+    let recording_label = opts
+        .record
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_else(|| "off".into());
+    let mut waypoint_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ca1_ab1e);
+    let control_dt = Duration::from_secs_f64(s.world.control_dt_s as f64);
+
+    let mut episode = 0u64;
+    let mut runner = EpisodeRunner::new(s, episode, episode_seed(opts.seed, episode))?;
+    controller.reset();
+    if let Some(r) = recorder.as_mut() {
+        r.episode_start(&runner, controller.name())?;
+    }
+    let reset_dashboard = |d: &mut Dashboard, runner: &EpisodeRunner| {
+        d.start_episode(
+            runner.episode(),
+            runner.seed(),
+            runner.sim().true_state(),
+            runner.goal_m(),
+            runner.sim().cable_geometry(),
+        );
+    };
+    {
+        let mut d = dashboard.lock().expect("dashboard lock");
+        reset_dashboard(&mut d, &runner);
+        d.recording = recording_label.clone();
+        d.mode = mode_label(&controller);
+    }
+
+    let mut axes = TeleopAxes::default();
+    let mut pending: Vec<OperatorInput> = Vec::new();
+    let mut speed = opts.speed.min(SPEEDS.len() - 1);
+    let mut paused = false;
+    let mut step_once = false;
+    let mut message = String::new();
+    let mut next_deadline = Instant::now();
+    let mut rtf_window = (Instant::now(), 0.0f64);
+    let mut realtime_factor = 0.0;
+    let mut sim_elapsed = 0.0f64;
+    let mut quit = false;
+
+    while !quit {
+        loop {
+            let command = match commands.try_recv() {
+                Ok(c) => c,
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    quit = true;
+                    break;
+                }
+            };
+            match command {
+                SimCommand::Quit => quit = true,
+                SimCommand::ReleasesReported(r) => axes.releases_reported = r,
+                SimCommand::Key(action) => match action {
+                    KeyAction::Axis(i, dir) => {
+                        if controller.mode() != Mode::Teleop {
+                            pending.push(OperatorInput::Mode { mode: Mode::Teleop });
+                            message = "took the sticks: TELEOP".into();
+                        }
+                        axes.press(i, dir, runner.steps());
+                    }
+                    KeyAction::Release(i) => axes.release(i),
+                    KeyAction::Hover => {
+                        axes.centre();
+                        pending.push(OperatorInput::Hover);
+                        message = "level and hover".into();
+                    }
+                    KeyAction::Waypoint => {
+                        let (lo, hi) = (s.goal.box_min_m.unwrap_or(s.world.bounds_min_m), s.goal.box_max_m.unwrap_or(s.world.bounds_max_m));
+                        let goal = [0, 1, 2].map(|k| uniform(&mut waypoint_rng, lo[k], hi[k]) as f64);
+                        pending.push(OperatorInput::Waypoint { goal_m: goal });
+                        message = format!("new waypoint ({:.1}, {:.1}, {:.1})", goal[0], goal[1], goal[2]);
+                    }
+                    KeyAction::Teleop => pending.push(OperatorInput::Mode { mode: Mode::Teleop }),
+                    KeyAction::Pid => {
+                        axes.centre();
+                        pending.push(OperatorInput::Mode { mode: Mode::Pid });
+                    }
+                    KeyAction::Mpc => {
+                        message = format!("MPC unavailable: no learned model for scenario `{}` (PETS is not built yet)", s.name)
+                    }
+                    KeyAction::Pause => paused = !paused,
+                    KeyAction::Step => {
+                        paused = true;
+                        step_once = true;
+                    }
+                    KeyAction::Faster => speed = (speed + 1).min(SPEEDS.len() - 1),
+                    KeyAction::Slower => speed = speed.saturating_sub(1),
+                    KeyAction::Reset => {
+                        runner.interrupt("reset by the operator");
+                        message = "episode reset".into();
+                    }
+                    KeyAction::Quit => quit = true,
+                    KeyAction::SeekBack | KeyAction::SeekForward | KeyAction::Home | KeyAction::End => {}
+                },
+            }
+        }
+        if quit {
+            break;
+        }
+        let runnable = !paused || step_once;
+        if runnable && !runner.is_done() {
+            // Pacing to the wall clock (outside the simulation, which only counts steps).
+            let rate = SPEEDS[speed];
+            if rate.is_finite() && !step_once {
+                let now = Instant::now();
+                if now < next_deadline {
+                    std::thread::sleep((next_deadline - now).min(Duration::from_millis(5)));
+                    continue;
+                }
+                next_deadline += control_dt.div_f64(rate);
+                if next_deadline + Duration::from_millis(250) < now {
+                    next_deadline = now; // fell behind: do not try to catch up
+                }
+            }
+            if let Some(sticks) = axes.tick(runner.steps()) {
+                pending.push(sticks);
+            }
+            let started = Instant::now();
+            let report = runner.step(&mut controller, &pending)?;
+            let planning_ms = started.elapsed().as_secs_f64() * 1e3;
+            pending.clear();
+            step_once = false;
+            if let Some(r) = recorder.as_mut() {
+                r.step(runner.episode(), &report, "keyboard")?;
+            }
+            sim_elapsed += s.world.control_dt_s as f64;
+            let window = rtf_window.0.elapsed().as_secs_f64();
+            if window >= 0.5 {
+                realtime_factor = (sim_elapsed - rtf_window.1) / window;
+                rtf_window = (Instant::now(), sim_elapsed);
+            }
+            let mut d = dashboard.lock().expect("dashboard lock");
+            d.push_report(&report, runner.sim().cable_geometry());
+            d.planning_ms = planning_ms;
+            d.mode = mode_label(&controller);
+        } else if !runnable {
+            std::thread::sleep(Duration::from_millis(10));
+            rtf_window = (Instant::now(), sim_elapsed);
+            realtime_factor = 0.0;
+        }
+        if runner.is_done() {
+            let summary = runner.summary();
+            if let Some(r) = recorder.as_mut() {
+                r.episode_end(&summary)?;
+            }
+            if message != "episode reset" {
+                message = format!(
+                    "episode {} ended: {} · success {} · final error {:.2} m",
+                    summary.episode,
+                    summary.termination,
+                    summary.success,
+                    summary.final_payload_error_m
+                );
+            }
+            episode += 1;
+            runner = EpisodeRunner::new(s, episode, episode_seed(opts.seed, episode))?;
+            controller.reset();
+            axes.centre();
+            pending.clear();
+            if let Some(r) = recorder.as_mut() {
+                r.episode_start(&runner, controller.name())?;
+            }
+            let mut d = dashboard.lock().expect("dashboard lock");
+            reset_dashboard(&mut d, &runner);
+        }
+        let mut d = dashboard.lock().expect("dashboard lock");
+        let changed = d.paused != paused
+            || d.speed != speed_label(speed)
+            || d.message != message
+            || d.teleop_axes != axes.values();
+        d.paused = paused;
+        d.speed = speed_label(speed);
+        d.message = message.clone();
+        d.teleop_axes = axes.values();
+        d.realtime_factor = realtime_factor;
+        d.mode = mode_label(&controller);
+        if changed {
+            d.version += 1;
+        }
+    }
+    runner.interrupt("the operator quit");
+    if let Some(mut r) = recorder {
+        r.episode_end(&runner.summary())?;
+        return Ok(Some(r.finish()?));
+    }
+    Ok(None)
+}
+
+/// Stops the simulation thread and waits for it (also during a panic's unwinding), so that the
+/// recording is finished before the process ends.
+struct SimulationGuard {
+    commands: Sender<SimCommand>,
+    handle: Option<JoinHandle<anyhow::Result<Option<PathBuf>>>>,
+}
+
+impl SimulationGuard {
+    fn stop(&mut self) -> anyhow::Result<Option<PathBuf>> {
+        let _ = self.commands.send(SimCommand::Quit);
+        match self.handle.take() {
+            Some(h) => match h.join() {
+                Ok(result) => result,
+                Err(_) => Err(anyhow::anyhow!("the simulation thread panicked")),
+            },
+            None => Ok(None),
+        }
+    }
+}
+
+impl Drop for SimulationGuard {
+    fn drop(&mut self) {
+        let _ = self.stop();
+    }
+}
+
+/// Runs the live dashboard until the operator quits (or `interrupted` is set). Returns the
+/// recording's path.
+pub fn run_live(opts: LiveOptions, interrupted: &AtomicBool) -> anyhow::Result<Option<PathBuf>> {
+    let first = EpisodeRunner::new(&opts.scenario, 0, episode_seed(opts.seed, 0))?;
+    let dashboard = Arc::new(Mutex::new(Dashboard::new(
+        &opts.scenario,
+        first.sim().true_state(),
+        first.goal_m(),
+    )));
+    drop(first);
+    let (tx, rx) = mpsc::channel();
+    let sim_dashboard = dashboard.clone();
+    let handle = std::thread::Builder::new()
+        .name("skyhaul-sim".into())
+        .spawn(move || simulation_loop(opts, sim_dashboard, rx))?;
+    let mut guard = SimulationGuard {
+        commands: tx.clone(),
+        handle: Some(handle),
+    };
+
+    let mut terminal = ratatui::try_init()?;
+    let kitty = matches!(
+        ratatui::crossterm::terminal::supports_keyboard_enhancement(),
+        Ok(true)
+    );
+    if kitty {
+        let _ = execute!(
+            std::io::stdout(),
+            PushKeyboardEnhancementFlags(KeyboardEnhancementFlags::REPORT_EVENT_TYPES)
+        );
+    }
+    let _ = tx.send(SimCommand::ReleasesReported(kitty));
+    let ui = ui_loop(&mut terminal, &dashboard, &tx, interrupted, &guard);
+    if kitty {
+        let _ = execute!(std::io::stdout(), PopKeyboardEnhancementFlags);
+    }
+    ratatui::restore();
+    let recorded = guard.stop();
+    ui?;
+    recorded
+}
+
+fn ui_loop(
+    terminal: &mut ratatui::DefaultTerminal,
+    dashboard: &Arc<Mutex<Dashboard>>,
+    tx: &Sender<SimCommand>,
+    interrupted: &AtomicBool,
+    guard: &SimulationGuard,
+) -> anyhow::Result<()> {
+    let frame_period = Duration::from_millis(33);
+    let mut drawn_version = u64::MAX;
+    let mut last_draw = Instant::now() - frame_period;
+    let mut force = true;
+    loop {
+        if interrupted.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        if guard.handle.as_ref().is_some_and(|h| h.is_finished()) {
+            return Err(anyhow::anyhow!("the simulation stopped"));
+        }
+        let wait = frame_period.saturating_sub(last_draw.elapsed());
+        if event::poll(wait)? {
+            match event::read()? {
+                Event::Key(key) => {
+                    if let Some(action) = live_action(&key) {
+                        if action == KeyAction::Quit {
+                            return Ok(());
+                        }
+                        let _ = tx.send(SimCommand::Key(action));
+                    }
+                }
+                Event::Resize(_, _) => force = true,
+                _ => {}
+            }
+        }
+        if last_draw.elapsed() < frame_period && !force {
+            continue;
+        }
+        let d = dashboard.lock().expect("dashboard lock");
+        if d.version != drawn_version || force {
+            terminal.draw(|f| draw(f, &d, LIVE_KEYS))?;
+            drawn_version = d.version;
+            last_draw = Instant::now();
+            force = false;
+        }
+    }
+}
