@@ -130,7 +130,7 @@ pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<Reco
             while !runner.is_done() {
                 let report = runner.step(&mut controller, &[])?;
                 if let Some(r) = recorder.as_mut() {
-                    r.step(episode, &report, "bench")?;
+                    r.step(episode, &report, &[])?;
                 }
             }
             if let Some(r) = recorder.as_mut() {

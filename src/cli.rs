@@ -1,6 +1,7 @@
 //! The command line: `skyhaul` and its subcommands.
 
 use crate::bench::bench_simulation;
+use crate::bus::{default_session_id, Bus, BusOptions, RemoteCommand};
 use crate::control::modal::ModalController;
 use crate::control::{Controller, Mode, OperatorInput};
 use crate::episode::{episode_seed, EpisodeRunner, EpisodeSummary};
@@ -52,6 +53,8 @@ pub enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// List live sessions on the bus, stream one's messages, or send it a command.
+    Attach(AttachArgs),
     /// Measure simulation speed (steps per second, real-time factor) for 1, 3 and 8 drones.
     Bench(BenchArgs),
     /// Check scenario files and report the first problem of each.
@@ -101,6 +104,88 @@ pub struct FlyArgs {
     /// Do not record.
     #[arg(long)]
     pub no_record: bool,
+    /// Pace the flight to the wall clock: 1 = real time, 2 = twice as fast (default: flat out).
+    #[arg(long, num_args = 0..=1, default_missing_value = "1")]
+    pub realtime: Option<f64>,
+    /// Zenoh options.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// Zenoh options of a session.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// Do not open a Zenoh session.
+    #[arg(long)]
+    pub no_zenoh: bool,
+    /// Endpoint to listen on (repeatable; default tcp/127.0.0.1:7447).
+    #[arg(long = "zenoh-listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Endpoint to connect to (repeatable).
+    #[arg(long = "zenoh-connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// A Zenoh configuration file (JSON5), e.g. for TLS, user/password or access control.
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// The session id in keys `skyhaul/<id>/…` (default: `<scenario>-<pid>`).
+    #[arg(long)]
+    pub session_id: Option<String>,
+    /// Honour remote commands (`cmd/waypoint`, `cmd/mode`).
+    #[arg(long)]
+    pub accept_remote_commands: bool,
+    /// Publish every this many control steps.
+    #[arg(long, default_value_t = 1)]
+    pub publish_every: u64,
+}
+
+impl ZenohArgs {
+    /// The bus options these flags describe.
+    pub fn options(&self) -> BusOptions {
+        let listen = if self.listen.is_empty() && self.config.is_none() {
+            vec![crate::bus::DEFAULT_LISTEN.to_string()]
+        } else {
+            self.listen.clone()
+        };
+        BusOptions {
+            listen,
+            connect: self.connect.clone(),
+            config_file: self.config.clone(),
+            accept_remote_commands: self.accept_remote_commands,
+            publish_every: self.publish_every.max(1),
+        }
+    }
+}
+
+/// Arguments of `skyhaul attach`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct AttachArgs {
+    /// Endpoint of the session to reach.
+    #[arg(long, default_value = crate::bus::DEFAULT_CONNECT)]
+    pub connect: String,
+    /// A Zenoh configuration file (JSON5).
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// The session (default: the only live one).
+    #[arg(long)]
+    pub session: Option<String>,
+    /// JSON lines `{"key", "topic", "message"}`.
+    #[arg(long)]
+    pub json: bool,
+    /// List live sessions and exit.
+    #[arg(long)]
+    pub list: bool,
+    /// Stop after this many state messages.
+    #[arg(long)]
+    pub count: Option<u64>,
+    /// Wait this long for a session to appear, s.
+    #[arg(long, default_value_t = 10.0)]
+    pub wait: f64,
+    /// Send a new waypoint (x y z, m) and exit (the session must accept remote commands).
+    #[arg(long, num_args = 3, value_names = ["X", "Y", "Z"], allow_negative_numbers = true)]
+    pub waypoint: Option<Vec<f64>>,
+    /// Switch the session's mode and exit.
+    #[arg(long, value_enum)]
+    pub mode: Option<ControllerKind>,
 }
 
 /// Arguments of `skyhaul tui`.
@@ -121,6 +206,9 @@ pub struct TuiArgs {
     /// Do not record.
     #[arg(long)]
     pub no_record: bool,
+    /// Zenoh options.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
 }
 
 impl Default for TuiArgs {
@@ -131,6 +219,10 @@ impl Default for TuiArgs {
             controller: ControllerKind::Pid,
             record: None,
             no_record: false,
+            zenoh: ZenohArgs {
+                publish_every: 1,
+                ..ZenohArgs::default()
+            },
         }
     }
 }
@@ -194,6 +286,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Replay(args)) => replay_cmd(args),
         Some(Command::Inspect { file, json }) => inspect_cmd(&file, json),
         Some(Command::Recover { file, output }) => recover_cmd(&file, &output),
+        Some(Command::Attach(args)) => attach_cmd(args),
         Some(Command::Bench(args)) => bench(args),
         Some(Command::Check { files }) => check(&files),
     }
@@ -271,6 +364,7 @@ fn tui(args: TuiArgs) -> anyhow::Result<ExitCode> {
         }))
     };
     install_interrupt_handler();
+    let scenario_for_bus = scenario.clone();
     let opts = crate::tui::LiveOptions {
         scenario,
         seed,
@@ -281,6 +375,7 @@ fn tui(args: TuiArgs) -> anyhow::Result<ExitCode> {
         },
         command_line: command_line(),
         speed: crate::tui::live::REAL_TIME,
+        bus: open_bus(&args.zenoh, &scenario_for_bus, seed)?.map(std::sync::Arc::new),
     };
     if let Some(path) = crate::tui::run_live(opts, &INTERRUPTED)? {
         eprintln!("recorded to {}", path.display());
@@ -292,6 +387,26 @@ fn command_line() -> String {
     std::env::args().collect::<Vec<_>>().join(" ")
 }
 
+/// Opens the bus of a session unless `--no-zenoh`.
+fn open_bus(z: &ZenohArgs, scenario: &Scenario, seed: u64) -> anyhow::Result<Option<Bus>> {
+    if z.no_zenoh {
+        return Ok(None);
+    }
+    let id = z
+        .session_id
+        .clone()
+        .unwrap_or_else(|| default_session_id(&scenario.name));
+    let _ = seed;
+    let bus = Bus::open(&z.options(), &id, scenario)?;
+    eprintln!(
+        "zenoh: session {} on {} (key skyhaul/{}/…)",
+        bus.id(),
+        bus.endpoint(),
+        bus.id()
+    );
+    Ok(Some(bus))
+}
+
 fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
     let mut scenario = load_scenario(args.scenario.as_ref())?;
     if let Some(d) = args.duration {
@@ -299,6 +414,12 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         scenario
             .validate()
             .map_err(|(f, m)| anyhow::anyhow!("--duration: field `{f}`: {m}"))?;
+    }
+    if let Some(f) = args.realtime {
+        anyhow::ensure!(
+            f.is_finite() && f > 0.0,
+            "--realtime: the factor must be positive, got {f}"
+        );
     }
     let script = match &args.script {
         Some(p) => InputScript::from_file(p)?,
@@ -318,6 +439,7 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         controller: mode.name().to_string(),
         command_line: command_line(),
     };
+    let bus = open_bus(&args.zenoh, &scenario, base_seed)?;
     let mut recorder = if args.no_record {
         None
     } else {
@@ -340,6 +462,11 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         )?;
         writeln!(out, "{}", table_header())?;
     }
+    // Pacing to the wall clock, outside the simulation (which only counts steps).
+    let step_wall = args
+        .realtime
+        .map(|f| std::time::Duration::from_secs_f64(scenario.world.control_dt_s as f64 / f));
+    let mut deadline = std::time::Instant::now();
     let mut summaries = Vec::new();
     let mut interrupted = false;
     for episode in 0..args.episodes {
@@ -350,6 +477,9 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         if let Some(r) = recorder.as_mut() {
             r.episode_start(&runner, controller.name())?;
         }
+        if let Some(b) = &bus {
+            b.publish_event(&episode_event("start", &runner, controller.name(), None));
+        }
         // A panic inside the loop still ends the episode in the recording, then propagates.
         let flown = std::panic::catch_unwind(AssertUnwindSafe(|| -> anyhow::Result<()> {
             while !runner.is_done() {
@@ -357,10 +487,35 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
                     runner.interrupt("interrupted by signal (Ctrl-C or SIGTERM)");
                     break;
                 }
-                let inputs = script.at(episode, runner.steps());
+                if let Some(d) = step_wall {
+                    let now = std::time::Instant::now();
+                    if deadline > now {
+                        std::thread::sleep(deadline - now);
+                    }
+                    deadline = deadline.max(now - d) + d;
+                }
+                let mut inputs = script.at(episode, runner.steps());
+                let mut sources = vec!["script"; inputs.len()];
+                if let Some(b) = &bus {
+                    for command in b.poll_commands() {
+                        match command {
+                            RemoteCommand::Accepted(input) => {
+                                eprintln!("remote command accepted at episode {episode} step {}: {input:?}", runner.steps());
+                                inputs.push(input);
+                                sources.push("remote");
+                            }
+                            RemoteCommand::Rejected(why) => {
+                                eprintln!("remote command rejected: {why}")
+                            }
+                        }
+                    }
+                }
                 let report = runner.step(&mut controller, &inputs)?;
                 if let Some(r) = recorder.as_mut() {
-                    r.step(episode, &report, "script")?;
+                    r.step(episode, &report, &sources)?;
+                }
+                if let Some(b) = &bus {
+                    b.publish_step(episode, &report);
                 }
             }
             Ok(())
@@ -385,6 +540,14 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         if let Some(r) = recorder.as_mut() {
             r.episode_end(&summary)?;
         }
+        if let Some(b) = &bus {
+            b.publish_event(&episode_event(
+                "end",
+                &runner,
+                &summary.controller,
+                Some(summary.clone()),
+            ));
+        }
         if args.json {
             writeln!(out, "{}", serde_json::to_string(&summary)?)?;
         } else {
@@ -404,11 +567,59 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         let path = r.finish()?;
         eprintln!("recorded to {}", path.display());
     }
+    if let Some(b) = bus {
+        b.close();
+    }
     Ok(if interrupted {
         ExitCode::from(130)
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// An episode event for the bus.
+fn episode_event(
+    event: &str,
+    runner: &EpisodeRunner,
+    controller: &str,
+    summary: Option<EpisodeSummary>,
+) -> crate::record::messages::EpisodeEventMsg {
+    use crate::record::messages::F32;
+    crate::record::messages::EpisodeEventMsg {
+        event: event.into(),
+        episode: runner.episode(),
+        seed: runner.seed(),
+        time_s: runner.sim().time_s(),
+        goal_m: runner.goal_m().to_array().map(F32),
+        controller: controller.to_string(),
+        params: (event == "start").then(|| runner.sim().params().clone()),
+        summary,
+    }
+}
+
+fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
+    let mut bus = BusOptions {
+        listen: Vec::new(),
+        connect: vec![args.connect.clone()],
+        ..BusOptions::default()
+    };
+    bus.config_file = args.zenoh_config.clone();
+    let opts = crate::bus::attach::AttachOptions {
+        bus,
+        session: args.session,
+        json: args.json,
+        list: args.list,
+        count: args.count,
+        wait_s: args.wait,
+        waypoint: args.waypoint.map(|v| [v[0], v[1], v[2]]),
+        mode: args.mode.map(|m| match m {
+            ControllerKind::Pid => Mode::Pid,
+            ControllerKind::Teleop => Mode::Teleop,
+        }),
+    };
+    let stdout = std::io::stdout();
+    let code = crate::bus::attach::run_attach(&opts, &mut stdout.lock())?;
+    Ok(ExitCode::from(code))
 }
 
 fn totals(summaries: &[EpisodeSummary]) -> String {

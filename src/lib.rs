@@ -4,6 +4,7 @@
 //! recordings, the bus and the UI, which only observe).
 
 pub mod bench;
+pub mod bus;
 pub mod cli;
 pub mod control;
 pub mod episode;

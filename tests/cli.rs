@@ -11,6 +11,7 @@ fn fly_json_prints_one_object_per_episode() {
     let out = skyhaul()
         .args([
             "fly",
+            "--no-zenoh",
             "--no-record",
             "--controller",
             "pid",
@@ -55,7 +56,7 @@ fn fly_json_prints_one_object_per_episode() {
 fn fly_table_on_a_scenario_file() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/single.toml");
     let out = skyhaul()
-        .args(["fly", "--scenario", path, "--no-record"])
+        .args(["fly", "--no-zenoh", "--scenario", path, "--no-record"])
         .output()
         .unwrap();
     assert!(out.status.success());
@@ -73,7 +74,7 @@ fn bad_scenario_exits_nonzero_naming_the_field() {
         "/tests/invalid_scenarios/negative_mass.toml"
     );
     let out = skyhaul()
-        .args(["fly", "--scenario", path, "--no-record"])
+        .args(["fly", "--no-zenoh", "--scenario", path, "--no-record"])
         .output()
         .unwrap();
     assert!(!out.status.success());
@@ -125,7 +126,7 @@ fn fly_records_by_default_to_recordings_utc_scenario_seed() {
     let dir = tempfile::tempdir().unwrap();
     let out = skyhaul()
         .current_dir(dir.path())
-        .args(["fly", "--duration", "1", "--seed", "4"])
+        .args(["fly", "--no-zenoh", "--duration", "1", "--seed", "4"])
         .output()
         .unwrap();
     assert!(out.status.success());

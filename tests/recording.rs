@@ -38,6 +38,7 @@ fn every_shipped_scenario_records_and_replays_bit_for_bit() {
         let scenario = root().join(format!("scenarios/{name}.toml"));
         let fly = run(&[
             "fly",
+            "--no-zenoh",
             "--scenario",
             s(&scenario),
             "--episodes",
@@ -93,6 +94,7 @@ fn replay_names_the_first_differing_step_and_field() {
     let file = dir.path().join("a.mcap");
     let fly = run(&[
         "fly",
+        "--no-zenoh",
         "--episodes",
         "1",
         "--duration",
@@ -131,7 +133,15 @@ fn replay_names_the_first_differing_step_and_field() {
 /// Starts a long flight that records to `file` and waits until some chunks are on disk.
 fn start_long_flight(file: &Path) -> std::process::Child {
     let child = skyhaul()
-        .args(["fly", "--episodes", "100000", "--json", "--record", s(file)])
+        .args([
+            "fly",
+            "--no-zenoh",
+            "--episodes",
+            "100000",
+            "--json",
+            "--record",
+            s(file),
+        ])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
@@ -220,6 +230,7 @@ fn recording_of_another_format_version_is_refused() {
     let file = dir.path().join("a.mcap");
     assert!(run(&[
         "fly",
+        "--no-zenoh",
         "--episodes",
         "1",
         "--duration",
@@ -258,6 +269,7 @@ fn truncated_and_bit_flipped_files_get_clear_errors() {
     let file = dir.path().join("a.mcap");
     assert!(run(&[
         "fly",
+        "--no-zenoh",
         "--episodes",
         "2",
         "--duration",
@@ -314,7 +326,7 @@ fn recorder_dropped_without_finish_still_writes_a_valid_file() {
         recorder.episode_start(&runner, "pid").unwrap();
         for _ in 0..10 {
             let report = runner.step(&mut controller, &[]).unwrap();
-            recorder.step(0, &report, "test").unwrap();
+            recorder.step(0, &report, &[]).unwrap();
         }
         // Dropped here, as during a panic's unwinding.
     }

@@ -34,7 +34,7 @@ fn sample() -> &'static [u8] {
             recorder.episode_start(&runner, "pid").unwrap();
             while !runner.is_done() {
                 let report = runner.step(&mut controller, &[]).unwrap();
-                recorder.step(episode, &report, "test").unwrap();
+                recorder.step(episode, &report, &[]).unwrap();
                 // Several chunks, so that damage can fall between them.
                 recorder.flush().unwrap();
             }

@@ -8,9 +8,9 @@ cargo build --release
 bin=target/release/skyhaul
 out=recordings/golden
 for s in default single single_payload quad; do
-  "$bin" fly --scenario "scenarios/$s.toml" --controller pid --episodes 1 --seed 1 --duration 8 \
+  "$bin" fly --no-zenoh --scenario "scenarios/$s.toml" --controller pid --episodes 1 --seed 1 --duration 8 \
     --record "$out/$s-pid.mcap" --json
 done
-"$bin" fly --scenario scenarios/default.toml --controller teleop --script assets/teleop_script.toml \
+"$bin" fly --no-zenoh --scenario scenarios/default.toml --controller teleop --script assets/teleop_script.toml \
   --episodes 1 --seed 1 --duration 10 --record "$out/default-teleop-script.mcap" --json
 for f in "$out"/*.mcap; do "$bin" replay "$f" --replan; done

@@ -283,22 +283,24 @@ impl Recorder {
     }
 
     /// Records one control step: its inputs, action, diagnostics, state, reward, metrics, scene.
+    /// `sources[i]` says where `r.inputs[i]` came from (keyboard, script, remote).
     pub fn step(
         &mut self,
         episode: u64,
         r: &StepReport,
-        input_source: &str,
+        sources: &[&str],
     ) -> Result<(), RecordError> {
         let start_ns = self.log_time_ns(r.step);
         let end_ns = self.log_time_ns(r.step + 1);
         let start_s = r.step as f64 * self.control_dt_ns as f64 * 1e-9;
-        for input in &r.inputs {
+        for (i, input) in r.inputs.iter().enumerate() {
+            let source = sources.get(i).copied().unwrap_or("operator").to_string();
             let msg = InputMsg {
                 episode,
                 step: r.step,
                 time_s: start_s,
                 input: input.clone(),
-                source: input_source.into(),
+                source,
             };
             self.write_json(schema::INPUT, start_ns, &msg)?;
         }

@@ -32,7 +32,7 @@ pub const SPEEDS: [f64; 8] = [0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, f64::INFINITY
 pub const REAL_TIME: usize = 2;
 
 /// How a live session starts.
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub struct LiveOptions {
     /// The scenario.
     pub scenario: Scenario,
@@ -46,6 +46,8 @@ pub struct LiveOptions {
     pub command_line: String,
     /// Start at this speed index of [`SPEEDS`].
     pub speed: usize,
+    /// The session's bus, if Zenoh is on.
+    pub bus: Option<std::sync::Arc<crate::bus::Bus>>,
 }
 
 /// Messages from the UI thread to the simulation thread.
@@ -120,11 +122,16 @@ pub fn simulation_loop(
         let mut d = dashboard.lock().expect("dashboard lock");
         reset_dashboard(&mut d, &runner);
         d.recording = recording_label.clone();
+        d.zenoh = opts
+            .bus
+            .as_ref()
+            .map(|b| format!("{} skyhaul/{}", b.endpoint(), b.id()))
+            .unwrap_or_else(|| "off".into());
         d.mode = mode_label(&controller);
     }
 
     let mut axes = TeleopAxes::default();
-    let mut pending: Vec<OperatorInput> = Vec::new();
+    let mut pending: Vec<(OperatorInput, &'static str)> = Vec::new();
     let mut speed = opts.speed.min(SPEEDS.len() - 1);
     let mut paused = false;
     let mut step_once = false;
@@ -151,7 +158,7 @@ pub fn simulation_loop(
                 SimCommand::Key(action) => match action {
                     KeyAction::Axis(i, dir) => {
                         if controller.mode() != Mode::Teleop {
-                            pending.push(OperatorInput::Mode { mode: Mode::Teleop });
+                            pending.push((OperatorInput::Mode { mode: Mode::Teleop }, "keyboard"));
                             message = "took the sticks: TELEOP".into();
                         }
                         axes.press(i, dir, runner.steps());
@@ -159,19 +166,19 @@ pub fn simulation_loop(
                     KeyAction::Release(i) => axes.release(i),
                     KeyAction::Hover => {
                         axes.centre();
-                        pending.push(OperatorInput::Hover);
+                        pending.push((OperatorInput::Hover, "keyboard"));
                         message = "level and hover".into();
                     }
                     KeyAction::Waypoint => {
                         let (lo, hi) = (s.goal.box_min_m.unwrap_or(s.world.bounds_min_m), s.goal.box_max_m.unwrap_or(s.world.bounds_max_m));
                         let goal = [0, 1, 2].map(|k| uniform(&mut waypoint_rng, lo[k], hi[k]) as f64);
-                        pending.push(OperatorInput::Waypoint { goal_m: goal });
+                        pending.push((OperatorInput::Waypoint { goal_m: goal }, "keyboard"));
                         message = format!("new waypoint ({:.1}, {:.1}, {:.1})", goal[0], goal[1], goal[2]);
                     }
-                    KeyAction::Teleop => pending.push(OperatorInput::Mode { mode: Mode::Teleop }),
+                    KeyAction::Teleop => pending.push((OperatorInput::Mode { mode: Mode::Teleop }, "keyboard")),
                     KeyAction::Pid => {
                         axes.centre();
-                        pending.push(OperatorInput::Mode { mode: Mode::Pid });
+                        pending.push((OperatorInput::Mode { mode: Mode::Pid }, "keyboard"));
                     }
                     KeyAction::Mpc => {
                         message = format!("MPC unavailable: no learned model for scenario `{}` (PETS is not built yet)", s.name)
@@ -195,6 +202,19 @@ pub fn simulation_loop(
         if quit {
             break;
         }
+        if let Some(b) = &opts.bus {
+            for command in b.poll_commands() {
+                match command {
+                    crate::bus::RemoteCommand::Accepted(input) => {
+                        message = format!("remote command: {input:?}");
+                        pending.push((input, "remote"));
+                    }
+                    crate::bus::RemoteCommand::Rejected(why) => {
+                        message = format!("remote command rejected: {why}")
+                    }
+                }
+            }
+        }
         let runnable = !paused || step_once;
         if runnable && !runner.is_done() {
             // Pacing to the wall clock (outside the simulation, which only counts steps).
@@ -211,15 +231,20 @@ pub fn simulation_loop(
                 }
             }
             if let Some(sticks) = axes.tick(runner.steps()) {
-                pending.push(sticks);
+                pending.push((sticks, "keyboard"));
             }
             let started = Instant::now();
-            let report = runner.step(&mut controller, &pending)?;
+            let inputs: Vec<OperatorInput> = pending.iter().map(|p| p.0.clone()).collect();
+            let sources: Vec<&str> = pending.iter().map(|p| p.1).collect();
+            let report = runner.step(&mut controller, &inputs)?;
             let planning_ms = started.elapsed().as_secs_f64() * 1e3;
             pending.clear();
             step_once = false;
             if let Some(r) = recorder.as_mut() {
-                r.step(runner.episode(), &report, "keyboard")?;
+                r.step(runner.episode(), &report, &sources)?;
+            }
+            if let Some(b) = &opts.bus {
+                b.publish_step(runner.episode(), &report);
             }
             sim_elapsed += s.world.control_dt_s as f64;
             let window = rtf_window.0.elapsed().as_secs_f64();

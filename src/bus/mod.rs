@@ -1,0 +1,395 @@
+//! The bus: each session publishes its state, action, reward, metrics and events over Zenoh under
+//! `skyhaul/<session-id>/…`, declares a liveliness token, answers queries for its scenario and
+//! latest state, and — only when the user enables it — takes remote commands, which enter the
+//! simulation as operator inputs at a step and are recorded, so replay stays bit for bit.
+//!
+//! Defaults keep traffic on this machine: peer mode, multicast scouting off, listening on
+//! `tcp/127.0.0.1:7447` only.
+
+pub mod attach;
+
+use crate::control::{Mode, OperatorInput};
+use crate::episode::StepReport;
+use crate::record::messages::{ActionMsg, EpisodeEventMsg, MetricsMsg, RewardMsg, StateMsg, F32};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use zenoh::bytes::Encoding;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::query::Queryable;
+use zenoh::sample::Sample;
+use zenoh::{Session, Wait};
+
+/// The default endpoint a session listens on (loopback only).
+pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
+/// The default endpoint `attach` connects to.
+pub const DEFAULT_CONNECT: &str = DEFAULT_LISTEN;
+/// Key prefix of every skyhaul key.
+pub const PREFIX: &str = "skyhaul";
+
+/// How to reach the network.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BusOptions {
+    /// Endpoints to listen on (default `tcp/127.0.0.1:7447`).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    /// A Zenoh configuration file (JSON5) to start from: TLS, authentication, access control.
+    pub config_file: Option<PathBuf>,
+    /// Whether `cmd/waypoint` and `cmd/mode` are honoured.
+    pub accept_remote_commands: bool,
+    /// Publish every this many control steps (1: every step).
+    pub publish_every: u64,
+}
+
+impl Default for BusOptions {
+    fn default() -> Self {
+        BusOptions {
+            listen: vec![DEFAULT_LISTEN.into()],
+            connect: Vec::new(),
+            config_file: None,
+            accept_remote_commands: false,
+            publish_every: 1,
+        }
+    }
+}
+
+/// A bus that could not be opened or used.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// The Zenoh configuration is invalid.
+    #[error("zenoh configuration: {0}")]
+    Config(String),
+    /// The session could not be opened (a port in use, an unreachable endpoint).
+    #[error("cannot open the zenoh session ({endpoints}): {why}")]
+    Open {
+        /// The endpoints tried.
+        endpoints: String,
+        /// What Zenoh said, with a hint.
+        why: String,
+    },
+    /// Declaring a publisher, token or queryable failed.
+    #[error("zenoh: {0}")]
+    Declare(String),
+}
+
+/// Builds a Zenoh configuration: the file (if any), then peer mode, multicast scouting off, and
+/// the given endpoints.
+pub fn zenoh_config(opts: &BusOptions) -> Result<zenoh::Config, BusError> {
+    let mut c = match &opts.config_file {
+        Some(p) => zenoh::Config::from_file(p)
+            .map_err(|e| BusError::Config(format!("{}: {e}", p.display())))?,
+        None => zenoh::Config::default(),
+    };
+    let set = |c: &mut zenoh::Config, key: &str, value: String| {
+        c.insert_json5(key, &value)
+            .map_err(|e| BusError::Config(format!("{key} = {value}: {e}")))
+    };
+    if opts.config_file.is_none() {
+        set(&mut c, "mode", "\"peer\"".into())?;
+    }
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    let list = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
+    if opts.config_file.is_none() || !opts.listen.is_empty() {
+        set(&mut c, "listen/endpoints", list(&opts.listen))?;
+    }
+    if opts.config_file.is_none() || !opts.connect.is_empty() {
+        set(&mut c, "connect/endpoints", list(&opts.connect))?;
+    }
+    Ok(c)
+}
+
+/// Opens a Zenoh session with a clear error for the usual failures.
+pub fn open_session(opts: &BusOptions) -> Result<Session, BusError> {
+    let config = zenoh_config(opts)?;
+    zenoh::open(config).wait().map_err(|e| {
+        let why = e.to_string();
+        let hint = if why.contains("in use") || why.contains("Address") || why.contains("bind") {
+            " — the port is taken (another skyhaul session?): pick another with --zenoh-listen, or use --no-zenoh"
+        } else {
+            ""
+        };
+        BusError::Open {
+            endpoints: opts.listen.iter().chain(opts.connect.iter()).cloned().collect::<Vec<_>>().join(", "),
+            why: format!("{why}{hint}"),
+        }
+    })
+}
+
+/// A session id: letters, digits, `-` and `_` (a single key chunk).
+pub fn valid_session_id(id: &str) -> bool {
+    !id.is_empty()
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
+
+/// A default session id: the scenario name and the process id.
+pub fn default_session_id(scenario: &str) -> String {
+    let safe: String = scenario
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect();
+    format!("{safe}-{}", std::process::id())
+}
+
+/// A remote command as received, before it is accepted or rejected.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RemoteCommand {
+    /// Accepted: enters the simulation as this operator input.
+    Accepted(OperatorInput),
+    /// Rejected, with the reason (nothing changes).
+    Rejected(String),
+}
+
+/// Parses a command sample (`cmd/waypoint` `{"goal_m":[x,y,z]}`, `cmd/mode` `{"mode":"pid"}`).
+pub fn parse_command(key: &str, payload: &[u8], bounds: ([f32; 3], [f32; 3])) -> RemoteCommand {
+    #[derive(serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Waypoint {
+        goal_m: [f64; 3],
+    }
+    #[derive(serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct SetMode {
+        mode: Mode,
+    }
+    let kind = key.rsplit('/').next().unwrap_or("");
+    match kind {
+        "waypoint" => match serde_json::from_slice::<Waypoint>(payload) {
+            Ok(w) => {
+                let (lo, hi) = bounds;
+                let inside = (0..3).all(|k| {
+                    w.goal_m[k].is_finite()
+                        && w.goal_m[k] > lo[k] as f64
+                        && w.goal_m[k] < hi[k] as f64
+                });
+                if inside {
+                    RemoteCommand::Accepted(OperatorInput::Waypoint { goal_m: w.goal_m })
+                } else {
+                    RemoteCommand::Rejected(format!(
+                        "waypoint {:?} is outside the world bounds {lo:?}..{hi:?}",
+                        w.goal_m
+                    ))
+                }
+            }
+            Err(e) => RemoteCommand::Rejected(format!(
+                "cmd/waypoint: {e} (expected {{\"goal_m\": [x, y, z]}})"
+            )),
+        },
+        "mode" => match serde_json::from_slice::<SetMode>(payload) {
+            Ok(m) => RemoteCommand::Accepted(OperatorInput::Mode { mode: m.mode }),
+            Err(e) => RemoteCommand::Rejected(format!(
+                "cmd/mode: {e} (expected {{\"mode\": \"pid\" | \"teleop\"}})"
+            )),
+        },
+        other => RemoteCommand::Rejected(format!(
+            "unknown command `{other}` (cmd/waypoint, cmd/mode)"
+        )),
+    }
+}
+
+/// A live session on the bus.
+pub struct Bus {
+    session: Session,
+    id: String,
+    state: Publisher<'static>,
+    action: Publisher<'static>,
+    reward: Publisher<'static>,
+    metrics: Publisher<'static>,
+    event: Publisher<'static>,
+    _alive: LivelinessToken,
+    _scenario: Queryable<()>,
+    _latest_query: Queryable<()>,
+    latest: Arc<Mutex<Option<Vec<u8>>>>,
+    commands: Subscriber<FifoChannelHandler<Sample>>,
+    accept_remote_commands: bool,
+    publish_every: u64,
+    bounds: ([f32; 3], [f32; 3]),
+    control_dt_s: f64,
+    endpoint: String,
+}
+
+impl Bus {
+    /// Opens the session `id` and declares its keys, token and queryables.
+    pub fn open(
+        opts: &BusOptions,
+        id: &str,
+        scenario: &crate::scenario::Scenario,
+    ) -> Result<Bus, BusError> {
+        let scenario_toml = scenario.to_toml_string();
+        let bounds = (scenario.world.bounds_min_m, scenario.world.bounds_max_m);
+        if !valid_session_id(id) {
+            return Err(BusError::Declare(format!(
+                "session id `{id}`: use letters, digits, '-' and '_'"
+            )));
+        }
+        let session = open_session(opts)?;
+        let d = |e: zenoh::Error| BusError::Declare(e.to_string());
+        let publisher = |topic: &str| -> Result<Publisher<'static>, BusError> {
+            session
+                .declare_publisher(format!("{PREFIX}/{id}/{topic}"))
+                .encoding(Encoding::APPLICATION_JSON)
+                .congestion_control(CongestionControl::Block)
+                .wait()
+                .map_err(d)
+        };
+        let state = publisher("state")?;
+        let action = publisher("action")?;
+        let reward = publisher("reward")?;
+        let metrics = publisher("metrics")?;
+        let event = publisher("event")?;
+        let alive = session
+            .liveliness()
+            .declare_token(format!("{PREFIX}/{id}/alive"))
+            .wait()
+            .map_err(d)?;
+        let scenario_text = scenario_toml;
+        let scenario_queryable = session
+            .declare_queryable(format!("{PREFIX}/{id}/scenario"))
+            .callback(move |query| {
+                let _ = query
+                    .reply(query.key_expr().clone(), scenario_text.clone())
+                    .encoding(Encoding::TEXT_PLAIN)
+                    .wait();
+            })
+            .wait()
+            .map_err(d)?;
+        let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::new(Mutex::new(None));
+        let latest_for_query = latest.clone();
+        let latest_query = session
+            .declare_queryable(format!("{PREFIX}/{id}/latest"))
+            .callback(move |query| {
+                let latest = latest_for_query.lock().map(|l| l.clone()).unwrap_or(None);
+                match latest {
+                    Some(bytes) => {
+                        let _ = query
+                            .reply(query.key_expr().clone(), bytes)
+                            .encoding(Encoding::APPLICATION_JSON)
+                            .wait();
+                    }
+                    None => {
+                        let _ = query.reply_err("no state yet").wait();
+                    }
+                }
+            })
+            .wait()
+            .map_err(d)?;
+        let commands = session
+            .declare_subscriber(format!("{PREFIX}/{id}/cmd/*"))
+            .wait()
+            .map_err(d)?;
+        let endpoint = if opts.listen.is_empty() {
+            opts.connect.join(",")
+        } else {
+            opts.listen.join(",")
+        };
+        Ok(Bus {
+            session,
+            id: id.to_string(),
+            state,
+            action,
+            reward,
+            metrics,
+            event,
+            _alive: alive,
+            _scenario: scenario_queryable,
+            _latest_query: latest_query,
+            latest,
+            commands,
+            accept_remote_commands: opts.accept_remote_commands,
+            publish_every: opts.publish_every.max(1),
+            bounds,
+            control_dt_s: scenario.world.control_dt_s as f64,
+            endpoint,
+        })
+    }
+
+    /// The session id.
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    /// Where the session listens (for the status line).
+    pub fn endpoint(&self) -> &str {
+        &self.endpoint
+    }
+
+    fn put<T: Serialize>(publisher: &Publisher<'static>, message: &T) -> Vec<u8> {
+        let bytes = serde_json::to_vec(message).expect("messages serialize");
+        // A failed put (no route yet) is not the simulation's problem.
+        let _ = publisher.put(bytes.clone()).wait();
+        bytes
+    }
+
+    /// Publishes one control step (every `publish_every` steps).
+    pub fn publish_step(&self, episode: u64, r: &StepReport) {
+        if r.step % self.publish_every != 0 {
+            return;
+        }
+        let start_s = r.step as f64 * self.control_dt_s;
+        let state = Self::put(
+            &self.state,
+            &StateMsg::new(episode, r.step, r.time_s, &r.state),
+        );
+        if let Ok(mut l) = self.latest.lock() {
+            *l = Some(state);
+        }
+        Self::put(
+            &self.action,
+            &ActionMsg::new(episode, r.step, start_s, &r.controller, &r.actions),
+        );
+        let reward = RewardMsg {
+            episode,
+            step: r.step,
+            time_s: r.time_s,
+            reward: F32(r.reward),
+            return_: F32(r.return_),
+        };
+        Self::put(&self.reward, &reward);
+        Self::put(&self.metrics, &MetricsMsg::new(episode, r));
+    }
+
+    /// Publishes an episode event (start or end).
+    pub fn publish_event(&self, event: &EpisodeEventMsg) {
+        Self::put(&self.event, event);
+    }
+
+    /// Publishes a free-form event (a rejected command, a note).
+    pub fn publish_note(&self, note: &serde_json::Value) {
+        Self::put(&self.event, note);
+    }
+
+    /// Remote commands received since the last call: accepted ones become operator inputs
+    /// (only with `--accept-remote-commands`), others are rejected with a reason.
+    pub fn poll_commands(&self) -> Vec<RemoteCommand> {
+        let mut out = Vec::new();
+        while let Ok(Some(sample)) = self.commands.try_recv() {
+            let key = sample.key_expr().as_str().to_string();
+            let payload = sample.payload().to_bytes();
+            let parsed = parse_command(&key, &payload, self.bounds);
+            let result = match parsed {
+                RemoteCommand::Accepted(_) if !self.accept_remote_commands => RemoteCommand::Rejected(format!(
+                    "{key}: remote commands are off (start the session with --accept-remote-commands)"
+                )),
+                other => other,
+            };
+            if let RemoteCommand::Rejected(why) = &result {
+                self.publish_note(
+                    &serde_json::json!({ "event": "command_rejected", "key": key, "reason": why }),
+                );
+            }
+            out.push(result);
+        }
+        out
+    }
+
+    /// Closes the session (the liveliness token goes with it).
+    pub fn close(self) {
+        let Bus { session, .. } = self;
+        let _ = session.close().wait();
+    }
+}
