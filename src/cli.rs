@@ -141,7 +141,7 @@ pub struct ZenohArgs {
 impl ZenohArgs {
     /// The bus options these flags describe.
     pub fn options(&self) -> BusOptions {
-        let listen = if self.listen.is_empty() && self.config.is_none() {
+        let listen = if self.listen.is_empty() {
             vec![crate::bus::DEFAULT_LISTEN.to_string()]
         } else {
             self.listen.clone()
@@ -851,6 +851,19 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
             recording.replay_verify_realtime_factor
         );
     }
+    let bus = crate::bench::bench_bus(&base, 10.0, args.sim_seconds)?;
+    if !args.json {
+        println!(
+            "zenoh (3 drones, loopback): latency p50 {:.3} ms p99 {:.3} ms, {} of {} states received, {:.0} msg/s at the control rate; {:.0}× real time publishing vs {:.0}× without",
+            bus.latency_p50_ms,
+            bus.latency_p99_ms,
+            bus.states_received,
+            bus.states_sent,
+            bus.messages_per_s,
+            bus.realtime_factor_publishing,
+            bus.realtime_factor_plain
+        );
+    }
     if args.json {
         let profile = if cfg!(debug_assertions) {
             "debug"
@@ -859,7 +872,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
         };
         let doc = serde_json::json!({
             "bench": "simulation", "profile": profile, "threads": 1,
-            "results": results, "recording": recording,
+            "results": results, "recording": recording, "zenoh": bus,
         });
         println!("{}", serde_json::to_string_pretty(&doc)?);
     }

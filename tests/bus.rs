@@ -336,3 +336,67 @@ fn a_taken_port_is_a_clear_error() {
         "{err}"
     );
 }
+
+#[test]
+fn the_documented_user_password_config_admits_only_its_user() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let config = root.join("assets/zenoh-usrpwd.json5");
+    let dir = tempfile::tempdir().unwrap();
+    // The example names its dictionary relative to the repository root.
+    let mut fly = skyhaul()
+        .current_dir(root)
+        .args([
+            "fly",
+            "--no-record",
+            "--realtime",
+            "2",
+            "--duration",
+            "8",
+            "--session-id",
+            "guarded",
+        ])
+        .args(["--zenoh-listen", &endpoint(7), "--zenoh-config"])
+        .arg(&config)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let list = |config: Option<&Path>| -> String {
+        let mut c = skyhaul();
+        c.current_dir(root).args([
+            "attach",
+            "--list",
+            "--json",
+            "--wait",
+            "3",
+            "--connect",
+            &endpoint(7),
+        ]);
+        if let Some(f) = config {
+            c.arg("--zenoh-config").arg(f);
+        }
+        String::from_utf8(c.output().unwrap().stdout).unwrap()
+    };
+    let start = Instant::now();
+    while !list(Some(&config)).contains("guarded") {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the right credentials never saw the session"
+        );
+    }
+    let wrong = dir.path().join("wrong.json5");
+    let text = std::fs::read_to_string(&config)
+        .unwrap()
+        .replace("change-me", "wrong");
+    std::fs::write(&wrong, text).unwrap();
+    assert!(
+        !list(Some(&wrong)).contains("guarded"),
+        "a wrong password was admitted"
+    );
+    assert!(
+        !list(None).contains("guarded"),
+        "no credentials were admitted"
+    );
+    let _ = fly.kill();
+    let _ = fly.wait();
+}

@@ -76,8 +76,10 @@ pub enum BusError {
     Declare(String),
 }
 
-/// Builds a Zenoh configuration: the file (if any), then peer mode, multicast scouting off, and
-/// the given endpoints.
+/// Builds a Zenoh configuration: the file (if any) for everything but the endpoints, then peer
+/// mode (unless the file sets a mode), multicast scouting off, and the endpoints of `opts` —
+/// endpoints always come from the command line, so no file can make a session listen beyond
+/// what was asked.
 pub fn zenoh_config(opts: &BusOptions) -> Result<zenoh::Config, BusError> {
     let mut c = match &opts.config_file {
         Some(p) => zenoh::Config::from_file(p)
@@ -88,17 +90,15 @@ pub fn zenoh_config(opts: &BusOptions) -> Result<zenoh::Config, BusError> {
         c.insert_json5(key, &value)
             .map_err(|e| BusError::Config(format!("{key} = {value}: {e}")))
     };
-    if opts.config_file.is_none() {
+    let file_sets_mode =
+        opts.config_file.is_some() && c.get_json("mode").is_ok_and(|m| m != "null");
+    if !file_sets_mode {
         set(&mut c, "mode", "\"peer\"".into())?;
     }
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
     let list = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
-    if opts.config_file.is_none() || !opts.listen.is_empty() {
-        set(&mut c, "listen/endpoints", list(&opts.listen))?;
-    }
-    if opts.config_file.is_none() || !opts.connect.is_empty() {
-        set(&mut c, "connect/endpoints", list(&opts.connect))?;
-    }
+    set(&mut c, "listen/endpoints", list(&opts.listen))?;
+    set(&mut c, "connect/endpoints", list(&opts.connect))?;
     Ok(c)
 }
 
