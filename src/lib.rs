@@ -9,6 +9,7 @@ pub mod cli;
 pub mod control;
 pub mod episode;
 pub mod metrics;
+pub mod pets;
 pub mod record;
 pub mod reward;
 pub mod scenario;

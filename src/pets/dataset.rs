@@ -1,0 +1,393 @@
+//! Transition datasets `(s, a, s' − s)` for learning the team's dynamics (thesis §3.3.1): built
+//! from flights or recordings, filtered (out-of-bounds samples and their neighbours, implausible
+//! jumps, non-finite values), normalized by the training mean and standard deviation.
+//!
+//! File format (`.skyds`): one JSON header line, then the rows as little-endian f32
+//! (`states`, `actions`, `deltas`, each `rows × dim`).
+
+use crate::control::pid::wrap_angle;
+use crate::control::Stick;
+use crate::scenario::Scenario;
+use crate::sim::state::{state_dim, TeamState, DRONE_STATE_DIM};
+use serde::{Deserialize, Serialize};
+use std::io::{BufRead, Read, Write};
+use std::path::Path;
+
+/// Whether component `i` of a state vector is an angle (roll, pitch, yaw of a drone or the payload).
+pub fn is_angle(i: usize, drones: usize) -> bool {
+    let base = DRONE_STATE_DIM * drones;
+    if i < base {
+        (6..9).contains(&(i % DRONE_STATE_DIM))
+    } else {
+        (6..9).contains(&(i - base))
+    }
+}
+
+/// `next − state`, with angle differences wrapped to (−π, π].
+pub fn state_delta(state: &[f32], next: &[f32], drones: usize) -> Vec<f32> {
+    state
+        .iter()
+        .zip(next)
+        .enumerate()
+        .map(|(i, (a, b))| {
+            if is_angle(i, drones) {
+                wrap_angle(b - a)
+            } else {
+                b - a
+            }
+        })
+        .collect()
+}
+
+/// A stable hash of the scenario's text (FNV-1a), stored with datasets and models.
+pub fn scenario_hash(s: &Scenario) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in s.to_toml_string().bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+/// The header of a dataset file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetHeader {
+    /// Format name and version.
+    pub format: String,
+    /// Scenario name.
+    pub scenario: String,
+    /// Hash of the scenario text.
+    pub scenario_hash: u64,
+    /// Drones in the team.
+    pub drones: usize,
+    /// Whether there is a payload.
+    pub payload: bool,
+    /// State vector length.
+    pub state_dim: usize,
+    /// Action vector length.
+    pub action_dim: usize,
+    /// Rows.
+    pub rows: usize,
+    /// Simulated time the rows cover, s.
+    pub sim_time_s: f64,
+}
+
+/// Transitions, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    /// Shape and provenance.
+    pub header: DatasetHeader,
+    /// States, `rows × state_dim`.
+    pub states: Vec<f32>,
+    /// Actions, `rows × action_dim`.
+    pub actions: Vec<f32>,
+    /// State deltas, `rows × state_dim`.
+    pub deltas: Vec<f32>,
+}
+
+/// Limits beyond which one control step's change is implausible (a reset, a blow-up).
+#[derive(Debug, Clone, Copy)]
+pub struct JumpLimits {
+    /// Position change, m.
+    pub position_m: f32,
+    /// Velocity change, m/s.
+    pub velocity_m_s: f32,
+    /// Angle change, rad.
+    pub angle_rad: f32,
+    /// Body-rate change, rad/s.
+    pub rate_rad_s: f32,
+}
+
+impl Default for JumpLimits {
+    fn default() -> Self {
+        JumpLimits {
+            position_m: 1.0,
+            velocity_m_s: 3.0,
+            angle_rad: 0.8,
+            rate_rad_s: 15.0,
+        }
+    }
+}
+
+/// Builds datasets episode by episode, filtering as it goes.
+pub struct DatasetBuilder {
+    data: Dataset,
+    lo: [f32; 3],
+    hi: [f32; 3],
+    limits: JumpLimits,
+    /// Candidate rows of the current episode, with whether each is acceptable.
+    episode: Vec<(Vec<f32>, Vec<f32>, Vec<f32>, bool)>,
+    dt_s: f64,
+    /// Rows dropped by the filter.
+    pub dropped: usize,
+}
+
+impl DatasetBuilder {
+    /// An empty dataset for a scenario.
+    pub fn new(s: &Scenario) -> DatasetBuilder {
+        let drones = s.team.drones;
+        let payload = s.payload.enabled;
+        DatasetBuilder {
+            data: Dataset {
+                header: DatasetHeader {
+                    format: "skyhaul-dataset-1".into(),
+                    scenario: s.name.clone(),
+                    scenario_hash: scenario_hash(s),
+                    drones,
+                    payload,
+                    state_dim: state_dim(drones, payload),
+                    action_dim: 4 * drones,
+                    rows: 0,
+                    sim_time_s: 0.0,
+                },
+                states: Vec::new(),
+                actions: Vec::new(),
+                deltas: Vec::new(),
+            },
+            lo: s.world.bounds_min_m,
+            hi: s.world.bounds_max_m,
+            limits: JumpLimits::default(),
+            episode: Vec::new(),
+            dt_s: s.world.control_dt_s as f64,
+            dropped: 0,
+        }
+    }
+
+    fn plausible(&self, state: &[f32], action: &[f32], delta: &[f32]) -> bool {
+        let h = &self.data.header;
+        if !state
+            .iter()
+            .chain(action)
+            .chain(delta)
+            .all(|x| x.is_finite())
+        {
+            return false;
+        }
+        if action.iter().any(|a| a.abs() > 1.0 + 1e-6) {
+            return false;
+        }
+        let inside = |p: &[f32]| (0..3).all(|k| p[k] >= self.lo[k] && p[k] <= self.hi[k]);
+        let bodies = h.drones + usize::from(h.payload);
+        for b in 0..bodies {
+            let base = DRONE_STATE_DIM * b;
+            if !inside(&state[base..base + 3]) {
+                return false;
+            }
+        }
+        delta.iter().enumerate().all(|(i, d)| {
+            let (base, k) = if i < DRONE_STATE_DIM * h.drones {
+                (i % DRONE_STATE_DIM, 0)
+            } else {
+                (i - DRONE_STATE_DIM * h.drones, 1)
+            };
+            let _ = k;
+            let limit = match base {
+                0..=2 => self.limits.position_m,
+                3..=5 => self.limits.velocity_m_s,
+                6..=8 => self.limits.angle_rad,
+                _ => self.limits.rate_rad_s,
+            };
+            d.abs() <= limit
+        })
+    }
+
+    /// Adds one transition of the current episode.
+    pub fn push(&mut self, state: &TeamState, actions: &[Stick], next: &TeamState) {
+        let s = state.to_vector();
+        let n = next.to_vector();
+        let a: Vec<f32> = actions.iter().flat_map(|x| x.to_array()).collect();
+        let d = state_delta(&s, &n, self.data.header.drones);
+        let ok = self.plausible(&s, &a, &d);
+        self.episode.push((s, a, d, ok));
+    }
+
+    /// Ends the current episode: rows that failed the filter are dropped with their neighbours.
+    pub fn end_episode(&mut self) {
+        let rows = std::mem::take(&mut self.episode);
+        let bad: Vec<bool> = rows.iter().map(|r| !r.3).collect();
+        for (i, (s, a, d, _)) in rows.into_iter().enumerate() {
+            let near_bad =
+                bad[i] || (i > 0 && bad[i - 1]) || bad.get(i + 1).copied().unwrap_or(false);
+            if near_bad {
+                self.dropped += 1;
+                continue;
+            }
+            self.data.states.extend(s);
+            self.data.actions.extend(a);
+            self.data.deltas.extend(d);
+            self.data.header.rows += 1;
+            self.data.header.sim_time_s += self.dt_s;
+        }
+    }
+
+    /// The dataset built so far (the current episode must be ended first).
+    pub fn finish(mut self) -> Dataset {
+        self.end_episode();
+        self.data
+    }
+}
+
+impl Dataset {
+    /// Rows.
+    pub fn len(&self) -> usize {
+        self.header.rows
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.header.rows == 0
+    }
+
+    /// Appends another dataset of the same shape.
+    pub fn extend(&mut self, other: &Dataset) -> anyhow::Result<()> {
+        let (a, b) = (&self.header, &other.header);
+        anyhow::ensure!(
+            a.state_dim == b.state_dim && a.action_dim == b.action_dim,
+            "datasets do not fit together: {}+{} vs {}+{} values",
+            a.state_dim,
+            a.action_dim,
+            b.state_dim,
+            b.action_dim
+        );
+        self.states.extend_from_slice(&other.states);
+        self.actions.extend_from_slice(&other.actions);
+        self.deltas.extend_from_slice(&other.deltas);
+        self.header.rows += other.header.rows;
+        self.header.sim_time_s += other.header.sim_time_s;
+        Ok(())
+    }
+
+    /// Writes the dataset file.
+    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
+        let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+        writeln!(f, "{}", serde_json::to_string(&self.header)?)?;
+        for v in [&self.states, &self.actions, &self.deltas] {
+            for x in v.iter() {
+                f.write_all(&x.to_le_bytes())?;
+            }
+        }
+        f.flush()?;
+        Ok(())
+    }
+
+    /// Reads a dataset file, checking its shape.
+    pub fn load(path: &Path) -> anyhow::Result<Dataset> {
+        let mut r = std::io::BufReader::new(
+            std::fs::File::open(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+        );
+        let mut line = String::new();
+        r.read_line(&mut line)?;
+        let header: DatasetHeader = serde_json::from_str(&line)
+            .map_err(|e| anyhow::anyhow!("{}: not a skyhaul dataset ({e})", path.display()))?;
+        anyhow::ensure!(
+            header.format == "skyhaul-dataset-1",
+            "{}: unknown dataset format {}",
+            path.display(),
+            header.format
+        );
+        let mut read = |n: usize| -> anyhow::Result<Vec<f32>> {
+            let mut bytes = vec![0u8; n * 4];
+            r.read_exact(&mut bytes)
+                .map_err(|e| anyhow::anyhow!("{}: truncated ({e})", path.display()))?;
+            Ok(bytes
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect())
+        };
+        let states = read(header.rows * header.state_dim)?;
+        let actions = read(header.rows * header.action_dim)?;
+        let deltas = read(header.rows * header.state_dim)?;
+        Ok(Dataset {
+            header,
+            states,
+            actions,
+            deltas,
+        })
+    }
+}
+
+/// Mean and standard deviation per column, for normalization (eq. 3.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normalizer {
+    /// Column means.
+    pub mean: Vec<f32>,
+    /// Column standard deviations (at least 1e-3).
+    pub std: Vec<f32>,
+}
+
+impl Normalizer {
+    /// Fits columns of a row-major matrix with `cols` columns.
+    pub fn fit(data: &[f32], cols: usize) -> Normalizer {
+        let rows = (data.len() / cols).max(1);
+        let mut mean = vec![0.0f64; cols];
+        for row in data.chunks_exact(cols) {
+            for (m, x) in mean.iter_mut().zip(row) {
+                *m += *x as f64;
+            }
+        }
+        mean.iter_mut().for_each(|m| *m /= rows as f64);
+        let mut var = vec![0.0f64; cols];
+        for row in data.chunks_exact(cols) {
+            for ((v, x), m) in var.iter_mut().zip(row).zip(&mean) {
+                *v += (*x as f64 - m).powi(2);
+            }
+        }
+        Normalizer {
+            mean: mean.iter().map(|m| *m as f32).collect(),
+            std: var
+                .iter()
+                .map(|v| ((v / rows as f64).sqrt() as f32).max(1e-3))
+                .collect(),
+        }
+    }
+
+    /// Identity (for actions, already in [-1, 1], as in the thesis).
+    pub fn identity(cols: usize) -> Normalizer {
+        Normalizer {
+            mean: vec![0.0; cols],
+            std: vec![1.0; cols],
+        }
+    }
+
+    /// Normalizes one value of column `i`.
+    pub fn apply(&self, i: usize, x: f32) -> f32 {
+        (x - self.mean[i]) / self.std[i]
+    }
+
+    /// Un-normalizes one value of column `i`.
+    pub fn invert(&self, i: usize, z: f32) -> f32 {
+        z * self.std[i] + self.mean[i]
+    }
+}
+
+/// Builds a dataset from a recording's states and actions (teleop, PID or MPC sessions).
+pub fn dataset_from_recording(
+    rec: &crate::record::Recording,
+    name: &str,
+) -> anyhow::Result<Dataset> {
+    use crate::record::messages::{ActionMsg, StateMsg};
+    use crate::record::schema;
+    let session = rec.session(name)?;
+    let scenario = Scenario::from_toml_str(&session.scenario_toml, name)?;
+    let states: Vec<StateMsg> = rec.decode(schema::STATE.name).map_err(anyhow::Error::msg)?;
+    let actions: Vec<ActionMsg> = rec
+        .decode(schema::ACTION.name)
+        .map_err(anyhow::Error::msg)?;
+    let actions: std::collections::BTreeMap<(u64, u64), &ActionMsg> =
+        actions.iter().map(|a| ((a.episode, a.step), a)).collect();
+    let mut builder = DatasetBuilder::new(&scenario);
+    let mut previous: Option<&StateMsg> = None;
+    for s in &states {
+        match previous {
+            Some(p) if p.episode == s.episode && p.step + 1 == s.step => {
+                if let Some(a) = actions.get(&(s.episode, s.step)) {
+                    builder.push(&p.to_state(), &a.to_sticks(), &s.to_state());
+                }
+            }
+            Some(p) if p.episode != s.episode => builder.end_episode(),
+            _ => {}
+        }
+        previous = Some(s);
+    }
+    Ok(builder.finish())
+}

@@ -1,0 +1,599 @@
+//! The dynamics model: an ensemble of B probabilistic MLPs (SiLU hidden layers) that predict the
+//! mean and log-variance of the normalized state delta from the normalized state and the action
+//! (thesis §3.3.2, PETS). Trained with dfdx on runtime-shaped tensors: Gaussian negative
+//! log-likelihood with soft-bounded, learned log-variance limits (the PETS paper), or MSE (the
+//! thesis); Adam; each member on its own bootstrap of the training rows.
+
+use super::dataset::{scenario_hash, Dataset, Normalizer};
+use crate::scenario::Scenario;
+use dfdx::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The training loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Loss {
+    /// Gaussian negative log-likelihood with bounded log-variance (PETS).
+    Nll,
+    /// Mean squared error of the mean (the thesis).
+    Mse,
+}
+
+/// How to train.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Ensemble members.
+    pub ensemble: usize,
+    /// Hidden layers.
+    pub hidden_layers: usize,
+    /// Units per hidden layer.
+    pub hidden_units: usize,
+    /// Loss.
+    pub loss: Loss,
+    /// Adam learning rate.
+    pub learning_rate: f32,
+    /// Rows per gradient step and member.
+    pub batch_size: usize,
+    /// Passes over the training rows.
+    pub epochs: usize,
+    /// Fraction of rows held out for validation.
+    pub holdout_fraction: f32,
+    /// Seed of initialization, bootstraps and batches.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            ensemble: 5,
+            hidden_layers: 3,
+            hidden_units: 128,
+            loss: Loss::Nll,
+            learning_rate: 1e-3,
+            batch_size: 256,
+            epochs: 40,
+            holdout_fraction: 0.1,
+            seed: 1,
+        }
+    }
+}
+
+/// One dense layer, `y = x W + b`, W row-major `inputs × outputs`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Layer {
+    /// Inputs.
+    pub inputs: usize,
+    /// Outputs.
+    pub outputs: usize,
+    /// Weights, `inputs × outputs`.
+    pub weights: Vec<f32>,
+    /// Biases.
+    pub bias: Vec<f32>,
+}
+
+/// One ensemble member: hidden layers with SiLU, then a linear layer to `2 × state_dim`
+/// (mean, raw log-variance).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Member {
+    /// The layers, input first.
+    pub layers: Vec<Layer>,
+}
+
+/// A trained ensemble with everything needed to use it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Ensemble {
+    /// Format name and version.
+    pub format: String,
+    /// Scenario it was trained for.
+    pub scenario: String,
+    /// Hash of that scenario's text.
+    pub scenario_hash: u64,
+    /// Drones and payload (the state layout).
+    pub drones: usize,
+    /// Whether there is a payload.
+    pub payload: bool,
+    /// State length.
+    pub state_dim: usize,
+    /// Action length.
+    pub action_dim: usize,
+    /// Normalizer of states (inputs).
+    pub state_norm: Normalizer,
+    /// Normalizer of deltas (outputs).
+    pub delta_norm: Normalizer,
+    /// Upper log-variance bound per output (learned).
+    pub max_logvar: Vec<f32>,
+    /// Lower log-variance bound per output (learned).
+    pub min_logvar: Vec<f32>,
+    /// The members.
+    pub members: Vec<Member>,
+    /// How it was trained.
+    pub train: TrainConfig,
+}
+
+/// Losses after training.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainReport {
+    /// Training rows.
+    pub train_rows: usize,
+    /// Validation rows.
+    pub validation_rows: usize,
+    /// Validation MSE of the mean, in normalized delta units, before training.
+    pub initial_validation_mse: f32,
+    /// ... after training.
+    pub validation_mse: f32,
+    /// Validation Gaussian NLL per value, after training.
+    pub validation_nll: f32,
+    /// Validation MSE of predicting the training mean delta (a constant baseline).
+    pub constant_baseline_mse: f32,
+    /// Training samples processed per second (all members).
+    pub samples_per_s: f64,
+}
+
+fn softplus(x: f32) -> f32 {
+    if x > 20.0 {
+        x
+    } else {
+        libm::log1pf(libm::expf(x))
+    }
+}
+
+impl Ensemble {
+    /// Input length (state and action).
+    pub fn input_dim(&self) -> usize {
+        self.state_dim + self.action_dim
+    }
+
+    /// Bounded log-variance of output `j` from its raw value (the PETS soft clamp).
+    pub fn bound_logvar(&self, j: usize, raw: f32) -> f32 {
+        let hi = self.max_logvar[j];
+        let lo = self.min_logvar[j];
+        let lv = hi - softplus(hi - raw);
+        lo + softplus(lv - lo)
+    }
+
+    /// Saves the model (JSON).
+    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
+        std::fs::write(path, serde_json::to_vec(self)?)?;
+        Ok(())
+    }
+
+    /// Loads a model.
+    pub fn load(path: &Path) -> anyhow::Result<Ensemble> {
+        let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let model: Ensemble = serde_json::from_slice(&bytes)
+            .map_err(|e| anyhow::anyhow!("{}: not a skyhaul model ({e})", path.display()))?;
+        anyhow::ensure!(
+            model.format == "skyhaul-ensemble-1",
+            "{}: unknown model format {}",
+            path.display(),
+            model.format
+        );
+        Ok(model)
+    }
+
+    /// Checks that the model fits a scenario (same state layout; warns via the error text when the
+    /// scenario text differs but the layout fits is not an error).
+    pub fn check_fits(&self, s: &Scenario) -> anyhow::Result<()> {
+        let dim = crate::sim::state::state_dim(s.team.drones, s.payload.enabled);
+        anyhow::ensure!(
+            self.drones == s.team.drones && self.payload == s.payload.enabled && self.state_dim == dim,
+            "the model was trained for scenario `{}` ({} drones, payload {}, state {} values); scenario `{}` has {} drones, payload {}, state {} values",
+            self.scenario,
+            self.drones,
+            self.payload,
+            self.state_dim,
+            s.name,
+            s.team.drones,
+            s.payload.enabled,
+            dim
+        );
+        Ok(())
+    }
+
+    /// Whether the model was trained on exactly this scenario text.
+    pub fn same_scenario(&self, s: &Scenario) -> bool {
+        self.scenario_hash == scenario_hash(s)
+    }
+}
+
+type T2 = Tensor<(usize, usize), f32, Cpu>;
+type T1 = Tensor<(usize,), f32, Cpu>;
+
+/// One member's parameters as dfdx tensors, with Adam moments.
+struct MemberParams {
+    weights: Vec<T2>,
+    biases: Vec<T1>,
+    m: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
+}
+
+impl MemberParams {
+    fn new(dev: &Cpu, dims: &[usize], rng: &mut ChaCha8Rng) -> MemberParams {
+        let mut weights = Vec::new();
+        let mut biases = Vec::new();
+        for w in dims.windows(2) {
+            let (i, o) = (w[0], w[1]);
+            // Truncated-normal-like init, std 1/(2 sqrt(in)) as in the PETS reference.
+            let std = 1.0 / (2.0 * (i as f32).sqrt());
+            let values: Vec<f32> = (0..i * o)
+                .map(|_| (crate::sim::rng::standard_normal(rng)).clamp(-2.0, 2.0) * std)
+                .collect();
+            weights.push(dev.tensor_from_vec(values, (i, o)));
+            biases.push(dev.tensor_from_vec(vec![0.0; o], (o,)));
+        }
+        let sizes: Vec<usize> = weights
+            .iter()
+            .map(|w| w.shape().0 * w.shape().1)
+            .chain(biases.iter().map(|b| b.shape().0))
+            .collect();
+        MemberParams {
+            weights,
+            biases,
+            m: sizes.iter().map(|n| vec![0.0; *n]).collect(),
+            v: sizes.iter().map(|n| vec![0.0; *n]).collect(),
+        }
+    }
+}
+
+type Traced2 = Tensor<(usize, usize), f32, Cpu, OwnedTape<f32, Cpu>>;
+
+/// `x · sigmoid(x)` with gradients through both factors (dfdx 0.13 has no SiLU). The sigmoid
+/// branch shares `x`'s tape, so backprop reaches `x` along both paths.
+fn silu(x: Traced2) -> Traced2 {
+    let (x, tape) = x.split_tape();
+    let s = x.clone().put_tape(tape).sigmoid();
+    let (s, tape) = s.split_tape();
+    x.put_tape(tape) * s
+}
+
+fn softplus_t(x: Traced2) -> Traced2 {
+    (x.exp() + 1.0).ln()
+}
+
+/// Forward of one member with the tape: (mean, bounded log-variance), normalized units.
+fn forward_traced(
+    p: &MemberParams,
+    x: &T2,
+    max_lv: &T1,
+    min_lv: &T1,
+    state_dim: usize,
+) -> (Traced2, T2) {
+    let rows = x.shape().0;
+    let mut h: Traced2 = x.leaky_trace();
+    let last = p.weights.len() - 1;
+    for (k, (w, b)) in p.weights.iter().zip(&p.biases).enumerate() {
+        let o = w.shape().1;
+        let z = h.matmul(w.clone()) + b.clone().broadcast_like::<_, Axis<0>>(&(rows, o));
+        h = if k < last { silu(z) } else { z };
+    }
+    let (out, tape) = h.split_tape();
+    let mean = out
+        .clone()
+        .put_tape(tape)
+        .slice((.., 0..state_dim))
+        .realize::<(usize, usize)>();
+    let (mean, tape) = mean.split_tape();
+    let raw = out
+        .put_tape(tape)
+        .slice((.., state_dim..2 * state_dim))
+        .realize::<(usize, usize)>();
+    let hi: T2 = max_lv
+        .clone()
+        .broadcast_like::<_, Axis<0>>(&(rows, state_dim));
+    let lo: T2 = min_lv
+        .clone()
+        .broadcast_like::<_, Axis<0>>(&(rows, state_dim));
+    // logvar = hi − softplus(hi − raw); logvar = lo + softplus(logvar − lo). The traced tensor
+    // always stands on the left of an operation.
+    let (raw, tape) = raw.split_tape();
+    let upper = softplus_t(raw.put_tape(tape).negate() + hi.clone()).negate() + hi;
+    let lv = softplus_t(upper - lo.clone()) + lo;
+    let (lv, tape) = lv.split_tape();
+    // The mean carries the tape; the log-variance's id is on it.
+    (mean.put_tape(tape), lv)
+}
+
+fn adam_step(values: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32], lr: f32, t: i32) {
+    let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
+    let c1 = 1.0 - b1.powi(t);
+    let c2 = 1.0 - b2.powi(t);
+    for i in 0..values.len() {
+        m[i] = b1 * m[i] + (1.0 - b1) * grads[i];
+        v[i] = b2 * v[i] + (1.0 - b2) * grads[i] * grads[i];
+        values[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
+    }
+}
+
+/// The loss of one batch, with the tape.
+fn batch_loss(
+    mean: Traced2,
+    lv: T2,
+    y: &T2,
+    loss: Loss,
+) -> Tensor<(), f32, Cpu, OwnedTape<f32, Cpu>> {
+    let err = (mean - y.clone()).square();
+    match loss {
+        Loss::Mse => err.mean(),
+        Loss::Nll => {
+            // mean((μ − y)² · exp(−logvar) + logvar), threading the one tape through logvar's ops.
+            let (err, tape) = err.split_tape();
+            let inv_var = lv.clone().put_tape(tape).negate().exp();
+            let (inv_var, tape) = inv_var.split_tape();
+            let weighted = err.put_tape(tape) * inv_var;
+            (weighted + lv).mean()
+        }
+    }
+}
+
+/// Normalized inputs (state, action) and targets (delta) of the given rows.
+fn rows_to_tensors(
+    dev: &Cpu,
+    data: &Dataset,
+    rows: &[usize],
+    sn: &Normalizer,
+    dn: &Normalizer,
+) -> (T2, T2) {
+    let (s, a) = (data.header.state_dim, data.header.action_dim);
+    let mut x = Vec::with_capacity(rows.len() * (s + a));
+    let mut y = Vec::with_capacity(rows.len() * s);
+    for &r in rows {
+        let st = &data.states[r * s..(r + 1) * s];
+        x.extend(st.iter().enumerate().map(|(i, v)| sn.apply(i, *v)));
+        x.extend_from_slice(&data.actions[r * a..(r + 1) * a]);
+        y.extend(
+            data.deltas[r * s..(r + 1) * s]
+                .iter()
+                .enumerate()
+                .map(|(i, v)| dn.apply(i, *v)),
+        );
+    }
+    (
+        dev.tensor_from_vec(x, (rows.len(), s + a)),
+        dev.tensor_from_vec(y, (rows.len(), s)),
+    )
+}
+
+/// Validation MSE and NLL (per value) of the ensemble mean prediction on `x`, `y`.
+fn evaluate(
+    members: &[MemberParams],
+    x: &T2,
+    y: &T2,
+    max_lv: &T1,
+    min_lv: &T1,
+    state_dim: usize,
+) -> (f32, f32) {
+    let (mut mse, mut nll) = (0.0f32, 0.0f32);
+    for p in members {
+        let (mean, lv) = forward_traced(p, x, max_lv, min_lv, state_dim);
+        let (mean, _) = mean.split_tape();
+        let (m, l, t) = (mean.as_vec(), lv.as_vec(), y.as_vec());
+        let n = t.len().max(1) as f32;
+        mse += m.iter().zip(&t).map(|(a, b)| (a - b).powi(2)).sum::<f32>() / n;
+        nll += m
+            .iter()
+            .zip(&t)
+            .zip(&l)
+            .map(|((a, b), lv)| {
+                0.5 * ((a - b).powi(2) * (-lv).exp() + lv + std::f32::consts::TAU.ln())
+            })
+            .sum::<f32>()
+            / n;
+    }
+    let b = members.len().max(1) as f32;
+    (mse / b, nll / b)
+}
+
+/// Trains an ensemble on a dataset. `progress(epoch, validation_mse)` is called after each epoch.
+pub fn train(
+    data: &Dataset,
+    scenario: &Scenario,
+    cfg: &TrainConfig,
+    progress: &mut dyn FnMut(usize, f32),
+) -> anyhow::Result<(Ensemble, TrainReport)> {
+    let h = &data.header;
+    anyhow::ensure!(data.len() >= 20, "too few rows to train on: {}", data.len());
+    anyhow::ensure!(
+        cfg.ensemble >= 1 && cfg.hidden_layers >= 1 && cfg.hidden_units >= 1,
+        "empty network"
+    );
+    let (s, a) = (h.state_dim, h.action_dim);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut order: Vec<usize> = (0..data.len()).collect();
+    for i in (1..order.len()).rev() {
+        order.swap(i, rng.random_range(0..=i));
+    }
+    let holdout =
+        ((data.len() as f32 * cfg.holdout_fraction).round() as usize).clamp(1, data.len() / 2);
+    let (val_rows, train_rows) = order.split_at(holdout);
+    let train_rows = train_rows.to_vec();
+    // Normalizers from the training rows only.
+    let gather = |v: &[f32], dim: usize| -> Vec<f32> {
+        train_rows
+            .iter()
+            .flat_map(|&r| v[r * dim..(r + 1) * dim].to_vec())
+            .collect()
+    };
+    let state_norm = Normalizer::fit(&gather(&data.states, s), s);
+    let delta_norm = Normalizer::fit(&gather(&data.deltas, s), s);
+
+    let dev = Cpu::seed_from_u64(cfg.seed);
+    let mut dims = vec![s + a];
+    dims.extend(std::iter::repeat_n(cfg.hidden_units, cfg.hidden_layers));
+    dims.push(2 * s);
+    let mut members: Vec<MemberParams> = (0..cfg.ensemble)
+        .map(|_| MemberParams::new(&dev, &dims, &mut rng))
+        .collect();
+    let mut max_lv = vec![0.5f32; s];
+    let mut min_lv = vec![-10.0f32; s];
+    let (mut lv_m, mut lv_v) = (vec![vec![0.0f32; s]; 2], vec![vec![0.0f32; s]; 2]);
+    let bootstraps: Vec<Vec<usize>> = (0..cfg.ensemble)
+        .map(|_| {
+            (0..train_rows.len())
+                .map(|_| train_rows[rng.random_range(0..train_rows.len())])
+                .collect()
+        })
+        .collect();
+    let (vx, vy) = rows_to_tensors(&dev, data, val_rows, &state_norm, &delta_norm);
+    let lvt = |v: &[f32]| -> T1 { dev.tensor_from_vec(v.to_vec(), (s,)) };
+    let (initial_mse, _) = evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
+    // Constant baseline: predict the training mean delta (zero in normalized units).
+    let baseline = vy.as_vec().iter().map(|v| v * v).sum::<f32>() / vy.as_vec().len().max(1) as f32;
+
+    let batch = cfg.batch_size.min(train_rows.len()).max(1);
+    let batches = (train_rows.len() / batch).max(1);
+    let mut t = 0i32;
+    let started = std::time::Instant::now();
+    let mut samples = 0usize;
+    let mut last_mse = initial_mse;
+    for epoch in 0..cfg.epochs {
+        let mut perms: Vec<Vec<usize>> = bootstraps.clone();
+        for p in &mut perms {
+            for i in (1..p.len()).rev() {
+                p.swap(i, rng.random_range(0..=i));
+            }
+        }
+        for b in 0..batches {
+            t += 1;
+            let mut lv_grads = [vec![0.0f32; s], vec![0.0f32; s]];
+            for (k, p) in members.iter_mut().enumerate() {
+                let rows = &perms[k][b * batch..((b + 1) * batch).min(perms[k].len())];
+                let (x, y) = rows_to_tensors(&dev, data, rows, &state_norm, &delta_norm);
+                let (hi, lo) = (lvt(&max_lv), lvt(&min_lv));
+                let (mean, lv) = forward_traced(p, &x, &hi, &lo, s);
+                let mut loss = batch_loss(mean, lv, &y, cfg.loss);
+                if cfg.loss == Loss::Nll {
+                    // Keep the bounds tight (the PETS regularizer), on the same tape.
+                    let (l, tape) = loss.split_tape();
+                    let reg_hi = hi.clone().put_tape(tape).sum::<(), _>() * 0.01;
+                    let (reg_hi, tape) = reg_hi.split_tape();
+                    let reg_lo = lo.clone().put_tape(tape).sum::<(), _>() * -0.01;
+                    let (reg_lo, tape) = reg_lo.split_tape();
+                    loss = l.put_tape(tape) + reg_hi + reg_lo;
+                }
+                let grads = loss.backward();
+                for (i, w) in p.weights.iter_mut().enumerate() {
+                    let g = grads.get(w).as_vec();
+                    let mut values = w.as_vec();
+                    adam_step(
+                        &mut values,
+                        &g,
+                        &mut p.m[i],
+                        &mut p.v[i],
+                        cfg.learning_rate,
+                        t,
+                    );
+                    w.copy_from(&values);
+                }
+                let nw = p.weights.len();
+                for (i, bias) in p.biases.iter_mut().enumerate() {
+                    let g = grads.get(bias).as_vec();
+                    let mut values = bias.as_vec();
+                    adam_step(
+                        &mut values,
+                        &g,
+                        &mut p.m[nw + i],
+                        &mut p.v[nw + i],
+                        cfg.learning_rate,
+                        t,
+                    );
+                    bias.copy_from(&values);
+                }
+                if cfg.loss == Loss::Nll {
+                    for (acc, g) in lv_grads[0].iter_mut().zip(grads.get(&hi).as_vec()) {
+                        *acc += g;
+                    }
+                    for (acc, g) in lv_grads[1].iter_mut().zip(grads.get(&lo).as_vec()) {
+                        *acc += g;
+                    }
+                }
+                samples += rows.len();
+            }
+            if cfg.loss == Loss::Nll {
+                adam_step(
+                    &mut max_lv,
+                    &lv_grads[0],
+                    &mut lv_m[0],
+                    &mut lv_v[0],
+                    cfg.learning_rate,
+                    t,
+                );
+                adam_step(
+                    &mut min_lv,
+                    &lv_grads[1],
+                    &mut lv_m[1],
+                    &mut lv_v[1],
+                    cfg.learning_rate,
+                    t,
+                );
+            }
+        }
+        let (mse, _) = evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
+        last_mse = mse;
+        progress(epoch, mse);
+    }
+    let samples_per_s = samples as f64 / started.elapsed().as_secs_f64().max(1e-9);
+    let (validation_mse, validation_nll) =
+        evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
+    let _ = last_mse;
+    let model = Ensemble {
+        format: "skyhaul-ensemble-1".into(),
+        scenario: h.scenario.clone(),
+        scenario_hash: scenario_hash(scenario),
+        drones: h.drones,
+        payload: h.payload,
+        state_dim: s,
+        action_dim: a,
+        state_norm,
+        delta_norm,
+        max_logvar: max_lv,
+        min_logvar: min_lv,
+        members: members
+            .iter()
+            .map(|p| Member {
+                layers: p
+                    .weights
+                    .iter()
+                    .zip(&p.biases)
+                    .map(|(w, b)| Layer {
+                        inputs: w.shape().0,
+                        outputs: w.shape().1,
+                        weights: w.as_vec(),
+                        bias: b.as_vec(),
+                    })
+                    .collect(),
+            })
+            .collect(),
+        train: cfg.clone(),
+    };
+    let report = TrainReport {
+        train_rows: train_rows.len(),
+        validation_rows: val_rows.len(),
+        initial_validation_mse: initial_mse,
+        validation_mse,
+        validation_nll,
+        constant_baseline_mse: baseline,
+        samples_per_s,
+    };
+    Ok((model, report))
+}
+
+/// dfdx's forward of one member (no tape), for checking the fast forward: rows × 2·state_dim.
+pub fn dfdx_forward(model: &Ensemble, member: usize, inputs: &[f32], rows: usize) -> Vec<f32> {
+    let dev = Cpu::default();
+    let mut h: T2 = dev.tensor_from_vec(inputs.to_vec(), (rows, model.input_dim()));
+    let layers = &model.members[member].layers;
+    for (k, l) in layers.iter().enumerate() {
+        let w: T2 = dev.tensor_from_vec(l.weights.clone(), (l.inputs, l.outputs));
+        let b: T1 = dev.tensor_from_vec(l.bias.clone(), (l.outputs,));
+        let z = h.matmul(w) + b.broadcast_like::<_, Axis<0>>(&(rows, l.outputs));
+        h = if k + 1 < layers.len() {
+            z.clone() * z.sigmoid()
+        } else {
+            z
+        };
+    }
+    h.as_vec()
+}
