@@ -55,6 +55,12 @@ pub enum Command {
     },
     /// List live sessions on the bus, stream one's messages, or send it a command.
     Attach(AttachArgs),
+    /// Fly PID (or scripted teleop) episodes, or read recordings, into a transition dataset.
+    Collect(CollectArgs),
+    /// Train the dynamics ensemble on datasets.
+    Train(TrainArgs),
+    /// The PETS loop: initial PID data, then K iterations of train → fly MPC → add data.
+    Learn(LearnArgs),
     /// Measure simulation speed (steps per second, real-time factor) for 1, 3 and 8 drones.
     Bench(BenchArgs),
     /// Check scenario files and report the first problem of each.
@@ -72,6 +78,89 @@ pub enum ControllerKind {
     Pid,
     /// The leader flies by operator input (from `--script`), followers in formation.
     Teleop,
+    /// The leader flies by the PETS model-predictive controller (`--model`), followers in formation.
+    Mpc,
+}
+
+/// Planner options of `--controller mpc`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PlannerArgs {
+    /// The learned model (default: the shipped model of the scenario, `assets/models/<scenario>.json`).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Optimizer.
+    #[arg(long, value_enum, default_value = "cem")]
+    pub optimizer: crate::pets::planner::Optimizer,
+    /// Horizon H, control steps.
+    #[arg(long, default_value_t = 10)]
+    pub horizon: usize,
+    /// Sequences N (random shooting) or population (CEM).
+    #[arg(long, default_value_t = 100)]
+    pub sequences: usize,
+    /// Particles P.
+    #[arg(long, default_value_t = 10)]
+    pub particles: usize,
+    /// Trajectory sampling.
+    #[arg(long, value_enum, default_value = "ts-inf")]
+    pub propagation: crate::pets::planner::Propagation,
+    /// CEM elites.
+    #[arg(id = "cem_elites", long = "cem-elites", default_value_t = 10)]
+    pub elites: usize,
+    /// CEM iterations.
+    #[arg(id = "cem_iterations", long = "cem-iterations", default_value_t = 3)]
+    pub iterations: usize,
+}
+
+impl PlannerArgs {
+    /// The planner configuration.
+    pub fn config(&self, seed: u64) -> crate::pets::planner::PlannerConfig {
+        crate::pets::planner::PlannerConfig {
+            optimizer: self.optimizer,
+            horizon: self.horizon,
+            sequences: self.sequences,
+            particles: self.particles,
+            propagation: self.propagation,
+            elites: self.elites,
+            iterations: self.iterations,
+            alpha: 0.1,
+            seed,
+        }
+    }
+}
+
+/// The model for a scenario: the given file, or the shipped one, or a clear error.
+pub fn load_model(
+    path: Option<&PathBuf>,
+    scenario: &Scenario,
+) -> anyhow::Result<(crate::pets::model::Ensemble, PathBuf)> {
+    let path = match path {
+        Some(p) => p.clone(),
+        None => {
+            let shipped = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("assets/models")
+                .join(format!("{}.json", scenario.name));
+            anyhow::ensure!(
+                shipped.exists(),
+                "no shipped model fits scenario `{}` (looked for {}); train one with `skyhaul learn` and pass --model",
+                scenario.name,
+                shipped.display()
+            );
+            eprintln!("using the shipped model {}", shipped.display());
+            shipped
+        }
+    };
+    let model = crate::pets::model::Ensemble::load(&path)?;
+    model
+        .check_fits(scenario)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    if !model.same_scenario(scenario) {
+        eprintln!(
+            "note: {} was trained on a different version of scenario `{}`",
+            path.display(),
+            model.scenario
+        );
+    }
+    Ok((model, path))
 }
 
 /// Arguments of `skyhaul fly`.
@@ -110,6 +199,144 @@ pub struct FlyArgs {
     /// Zenoh options.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
+    /// Planner options (with `--controller mpc`).
+    #[command(flatten)]
+    pub planner: PlannerArgs,
+}
+
+/// Network and training sizes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainOpts {
+    /// Ensemble members B.
+    #[arg(long, default_value_t = 5)]
+    pub ensemble: usize,
+    /// Hidden layers.
+    #[arg(long, default_value_t = 3)]
+    pub layers: usize,
+    /// Units per hidden layer.
+    #[arg(long, default_value_t = 128)]
+    pub units: usize,
+    /// Passes over the data.
+    #[arg(long, default_value_t = 40)]
+    pub epochs: usize,
+    /// Rows per gradient step and member.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub learning_rate: f32,
+    /// Loss: nll (PETS) or mse (the thesis).
+    #[arg(long, default_value = "nll")]
+    pub loss: String,
+}
+
+impl TrainOpts {
+    /// The training configuration.
+    pub fn config(&self, seed: u64) -> anyhow::Result<crate::pets::model::TrainConfig> {
+        let loss = match self.loss.as_str() {
+            "nll" => crate::pets::model::Loss::Nll,
+            "mse" => crate::pets::model::Loss::Mse,
+            other => anyhow::bail!("--loss: `{other}` is not nll or mse"),
+        };
+        Ok(crate::pets::model::TrainConfig {
+            ensemble: self.ensemble,
+            hidden_layers: self.layers,
+            hidden_units: self.units,
+            loss,
+            learning_rate: self.learning_rate,
+            batch_size: self.batch,
+            epochs: self.epochs,
+            holdout_fraction: 0.1,
+            seed,
+        })
+    }
+}
+
+/// Arguments of `skyhaul collect`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CollectArgs {
+    /// Scenario file; default: the embedded default.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Episodes to fly.
+    #[arg(long, default_value_t = 5)]
+    pub episodes: u64,
+    /// Base seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Episode length, s.
+    #[arg(long)]
+    pub duration: Option<f32>,
+    /// pid, or teleop with --script.
+    #[arg(long, value_enum, default_value = "pid")]
+    pub controller: ControllerKind,
+    /// Operator inputs for teleop.
+    #[arg(long)]
+    pub script: Option<PathBuf>,
+    /// Exploration: Gaussian noise of this standard deviation added to the leader's stick.
+    #[arg(long, default_value_t = 0.0)]
+    pub action_noise: f32,
+    /// Build the dataset from recordings instead of flying.
+    #[arg(long = "from-recording")]
+    pub from_recording: Vec<PathBuf>,
+    /// The dataset file to write.
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+/// Arguments of `skyhaul train`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// Dataset files.
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
+    /// Scenario file the data came from; default: the embedded default.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Sizes.
+    #[command(flatten)]
+    pub train: TrainOpts,
+    /// The model file to write.
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+/// Arguments of `skyhaul learn`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LearnArgs {
+    /// Scenario file; default: the embedded default.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Seed of data collection, training and planning.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Simulated seconds of initial PID data.
+    #[arg(long, default_value_t = 120.0)]
+    pub initial_s: f64,
+    /// Exploration noise on the leader's stick while collecting the initial PID data.
+    #[arg(long, default_value_t = 0.1)]
+    pub action_noise: f32,
+    /// Aggregation iterations K.
+    #[arg(long, default_value_t = 10)]
+    pub iterations: usize,
+    /// Simulated seconds of MPC flight per iteration.
+    #[arg(long, default_value_t = 60.0)]
+    pub iteration_s: f64,
+    /// Length of each episode, s (default: the scenario's).
+    #[arg(long)]
+    pub episode_s: Option<f32>,
+    /// Sizes.
+    #[command(flatten)]
+    pub train: TrainOpts,
+    /// Planner.
+    #[command(flatten)]
+    pub planner: PlannerArgs,
+    /// The final model file.
+    #[arg(short, long)]
+    pub output: PathBuf,
 }
 
 /// Zenoh options of a session.
@@ -287,6 +514,9 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Inspect { file, json }) => inspect_cmd(&file, json),
         Some(Command::Recover { file, output }) => recover_cmd(&file, &output),
         Some(Command::Attach(args)) => attach_cmd(args),
+        Some(Command::Collect(args)) => collect_cmd(args),
+        Some(Command::Train(args)) => train_cmd(args),
+        Some(Command::Learn(args)) => learn_cmd(args),
         Some(Command::Bench(args)) => bench(args),
         Some(Command::Check { files }) => check(&files),
     }
@@ -372,6 +602,9 @@ fn tui(args: TuiArgs) -> anyhow::Result<ExitCode> {
         mode: match args.controller {
             ControllerKind::Pid => Mode::Pid,
             ControllerKind::Teleop => Mode::Teleop,
+            ControllerKind::Mpc => anyhow::bail!(
+                "the dashboard does not fly MPC yet: use `skyhaul fly --controller mpc`"
+            ),
         },
         command_line: command_line(),
         speed: crate::tui::live::REAL_TIME,
@@ -426,17 +659,33 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         None => InputScript::default(),
     };
     let base_seed = args.seed.unwrap_or(scenario.seeds.base);
-    let mode = match args.controller {
-        ControllerKind::Pid => Mode::Pid,
-        ControllerKind::Teleop => Mode::Teleop,
+    let mut attachment: Option<Vec<u8>> = None;
+    let (mut controller, mode_name): (Box<dyn Controller>, &str) = match args.controller {
+        ControllerKind::Pid => (Box::new(ModalController::new(&scenario, Mode::Pid)), "pid"),
+        ControllerKind::Teleop => (
+            Box::new(ModalController::new(&scenario, Mode::Teleop)),
+            "teleop",
+        ),
+        ControllerKind::Mpc => {
+            let (model, _) = load_model(args.planner.model.as_ref(), &scenario)?;
+            let planner = args.planner.config(base_seed);
+            attachment = Some(serde_json::to_vec(
+                &serde_json::json!({ "planner": planner, "model": model }),
+            )?);
+            (
+                Box::new(crate::pets::planner::MpcController::new(
+                    &scenario, model, planner,
+                )?),
+                "mpc",
+            )
+        }
     };
-    let mut controller = ModalController::new(&scenario, mode);
     let info = SessionInfo {
         scenario_toml: scenario.to_toml_string(),
         scenario_name: scenario.name.clone(),
         base_seed,
         episodes: args.episodes,
-        controller: mode.name().to_string(),
+        controller: mode_name.to_string(),
         command_line: command_line(),
     };
     let bus = open_bus(&args.zenoh, &scenario, base_seed)?;
@@ -446,7 +695,15 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         let path = args.record.clone().unwrap_or_else(|| {
             default_recording_path(Path::new("recordings"), &scenario.name, base_seed)
         });
-        Some(Recorder::create(&path, &scenario, &info)?)
+        let mut r = Recorder::create(&path, &scenario, &info)?;
+        if let Some(bytes) = &attachment {
+            r.attach(
+                crate::record::schema::MODEL_ATTACHMENT,
+                "application/json",
+                bytes,
+            )?;
+        }
+        Some(r)
     };
     install_interrupt_handler();
 
@@ -456,9 +713,7 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         writeln!(
             out,
             "scenario {} ({} drones), controller {}",
-            scenario.name,
-            scenario.team.drones,
-            mode.name()
+            scenario.name, scenario.team.drones, mode_name
         )?;
         writeln!(out, "{}", table_header())?;
     }
@@ -510,7 +765,7 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
                         }
                     }
                 }
-                let report = runner.step(&mut controller, &inputs)?;
+                let report = runner.step(controller.as_mut(), &inputs)?;
                 if let Some(r) = recorder.as_mut() {
                     r.step(episode, &report, &sources)?;
                 }
@@ -597,6 +852,205 @@ fn episode_event(
     }
 }
 
+/// Flies `episodes` episodes of `s` with `controller` and adds their transitions to `builder`;
+/// returns the summaries.
+fn fly_into_dataset(
+    s: &Scenario,
+    controller: &mut dyn Controller,
+    seeds: std::ops::Range<u64>,
+    script: &InputScript,
+    builder: &mut crate::pets::dataset::DatasetBuilder,
+    bar: &indicatif::ProgressBar,
+) -> anyhow::Result<Vec<EpisodeSummary>> {
+    let mut out = Vec::new();
+    for (episode, seed) in seeds.enumerate() {
+        let episode = episode as u64;
+        let mut runner = EpisodeRunner::new(s, episode, seed)?;
+        controller.reset();
+        while !runner.is_done() {
+            let before = runner.sim().true_state();
+            let report = runner.step(controller, &script.at(episode, runner.steps()))?;
+            builder.push(&before, &report.actions, &report.state);
+            bar.inc(1);
+        }
+        builder.end_episode();
+        out.push(runner.summary());
+    }
+    Ok(out)
+}
+
+fn bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let b = indicatif::ProgressBar::new(len);
+    b.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{msg:>12} [{bar:30}] {pos}/{len} {elapsed_precise}",
+        )
+        .expect("a valid template")
+        .progress_chars("=> "),
+    );
+    b.set_message(what.to_string());
+    b
+}
+
+fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
+    let mut scenario = load_scenario(args.scenario.as_ref())?;
+    if let Some(d) = args.duration {
+        scenario.episode.duration_s = d;
+        scenario
+            .validate()
+            .map_err(|(f, m)| anyhow::anyhow!("--duration: field `{f}`: {m}"))?;
+    }
+    let data = if !args.from_recording.is_empty() {
+        let mut all: Option<crate::pets::dataset::Dataset> = None;
+        for f in &args.from_recording {
+            let rec = read_recording(f)?;
+            let d = crate::pets::dataset::dataset_from_recording(&rec, &f.display().to_string())?;
+            match all.as_mut() {
+                Some(a) => a.extend(&d)?,
+                None => all = Some(d),
+            }
+        }
+        all.expect("at least one recording")
+    } else {
+        let script = match &args.script {
+            Some(p) => InputScript::from_file(p)?,
+            None => InputScript::default(),
+        };
+        let mode = match args.controller {
+            ControllerKind::Pid => Mode::Pid,
+            ControllerKind::Teleop => Mode::Teleop,
+            ControllerKind::Mpc => anyhow::bail!(
+                "collect flies pid or teleop; MPC data comes from `learn` or recordings"
+            ),
+        };
+        let modal = ModalController::new(&scenario, mode);
+        let base = args.seed.unwrap_or(scenario.seeds.base);
+        let mut controller =
+            crate::control::Explore::new(modal, scenario.team.leader, args.action_noise, base);
+        let mut builder = crate::pets::dataset::DatasetBuilder::new(&scenario);
+        let b = bar(
+            args.episodes * scenario.control_steps_per_episode(),
+            "collect",
+        );
+        fly_into_dataset(
+            &scenario,
+            &mut controller,
+            base..base + args.episodes,
+            &script,
+            &mut builder,
+            &b,
+        )?;
+        b.finish_and_clear();
+        eprintln!("dropped {} rows by the filter", builder.dropped);
+        builder.finish()
+    };
+    data.save(&args.output)?;
+    println!(
+        "{}",
+        serde_json::json!({ "output": args.output, "rows": data.len(), "sim_time_s": data.header.sim_time_s, "state_dim": data.header.state_dim, "action_dim": data.header.action_dim })
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn train_cmd(args: TrainArgs) -> anyhow::Result<ExitCode> {
+    let scenario = load_scenario(args.scenario.as_ref())?;
+    let mut data = crate::pets::dataset::Dataset::load(&args.data[0])?;
+    for f in &args.data[1..] {
+        data.extend(&crate::pets::dataset::Dataset::load(f)?)?;
+    }
+    let cfg = args.train.config(args.seed)?;
+    let b = bar(cfg.epochs as u64, "train");
+    let (model, report) = crate::pets::model::train(&data, &scenario, &cfg, &mut |_, mse| {
+        b.inc(1);
+        b.set_message(format!("mse {mse:.3}"));
+    })?;
+    b.finish_and_clear();
+    model.save(&args.output)?;
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
+    let mut scenario = load_scenario(args.scenario.as_ref())?;
+    if let Some(d) = args.episode_s {
+        scenario.episode.duration_s = d;
+        scenario
+            .validate()
+            .map_err(|(f, m)| anyhow::anyhow!("--episode-s: field `{f}`: {m}"))?;
+    }
+    let per_episode = scenario.episode.duration_s as f64;
+    let initial_episodes = (args.initial_s / per_episode).floor().max(1.0) as u64;
+    let mpc_episodes = (args.iteration_s / per_episode).floor().max(1.0) as u64;
+    let steps = scenario.control_steps_per_episode();
+    let none = InputScript::default();
+    let mut builder = crate::pets::dataset::DatasetBuilder::new(&scenario);
+    let b = bar(initial_episodes * steps, "PID data");
+    let mut pid = crate::control::Explore::new(
+        ModalController::new(&scenario, Mode::Pid),
+        scenario.team.leader,
+        args.action_noise,
+        args.seed,
+    );
+    fly_into_dataset(
+        &scenario,
+        &mut pid,
+        args.seed..args.seed + initial_episodes,
+        &none,
+        &mut builder,
+        &b,
+    )?;
+    b.finish_and_clear();
+    let mut data = builder.finish();
+    let cfg = args.train.config(args.seed)?;
+    let mut model = None;
+    for k in 1..=args.iterations {
+        let b = bar(cfg.epochs as u64, &format!("train {k}"));
+        let (m, report) = crate::pets::model::train(&data, &scenario, &cfg, &mut |_, _| b.inc(1))?;
+        b.finish_and_clear();
+        let mut mpc = crate::pets::planner::MpcController::new(
+            &scenario,
+            m.clone(),
+            args.planner.config(args.seed + k as u64),
+        )?;
+        let mut fresh = crate::pets::dataset::DatasetBuilder::new(&scenario);
+        let b = bar(mpc_episodes * steps, &format!("MPC {k}"));
+        let first = 1_000_000 * k as u64 + args.seed;
+        let summaries = fly_into_dataset(
+            &scenario,
+            &mut mpc,
+            first..first + mpc_episodes,
+            &none,
+            &mut fresh,
+            &b,
+        )?;
+        b.finish_and_clear();
+        data.extend(&fresh.finish())?;
+        let successes = summaries.iter().filter(|s| s.success).count();
+        println!(
+            "{}",
+            serde_json::json!({
+                "iteration": k,
+                "dataset_rows": data.len(),
+                "validation_mse": report.validation_mse,
+                "validation_nll": report.validation_nll,
+                "constant_baseline_mse": report.constant_baseline_mse,
+                "episode_returns": summaries.iter().map(|s| s.return_).collect::<Vec<_>>(),
+                "final_errors_m": summaries.iter().map(|s| s.final_payload_error_m).collect::<Vec<_>>(),
+                "success_rate": successes as f64 / summaries.len().max(1) as f64,
+            })
+        );
+        model = Some(m);
+    }
+    // The final model learns from everything gathered.
+    let b = bar(cfg.epochs as u64, "final train");
+    let (m, _) = crate::pets::model::train(&data, &scenario, &cfg, &mut |_, _| b.inc(1))?;
+    b.finish_and_clear();
+    let _ = model;
+    m.save(&args.output)?;
+    eprintln!("model written to {}", args.output.display());
+    Ok(ExitCode::SUCCESS)
+}
+
 fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
     let mut bus = BusOptions {
         listen: Vec::new(),
@@ -612,10 +1066,12 @@ fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
         count: args.count,
         wait_s: args.wait,
         waypoint: args.waypoint.map(|v| [v[0], v[1], v[2]]),
-        mode: args.mode.map(|m| match m {
-            ControllerKind::Pid => Mode::Pid,
-            ControllerKind::Teleop => Mode::Teleop,
-        }),
+        mode: match args.mode {
+            None => None,
+            Some(ControllerKind::Pid) => Some(Mode::Pid),
+            Some(ControllerKind::Teleop) => Some(Mode::Teleop),
+            Some(ControllerKind::Mpc) => anyhow::bail!("remote mode commands take pid or teleop"),
+        },
     };
     let stdout = std::io::stdout();
     let code = crate::bus::attach::run_attach(&opts, &mut stdout.lock())?;

@@ -86,3 +86,61 @@ pub enum OperatorInput {
     /// Centre the sticks: level and hover where the leader is.
     Hover,
 }
+
+/// Exploration for data collection: wraps a controller and adds seeded Gaussian noise to the
+/// leader's stick (followers keep their formation law), so the data covers more than the
+/// smooth flights of a PID.
+pub struct Explore<C: Controller> {
+    inner: C,
+    leader: usize,
+    std: f32,
+    seed: u64,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl<C: Controller> Explore<C> {
+    /// `inner` with noise of standard deviation `std` on the leader's stick.
+    pub fn new(inner: C, leader: usize, std: f32, seed: u64) -> Explore<C> {
+        use rand::SeedableRng;
+        Explore {
+            inner,
+            leader,
+            std,
+            seed,
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xe491_0e),
+        }
+    }
+}
+
+impl<C: Controller> Controller for Explore<C> {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+
+    fn reset(&mut self) {
+        use rand::SeedableRng;
+        self.inner.reset();
+        self.seed = self.seed.wrapping_add(1);
+        self.rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed ^ 0xe491_0e);
+    }
+
+    fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
+        self.inner.act(state, goal_m, actions);
+        if self.std > 0.0 {
+            let a = &mut actions[self.leader];
+            let mut v = a.to_array();
+            for x in &mut v {
+                *x += self.std * crate::sim::rng::standard_normal(&mut self.rng);
+            }
+            *a = Stick::from_array(v).clamped();
+        }
+    }
+
+    fn on_input(&mut self, input: &OperatorInput) {
+        self.inner.on_input(input);
+    }
+
+    fn diagnostics(&self) -> serde_json::Value {
+        self.inner.diagnostics()
+    }
+}

@@ -109,6 +109,9 @@ impl Default for JumpLimits {
     }
 }
 
+/// A row waiting for its episode to end: state, action, delta, and whether it passed the filter.
+type CandidateRow = (Vec<f32>, Vec<f32>, Vec<f32>, bool);
+
 /// Builds datasets episode by episode, filtering as it goes.
 pub struct DatasetBuilder {
     data: Dataset,
@@ -116,7 +119,7 @@ pub struct DatasetBuilder {
     hi: [f32; 3],
     limits: JumpLimits,
     /// Candidate rows of the current episode, with whether each is acceptable.
-    episode: Vec<(Vec<f32>, Vec<f32>, Vec<f32>, bool)>,
+    episode: Vec<CandidateRow>,
     dt_s: f64,
     /// Rows dropped by the filter.
     pub dropped: usize,

@@ -3,4 +3,6 @@
 //! leader's actions with trajectory sampling while the followers hold formation.
 
 pub mod dataset;
+pub mod forward;
 pub mod model;
+pub mod planner;

@@ -76,11 +76,33 @@ fn show(x: f32) -> String {
     format!("{x:e} (bits {:#010x})", x.to_bits())
 }
 
-/// The controller a session starts with, rebuilt for `--replan`.
-pub fn session_controller(scenario: &Scenario, name: &str) -> Result<Box<dyn Controller>, String> {
+/// The controller a session starts with, rebuilt for `--replan` (an MPC from the model and
+/// planner settings attached to the recording).
+pub fn session_controller(
+    scenario: &Scenario,
+    name: &str,
+    rec: &Recording,
+) -> Result<Box<dyn Controller>, String> {
     let mode = match name {
         "pid" => Mode::Pid,
         "teleop" => Mode::Teleop,
+        "mpc" => {
+            let attachment = rec
+                .attachments
+                .iter()
+                .find(|a| a.name == schema::MODEL_ATTACHMENT)
+                .ok_or("the MPC's model is not attached to the recording")?;
+            #[derive(serde::Deserialize)]
+            struct Attached {
+                planner: crate::pets::planner::PlannerConfig,
+                model: crate::pets::model::Ensemble,
+            }
+            let a: Attached = serde_json::from_slice(&attachment.data)
+                .map_err(|e| format!("model attachment: {e}"))?;
+            let mpc = crate::pets::planner::MpcController::new(scenario, a.model, a.planner)
+                .map_err(|e| e.to_string())?;
+            return Ok(Box::new(mpc));
+        }
         other => return Err(format!("cannot re-run controller `{other}`")),
     };
     Ok(Box::new(ModalController::new(scenario, mode)))
@@ -115,7 +137,7 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
             .push(i.input.clone());
     }
     let mut controller = if replan {
-        Some(session_controller(&scenario, &session.controller).map_err(invalid)?)
+        Some(session_controller(&scenario, &session.controller, rec).map_err(invalid)?)
     } else {
         None
     };

@@ -140,6 +140,29 @@ impl TeamState {
         })
     }
 
+    /// Overwrites this state from a vector of the same layout (no allocation); false if the
+    /// length does not fit.
+    pub fn fill_from_vector(&mut self, v: &[f32]) -> bool {
+        if v.len() != self.dim() {
+            return false;
+        }
+        let v3 = |i: usize| Vec3::new(v[i], v[i + 1], v[i + 2]);
+        for (i, d) in self.drones.iter_mut().enumerate() {
+            let b = DRONE_STATE_DIM * i;
+            d.position_m = v3(b);
+            d.velocity_m_s = v3(b + 3);
+            d.attitude_rad = v3(b + 6);
+            d.body_rates_rad_s = v3(b + 9);
+        }
+        let b = DRONE_STATE_DIM * self.drones.len();
+        if let Some(p) = &mut self.payload {
+            p.position_m = v3(b);
+            p.velocity_m_s = v3(b + 3);
+            p.attitude_rad = v3(b + 6);
+        }
+        true
+    }
+
     /// Whether every value is finite.
     pub fn is_finite(&self) -> bool {
         self.to_vector().iter().all(|x| x.is_finite())

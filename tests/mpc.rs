@@ -1,0 +1,164 @@
+//! The MPC end to end with a tiny model (CI sizes): collect PID data, train, fly MPC with the
+//! recording holding the model, and replay it with the planner re-run bit for bit.
+
+use std::process::{Command, Output};
+
+fn skyhaul(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_skyhaul"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+#[test]
+fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+    let collect = skyhaul(&[
+        "collect",
+        "--episodes",
+        "2",
+        "--duration",
+        "5",
+        "--action-noise",
+        "0.1",
+        "-o",
+        &p("d.skyds"),
+    ]);
+    assert!(collect.status.success(), "{}", text(&collect));
+    let train = skyhaul(&[
+        "train",
+        "--data",
+        &p("d.skyds"),
+        "--ensemble",
+        "2",
+        "--layers",
+        "2",
+        "--units",
+        "16",
+        "--epochs",
+        "3",
+        "-o",
+        &p("m.json"),
+    ]);
+    assert!(train.status.success(), "{}", text(&train));
+    for optimizer in ["cem", "random"] {
+        let file = p(&format!("mpc-{optimizer}.mcap"));
+        let fly = skyhaul(&[
+            "fly",
+            "--no-zenoh",
+            "--controller",
+            "mpc",
+            "--model",
+            &p("m.json"),
+            "--optimizer",
+            optimizer,
+            "--sequences",
+            "12",
+            "--particles",
+            "3",
+            "--horizon",
+            "4",
+            "--cem-iterations",
+            "2",
+            "--cem-elites",
+            "3",
+            "--duration",
+            "1.5",
+            "--json",
+            "--record",
+            &file,
+        ]);
+        assert!(fly.status.success(), "{}", text(&fly));
+        let summary: serde_json::Value =
+            serde_json::from_str(String::from_utf8_lossy(&fly.stdout).lines().last().unwrap())
+                .unwrap();
+        assert_eq!(summary["controller"], "mpc");
+        let replan = skyhaul(&["replay", &file, "--replan"]);
+        assert!(replan.status.success(), "{optimizer}: {}", text(&replan));
+        assert!(
+            text(&replan).contains("physics and controllers"),
+            "{}",
+            text(&replan)
+        );
+    }
+}
+
+#[test]
+fn mpc_without_a_fitting_model_says_why() {
+    let out = skyhaul(&[
+        "fly",
+        "--no-zenoh",
+        "--no-record",
+        "--controller",
+        "mpc",
+        "--scenario",
+        concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/quad.toml"),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out).contains("no shipped model fits scenario `quad`"),
+        "{}",
+        text(&out)
+    );
+}
+
+#[test]
+fn a_model_for_another_team_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+    assert!(skyhaul(&[
+        "collect",
+        "--episodes",
+        "1",
+        "--duration",
+        "3",
+        "-o",
+        &p("d.skyds")
+    ])
+    .status
+    .success());
+    assert!(skyhaul(&[
+        "train",
+        "--data",
+        &p("d.skyds"),
+        "--ensemble",
+        "1",
+        "--layers",
+        "1",
+        "--units",
+        "8",
+        "--epochs",
+        "1",
+        "-o",
+        &p("m.json")
+    ])
+    .status
+    .success());
+    let quad = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/quad.toml");
+    let out = skyhaul(&[
+        "fly",
+        "--no-zenoh",
+        "--no-record",
+        "--controller",
+        "mpc",
+        "--model",
+        &p("m.json"),
+        "--scenario",
+        quad,
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out).contains("trained for scenario `default` (3 drones"),
+        "{}",
+        text(&out)
+    );
+}
