@@ -315,3 +315,103 @@ pub fn bench_bus(
         realtime_factor_publishing,
     })
 }
+
+/// Planning figures (3-drone state 45, joint action 12, B = 5 members of 4 × 200 SiLU).
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanningBenchResult {
+    /// Random shooting N = 1000, H = 15, P = 20: ms per planning step.
+    pub random_shooting_ms: f64,
+    /// CEM population 400, 5 iterations, 40 elites, H = 15, P = 20: ms per planning step.
+    pub cem_ms: f64,
+    /// Fused forward throughput on 20,000 rows, GFLOP/s.
+    pub forward_gflops: f64,
+    /// dfdx's forward of the same rows and weights, GFLOP/s.
+    pub dfdx_forward_gflops: f64,
+    /// Fused forward speed-up over dfdx.
+    pub fused_speedup: f64,
+    /// Training samples per second (B = 5, batch 256, Gaussian NLL + Adam).
+    pub training_samples_per_s: f64,
+}
+
+/// Measures planning, forward and training speed.
+pub fn bench_planning(base: &Scenario) -> anyhow::Result<PlanningBenchResult> {
+    use crate::pets::forward::{flops_per_row, forward, Scratch};
+    use crate::pets::model::{dfdx_forward, train, Ensemble, TrainConfig};
+    use crate::pets::planner::{MpcController, Optimizer, PlannerConfig, Propagation};
+    let s = base.clone();
+    let model = Ensemble::random(45, 12, 3, true, &[200, 200, 200, 200], 5, 7);
+    let start_state = crate::sim::Simulation::new(&s, 1)?.true_state();
+    let goal = rapier3d::glamx::Vec3::new(3.0, -2.0, 3.0);
+    let time_plan = |cfg: PlannerConfig| -> anyhow::Result<f64> {
+        let mut mpc = MpcController::new(&s, model.clone(), cfg)?;
+        let t = Instant::now();
+        mpc.plan(&start_state, goal);
+        Ok(t.elapsed().as_secs_f64() * 1e3)
+    };
+    let rs = PlannerConfig {
+        optimizer: Optimizer::Random,
+        horizon: 15,
+        sequences: 1000,
+        particles: 20,
+        propagation: Propagation::TsInf,
+        ..PlannerConfig::default()
+    };
+    let cem = PlannerConfig {
+        optimizer: Optimizer::Cem,
+        horizon: 15,
+        sequences: 400,
+        particles: 20,
+        elites: 40,
+        iterations: 5,
+        propagation: Propagation::TsInf,
+        ..PlannerConfig::default()
+    };
+    let random_shooting_ms = time_plan(rs)?;
+    let cem_ms = time_plan(cem)?;
+
+    let rows = 20_000;
+    let x: Vec<f32> = (0..rows * 57).map(|i| ((i as f32) * 0.001).sin()).collect();
+    let mut scratch = Scratch::default();
+    forward(&model, 0, &x, rows, &mut scratch);
+    let t = Instant::now();
+    for m in 0..5 {
+        forward(&model, m, &x, rows / 5, &mut scratch);
+    }
+    let fused_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    for m in 0..5 {
+        dfdx_forward(&model, m, &x[..rows / 5 * 57], rows / 5);
+    }
+    let dfdx_s = t.elapsed().as_secs_f64();
+    let flops = flops_per_row(&model) * rows as f64;
+
+    let mut small = s.clone();
+    small.episode.duration_s = 30.0;
+    let mut builder = crate::pets::dataset::DatasetBuilder::new(&small);
+    let mut controller =
+        crate::control::modal::ModalController::new(&small, crate::control::Mode::Pid);
+    let mut runner = crate::episode::EpisodeRunner::new(&small, 0, 1)?;
+    use crate::control::Controller;
+    controller.reset();
+    while !runner.is_done() {
+        let before = runner.sim().true_state();
+        let report = runner.step(&mut controller, &[])?;
+        builder.push(&before, &report.actions, &report.state);
+    }
+    let data = builder.finish();
+    let cfg = TrainConfig {
+        hidden_layers: 4,
+        hidden_units: 200,
+        epochs: 1,
+        ..TrainConfig::default()
+    };
+    let (_, report) = train(&data, &small, &cfg, &mut |_, _| {})?;
+    Ok(PlanningBenchResult {
+        random_shooting_ms,
+        cem_ms,
+        forward_gflops: flops / fused_s / 1e9,
+        dfdx_forward_gflops: flops / dfdx_s / 1e9,
+        fused_speedup: dfdx_s / fused_s,
+        training_samples_per_s: report.samples_per_s,
+    })
+}

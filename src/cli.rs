@@ -95,19 +95,19 @@ pub struct PlannerArgs {
     #[arg(long, default_value_t = 10)]
     pub horizon: usize,
     /// Sequences N (random shooting) or population (CEM).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 40)]
     pub sequences: usize,
     /// Particles P.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 5)]
     pub particles: usize,
     /// Trajectory sampling.
     #[arg(long, value_enum, default_value = "ts-inf")]
     pub propagation: crate::pets::planner::Propagation,
     /// CEM elites.
-    #[arg(id = "cem_elites", long = "cem-elites", default_value_t = 10)]
+    #[arg(id = "cem_elites", long = "cem-elites", default_value_t = 5)]
     pub elites: usize,
     /// CEM iterations.
-    #[arg(id = "cem_iterations", long = "cem-iterations", default_value_t = 3)]
+    #[arg(id = "cem_iterations", long = "cem-iterations", default_value_t = 2)]
     pub iterations: usize,
 }
 
@@ -1320,6 +1320,18 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
             bus.realtime_factor_plain
         );
     }
+    let planning = crate::bench::bench_planning(&base)?;
+    if !args.json {
+        println!(
+            "planning (45-state, 12-action, 5 × 4×200 SiLU): random shooting N=1000 H=15 P=20 {:.0} ms; CEM 400×5 it, 40 elites, H=15 P=20 {:.0} ms; forward {:.1} GFLOP/s fused vs {:.1} dfdx ({:.2}× faster); training {:.0} samples/s",
+            planning.random_shooting_ms,
+            planning.cem_ms,
+            planning.forward_gflops,
+            planning.dfdx_forward_gflops,
+            planning.fused_speedup,
+            planning.training_samples_per_s
+        );
+    }
     if args.json {
         let profile = if cfg!(debug_assertions) {
             "debug"
@@ -1328,7 +1340,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
         };
         let doc = serde_json::json!({
             "bench": "simulation", "profile": profile, "threads": 1,
-            "results": results, "recording": recording, "zenoh": bus,
+            "results": results, "recording": recording, "zenoh": bus, "planning": planning,
         });
         println!("{}", serde_json::to_string_pretty(&doc)?);
     }

@@ -107,7 +107,7 @@ impl<C: Controller> Explore<C> {
             leader,
             std,
             seed,
-            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xe491_0e),
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x00e4_910e),
         }
     }
 }
@@ -121,7 +121,7 @@ impl<C: Controller> Controller for Explore<C> {
         use rand::SeedableRng;
         self.inner.reset();
         self.seed = self.seed.wrapping_add(1);
-        self.rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed ^ 0xe491_0e);
+        self.rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed ^ 0x00e4_910e);
     }
 
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {

@@ -91,45 +91,11 @@ pub fn flops_per_row(model: &Ensemble) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pets::dataset::Normalizer;
-    use crate::pets::model::{dfdx_forward, Layer, Member, TrainConfig};
+    use crate::pets::model::dfdx_forward;
     use rand::{Rng, SeedableRng};
 
     fn random_model(s: usize, a: usize, hidden: &[usize], seed: u64) -> Ensemble {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let mut dims = vec![s + a];
-        dims.extend_from_slice(hidden);
-        dims.push(2 * s);
-        let members = (0..2)
-            .map(|_| Member {
-                layers: dims
-                    .windows(2)
-                    .map(|d| Layer {
-                        inputs: d[0],
-                        outputs: d[1],
-                        weights: (0..d[0] * d[1])
-                            .map(|_| rng.random_range(-0.3..0.3))
-                            .collect(),
-                        bias: (0..d[1]).map(|_| rng.random_range(-0.1..0.1)).collect(),
-                    })
-                    .collect(),
-            })
-            .collect();
-        Ensemble {
-            format: "skyhaul-ensemble-1".into(),
-            scenario: "test".into(),
-            scenario_hash: 0,
-            drones: 3,
-            payload: true,
-            state_dim: s,
-            action_dim: a,
-            state_norm: Normalizer::identity(s),
-            delta_norm: Normalizer::identity(s),
-            max_logvar: vec![0.5; s],
-            min_logvar: vec![-10.0; s],
-            members,
-            train: TrainConfig::default(),
-        }
+        Ensemble::random(s, a, 3, true, hidden, 2, seed)
     }
 
     #[test]

@@ -154,6 +154,52 @@ impl Ensemble {
         lo + softplus(lv - lo)
     }
 
+    /// An untrained ensemble with uniform random weights (for benchmarks and tests).
+    pub fn random(
+        state_dim: usize,
+        action_dim: usize,
+        drones: usize,
+        payload: bool,
+        hidden: &[usize],
+        members: usize,
+        seed: u64,
+    ) -> Ensemble {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut dims = vec![state_dim + action_dim];
+        dims.extend_from_slice(hidden);
+        dims.push(2 * state_dim);
+        let members = (0..members)
+            .map(|_| Member {
+                layers: dims
+                    .windows(2)
+                    .map(|d| Layer {
+                        inputs: d[0],
+                        outputs: d[1],
+                        weights: (0..d[0] * d[1])
+                            .map(|_| rng.random_range(-0.3..0.3))
+                            .collect(),
+                        bias: (0..d[1]).map(|_| rng.random_range(-0.1..0.1)).collect(),
+                    })
+                    .collect(),
+            })
+            .collect();
+        Ensemble {
+            format: "skyhaul-ensemble-1".into(),
+            scenario: "random".into(),
+            scenario_hash: 0,
+            drones,
+            payload,
+            state_dim,
+            action_dim,
+            state_norm: Normalizer::identity(state_dim),
+            delta_norm: Normalizer::identity(state_dim),
+            max_logvar: vec![0.5; state_dim],
+            min_logvar: vec![-10.0; state_dim],
+            members,
+            train: TrainConfig::default(),
+        }
+    }
+
     /// Saves the model (JSON).
     pub fn save(&self, path: &Path) -> anyhow::Result<()> {
         std::fs::write(path, serde_json::to_vec(self)?)?;
