@@ -413,6 +413,9 @@ pub struct AttachArgs {
     /// Switch the session's mode and exit.
     #[arg(long, value_enum)]
     pub mode: Option<ControllerKind>,
+    /// Show the session in the read-only terminal dashboard.
+    #[arg(long, conflicts_with_all = ["json", "list", "count"])]
+    pub tui: bool,
 }
 
 /// Arguments of `skyhaul tui`.
@@ -1061,6 +1064,7 @@ fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
     let opts = crate::bus::attach::AttachOptions {
         bus,
         session: args.session,
+        tui: args.tui,
         json: args.json,
         list: args.list,
         count: args.count,
@@ -1073,6 +1077,9 @@ fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
             Some(ControllerKind::Mpc) => anyhow::bail!("remote mode commands take pid or teleop"),
         },
     };
+    if opts.tui {
+        require_terminal()?;
+    }
     let stdout = std::io::stdout();
     let code = crate::bus::attach::run_attach(&opts, &mut stdout.lock())?;
     Ok(ExitCode::from(code))

@@ -176,3 +176,72 @@ fn teleop_in_tmux_changes_mode_moves_the_leader_and_finishes_the_recording() {
         String::from_utf8_lossy(&verify.stderr)
     );
 }
+
+#[test]
+fn attach_tui_shows_a_remote_session_read_only() {
+    if Command::new("tmux").arg("-V").output().is_err() {
+        eprintln!("SKIPPED: tmux is not installed (.ci/run installs it)");
+        return;
+    }
+    let bin = env!("CARGO_BIN_EXE_skyhaul");
+    let endpoint = format!(
+        "tcp/127.0.0.1:{}",
+        30000 + (std::process::id() % 2000) as u16 * 10
+    );
+    let mut fly = Command::new(bin)
+        .args([
+            "fly",
+            "--no-record",
+            "--realtime",
+            "1",
+            "--duration",
+            "20",
+            "--session-id",
+            "watched",
+            "--zenoh-listen",
+            &endpoint,
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let tmux = Tmux {
+        socket: format!("skyhaul-attach-{}", std::process::id()),
+        session: "ui".into(),
+    };
+    let ok = tmux
+        .cmd()
+        .args([
+            "new-session",
+            "-d",
+            "-s",
+            &tmux.session,
+            "-x",
+            "100",
+            "-y",
+            "30",
+        ])
+        .arg(format!(
+            "{bin} attach --tui --session watched --connect {endpoint} --wait 20"
+        ))
+        .status()
+        .unwrap();
+    assert!(ok.success());
+    let screen = tmux.wait_for("mode PID", Duration::from_secs(25));
+    let before = leader_position(&screen);
+    std::thread::sleep(Duration::from_millis(2500));
+    let after = leader_position(&tmux.screen());
+    assert_ne!(before, after, "the remote leader never moved on screen");
+    assert!(tmux.screen().contains("skyhaul/watched"));
+    tmux.send("q");
+    let start = Instant::now();
+    while tmux.alive() {
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "attach did not quit"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = fly.kill();
+    let _ = fly.wait();
+}

@@ -28,6 +28,8 @@ pub struct AttachOptions {
     pub waypoint: Option<[f64; 3]>,
     /// Send this mode command and exit.
     pub mode: Option<Mode>,
+    /// Show the read-only dashboard instead of printing messages.
+    pub tui: bool,
 }
 
 /// The ids of the sessions whose liveliness tokens are up.
@@ -125,6 +127,18 @@ pub fn run_attach(opts: &AttachOptions, out: &mut dyn Write) -> anyhow::Result<u
         return Ok(0);
     }
 
+    if opts.tui {
+        let endpoint = opts.bus.connect.join(",");
+        let result = crate::tui::attached::run_attached(
+            &session,
+            &chosen,
+            &endpoint,
+            &std::sync::atomic::AtomicBool::new(false),
+        );
+        let _ = session.close().wait();
+        result?;
+        return Ok(0);
+    }
     let data = session
         .declare_subscriber(format!("{PREFIX}/{chosen}/*"))
         .wait()

@@ -170,18 +170,34 @@ pub fn simulation_loop(
                         message = "level and hover".into();
                     }
                     KeyAction::Waypoint => {
-                        let (lo, hi) = (s.goal.box_min_m.unwrap_or(s.world.bounds_min_m), s.goal.box_max_m.unwrap_or(s.world.bounds_max_m));
-                        let goal = [0, 1, 2].map(|k| uniform(&mut waypoint_rng, lo[k], hi[k]) as f64);
+                        let (lo, hi) = (
+                            s.goal.box_min_m.unwrap_or(s.world.bounds_min_m),
+                            s.goal.box_max_m.unwrap_or(s.world.bounds_max_m),
+                        );
+                        let goal =
+                            [0, 1, 2].map(|k| uniform(&mut waypoint_rng, lo[k], hi[k]) as f64);
                         pending.push((OperatorInput::Waypoint { goal_m: goal }, "keyboard"));
-                        message = format!("new waypoint ({:.1}, {:.1}, {:.1})", goal[0], goal[1], goal[2]);
+                        message = format!(
+                            "new waypoint ({:.1}, {:.1}, {:.1})",
+                            goal[0], goal[1], goal[2]
+                        );
                     }
-                    KeyAction::Teleop => pending.push((OperatorInput::Mode { mode: Mode::Teleop }, "keyboard")),
+                    KeyAction::Teleop => {
+                        pending.push((OperatorInput::Mode { mode: Mode::Teleop }, "keyboard"))
+                    }
                     KeyAction::Pid => {
                         axes.centre();
                         pending.push((OperatorInput::Mode { mode: Mode::Pid }, "keyboard"));
                     }
                     KeyAction::Mpc => {
-                        message = format!("MPC unavailable: no learned model for scenario `{}` (PETS is not built yet)", s.name)
+                        let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                            .join("assets/models")
+                            .join(format!("{}.json", s.name));
+                        message = if shipped.exists() {
+                            "MPC is not in the dashboard yet: fly it with `skyhaul fly --controller mpc`".to_string()
+                        } else {
+                            format!("MPC unavailable: no learned model for scenario `{}` ({} missing; `skyhaul learn` makes one)", s.name, shipped.display())
+                        }
                     }
                     KeyAction::Pause => paused = !paused,
                     KeyAction::Step => {
@@ -195,7 +211,10 @@ pub fn simulation_loop(
                         message = "episode reset".into();
                     }
                     KeyAction::Quit => quit = true,
-                    KeyAction::SeekBack | KeyAction::SeekForward | KeyAction::Home | KeyAction::End => {}
+                    KeyAction::SeekBack
+                    | KeyAction::SeekForward
+                    | KeyAction::Home
+                    | KeyAction::End => {}
                 },
             }
         }

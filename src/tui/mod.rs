@@ -3,6 +3,7 @@
 //! panic hook restores the terminal, and the simulation thread finishes the recording however the
 //! UI ends.
 
+pub mod attached;
 pub mod dashboard;
 pub mod draw;
 pub mod keys;

@@ -1,0 +1,162 @@
+//! The read-only dashboard of a remote session (`skyhaul attach --tui`): the same views, fed by
+//! the session's Zenoh messages instead of a local simulation.
+
+use super::dashboard::Dashboard;
+use super::draw::draw;
+use crate::metrics::StepMetrics;
+use crate::record::messages::{ActionMsg, MetricsMsg, RewardMsg, StateMsg};
+use crate::scenario::Scenario;
+use crate::sim::layout::hover_layout;
+use crate::sim::CableGeometry;
+use rapier3d::glamx::Vec3;
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use zenoh::sample::SampleKind;
+use zenoh::{Session, Wait};
+
+/// Key help of the attached dashboard.
+pub const ATTACHED_KEYS: &str = "read-only view of a remote session · q quit";
+
+/// Shows session `id` until it ends or the user quits.
+pub fn run_attached(
+    session: &Session,
+    id: &str,
+    endpoint: &str,
+    interrupted: &AtomicBool,
+) -> anyhow::Result<()> {
+    let replies = session
+        .get(format!("skyhaul/{id}/scenario"))
+        .timeout(Duration::from_secs(3))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let reply = replies
+        .recv()
+        .map_err(|_| anyhow::anyhow!("session {id} did not answer for its scenario"))?;
+    let sample = reply
+        .result()
+        .map_err(|e| anyhow::anyhow!("scenario query: {:?}", e.payload().try_to_string()))?;
+    let text = sample
+        .payload()
+        .try_to_string()
+        .map_err(|e| anyhow::anyhow!("{e}"))?
+        .into_owned();
+    let scenario = Scenario::from_toml_str(&text, &format!("skyhaul/{id}/scenario"))?;
+    let layout = hover_layout(&scenario).map_err(anyhow::Error::msg)?;
+    let cables = CableGeometry {
+        drone_anchor_m: Vec3::from_array(scenario.cable.drone_attachment_m),
+        payload_anchors_m: layout.payload_anchors_m.clone(),
+        length_m: scenario.cable.length_m,
+    };
+    let start = crate::sim::Simulation::new(&scenario, scenario.seeds.base)?.true_state();
+    let mut d = Dashboard::new(&scenario, start, Vec3::ZERO);
+    d.zenoh = format!("{endpoint} skyhaul/{id}");
+    d.recording = "(remote)".into();
+    d.mode = "ATTACHED".into();
+    let data = session
+        .declare_subscriber(format!("skyhaul/{id}/*"))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let alive = session
+        .liveliness()
+        .declare_subscriber(format!("skyhaul/{id}/alive"))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+
+    let mut terminal = ratatui::try_init()?;
+    let result = (|| -> anyhow::Result<()> {
+        let mut latest_state: Option<StateMsg> = None;
+        let mut latest_reward: Option<RewardMsg> = None;
+        let mut episode = u64::MAX;
+        let mut last_draw = Instant::now() - Duration::from_secs(1);
+        let mut drawn = u64::MAX;
+        loop {
+            if interrupted.load(Ordering::SeqCst) {
+                return Ok(());
+            }
+            if let Ok(Some(s)) = alive.try_recv() {
+                if s.kind() == SampleKind::Delete {
+                    d.message = format!("session {id} ended — press q");
+                    d.version += 1;
+                }
+            }
+            while let Ok(Some(sample)) = data.try_recv() {
+                let key = sample.key_expr().as_str().to_string();
+                let bytes = sample.payload().to_bytes();
+                match key.rsplit('/').next().unwrap_or("") {
+                    "state" => latest_state = serde_json::from_slice(&bytes).ok(),
+                    "reward" => latest_reward = serde_json::from_slice(&bytes).ok(),
+                    "event" => {
+                        let v: serde_json::Value =
+                            serde_json::from_slice(&bytes).unwrap_or_default();
+                        if v["event"] == "start" {
+                            d.seed = v["seed"].as_u64().unwrap_or(0);
+                        } else if v["event"] == "end" {
+                            d.message = format!(
+                                "episode {} ended: {}",
+                                v["episode"], v["summary"]["termination"]
+                            );
+                        }
+                    }
+                    "action" => {
+                        if let Ok(a) = serde_json::from_slice::<ActionMsg>(&bytes) {
+                            d.mode = a.controller.to_uppercase();
+                        }
+                    }
+                    "metrics" => {
+                        let (Ok(m), Some(s)) = (
+                            serde_json::from_slice::<MetricsMsg>(&bytes),
+                            latest_state.as_ref(),
+                        ) else {
+                            continue;
+                        };
+                        if m.episode != episode {
+                            episode = m.episode;
+                            let seed = d.seed;
+                            d.start_episode(m.episode, seed, s.to_state(), Vec3::ZERO, &cables);
+                        }
+                        let metrics = StepMetrics {
+                            swing_deg: m.swing_deg.iter().map(|x| x.0).collect(),
+                            formation_error_m: m.formation_error_m.iter().map(|x| x.0).collect(),
+                            goal_error_m: m.goal_error_m.0,
+                        };
+                        let (reward, ret) = latest_reward
+                            .as_ref()
+                            .map(|r| (r.reward.0, r.return_.0))
+                            .unwrap_or((f32::NAN, f32::NAN));
+                        let goal = Vec3::new(m.goal_m[0].0, m.goal_m[1].0, m.goal_m[2].0);
+                        d.push_step(
+                            s.time_s,
+                            s.to_state(),
+                            metrics,
+                            reward,
+                            ret,
+                            goal,
+                            &cables,
+                            m.cables_taut.clone(),
+                        );
+                    }
+                    _ => {}
+                }
+            }
+            if event::poll(Duration::from_millis(20))? {
+                if let Event::Key(k) = event::read()? {
+                    let quit = k.kind != KeyEventKind::Release
+                        && (matches!(k.code, KeyCode::Char('q') | KeyCode::Esc)
+                            || (k.code == KeyCode::Char('c')
+                                && k.modifiers.contains(KeyModifiers::CONTROL)));
+                    if quit {
+                        return Ok(());
+                    }
+                }
+            }
+            if d.version != drawn && last_draw.elapsed() >= Duration::from_millis(33) {
+                terminal.draw(|f| draw(f, &d, ATTACHED_KEYS))?;
+                drawn = d.version;
+                last_draw = Instant::now();
+            }
+        }
+    })();
+    ratatui::restore();
+    result
+}
