@@ -92,7 +92,7 @@ pub struct PlannerArgs {
     #[arg(long, value_enum, default_value = "cem")]
     pub optimizer: crate::pets::planner::Optimizer,
     /// Horizon H, control steps.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 15)]
     pub horizon: usize,
     /// Sequences N (random shooting) or population (CEM).
     #[arg(long, default_value_t = 40)]

@@ -23,6 +23,28 @@ pub fn is_angle(i: usize, drones: usize) -> bool {
     }
 }
 
+/// The model's view of a state: every body's position relative to the leader's (the dynamics do
+/// not depend on where the team is, so the model need not learn them at every place).
+pub fn model_features(
+    state: &[f32],
+    drones: usize,
+    payload: bool,
+    leader: usize,
+    out: &mut Vec<f32>,
+) {
+    out.clear();
+    out.extend_from_slice(state);
+    let lead = DRONE_STATE_DIM * leader;
+    let origin = [state[lead], state[lead + 1], state[lead + 2]];
+    let bodies = drones + usize::from(payload);
+    for b in 0..bodies {
+        let base = DRONE_STATE_DIM * b;
+        for k in 0..3 {
+            out[base + k] -= origin[k];
+        }
+    }
+}
+
 /// `next − state`, with angle differences wrapped to (−π, π].
 pub fn state_delta(state: &[f32], next: &[f32], drones: usize) -> Vec<f32> {
     state
@@ -62,6 +84,9 @@ pub struct DatasetHeader {
     pub drones: usize,
     /// Whether there is a payload.
     pub payload: bool,
+    /// The leader's index.
+    #[serde(default)]
+    pub leader: usize,
     /// State vector length.
     pub state_dim: usize,
     /// Action vector length.
@@ -138,6 +163,7 @@ impl DatasetBuilder {
                     scenario_hash: scenario_hash(s),
                     drones,
                     payload,
+                    leader: s.team.leader,
                     state_dim: state_dim(drones, payload),
                     action_dim: 4 * drones,
                     rows: 0,

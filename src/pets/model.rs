@@ -95,6 +95,9 @@ pub struct Ensemble {
     pub drones: usize,
     /// Whether there is a payload.
     pub payload: bool,
+    /// The leader (positions are taken relative to it).
+    #[serde(default)]
+    pub leader: usize,
     /// State length.
     pub state_dim: usize,
     /// Action length.
@@ -189,6 +192,7 @@ impl Ensemble {
             scenario_hash: 0,
             drones,
             payload,
+            leader: 0,
             state_dim,
             action_dim,
             state_norm: Normalizer::identity(state_dim),
@@ -385,9 +389,16 @@ fn rows_to_tensors(
     let (s, a) = (data.header.state_dim, data.header.action_dim);
     let mut x = Vec::with_capacity(rows.len() * (s + a));
     let mut y = Vec::with_capacity(rows.len() * s);
+    let mut features = Vec::with_capacity(s);
     for &r in rows {
-        let st = &data.states[r * s..(r + 1) * s];
-        x.extend(st.iter().enumerate().map(|(i, v)| sn.apply(i, *v)));
+        super::dataset::model_features(
+            &data.states[r * s..(r + 1) * s],
+            data.header.drones,
+            data.header.payload,
+            data.header.leader,
+            &mut features,
+        );
+        x.extend(features.iter().enumerate().map(|(i, v)| sn.apply(i, *v)));
         x.extend_from_slice(&data.actions[r * a..(r + 1) * a]);
         y.extend(
             data.deltas[r * s..(r + 1) * s]
@@ -590,6 +601,7 @@ pub fn train(
         scenario_hash: scenario_hash(scenario),
         drones: h.drones,
         payload: h.payload,
+        leader: h.leader,
         state_dim: s,
         action_dim: a,
         state_norm,

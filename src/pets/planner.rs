@@ -177,6 +177,7 @@ impl MpcController {
         let mut assignment = vec![0usize; rows];
         let mut inputs: Vec<f32> = Vec::new();
         let mut index: Vec<usize> = Vec::new();
+        let mut features: Vec<f32> = Vec::with_capacity(s_dim);
         let drones = self.model.drones;
         for t in 0..h {
             // Joint actions: the candidate's leader action, the formation law for followers.
@@ -203,8 +204,16 @@ impl MpcController {
                 inputs.clear();
                 for &r in &index {
                     let st = &states[r * s_dim..(r + 1) * s_dim];
+                    super::dataset::model_features(
+                        st,
+                        drones,
+                        self.model.payload,
+                        self.model.leader,
+                        &mut features,
+                    );
                     inputs.extend(
-                        st.iter()
+                        features
+                            .iter()
                             .enumerate()
                             .map(|(i, v)| self.model.state_norm.apply(i, *v)),
                     );
