@@ -104,6 +104,8 @@ pub struct Ensemble {
     pub action_dim: usize,
     /// Normalizer of states (inputs).
     pub state_norm: Normalizer,
+    /// Normalizer of actions (inputs).
+    pub action_norm: Normalizer,
     /// Normalizer of deltas (outputs).
     pub delta_norm: Normalizer,
     /// Upper log-variance bound per output (learned).
@@ -187,7 +189,7 @@ impl Ensemble {
             })
             .collect();
         Ensemble {
-            format: "skyhaul-ensemble-1".into(),
+            format: "skyhaul-ensemble-2".into(),
             scenario: "random".into(),
             scenario_hash: 0,
             drones,
@@ -196,6 +198,7 @@ impl Ensemble {
             state_dim,
             action_dim,
             state_norm: Normalizer::identity(state_dim),
+            action_norm: Normalizer::identity(action_dim),
             delta_norm: Normalizer::identity(state_dim),
             max_logvar: vec![0.5; state_dim],
             min_logvar: vec![-10.0; state_dim],
@@ -216,7 +219,7 @@ impl Ensemble {
         let model: Ensemble = serde_json::from_slice(&bytes)
             .map_err(|e| anyhow::anyhow!("{}: not a skyhaul model ({e})", path.display()))?;
         anyhow::ensure!(
-            model.format == "skyhaul-ensemble-1",
+            model.format == "skyhaul-ensemble-2",
             "{}: unknown model format {}",
             path.display(),
             model.format
@@ -384,6 +387,7 @@ fn rows_to_tensors(
     data: &Dataset,
     rows: &[usize],
     sn: &Normalizer,
+    an: &Normalizer,
     dn: &Normalizer,
 ) -> (T2, T2) {
     let (s, a) = (data.header.state_dim, data.header.action_dim);
@@ -399,7 +403,12 @@ fn rows_to_tensors(
             &mut features,
         );
         x.extend(features.iter().enumerate().map(|(i, v)| sn.apply(i, *v)));
-        x.extend_from_slice(&data.actions[r * a..(r + 1) * a]);
+        x.extend(
+            data.actions[r * a..(r + 1) * a]
+                .iter()
+                .enumerate()
+                .map(|(i, v)| an.apply(i, *v)),
+        );
         y.extend(
             data.deltas[r * s..(r + 1) * s]
                 .iter()
@@ -475,6 +484,9 @@ pub fn train(
     };
     let state_norm = Normalizer::fit(&gather(&data.states, s), s);
     let delta_norm = Normalizer::fit(&gather(&data.deltas, s), s);
+    // Actions are normalized too: their spread in flight data is a few hundredths, far smaller
+    // than the normalized states beside them, and the network would all but ignore them.
+    let action_norm = Normalizer::fit(&gather(&data.actions, a), a);
 
     let dev = Cpu::seed_from_u64(cfg.seed);
     let mut dims = vec![s + a];
@@ -493,7 +505,7 @@ pub fn train(
                 .collect()
         })
         .collect();
-    let (vx, vy) = rows_to_tensors(&dev, data, val_rows, &state_norm, &delta_norm);
+    let (vx, vy) = rows_to_tensors(&dev, data, val_rows, &state_norm, &action_norm, &delta_norm);
     let lvt = |v: &[f32]| -> T1 { dev.tensor_from_vec(v.to_vec(), (s,)) };
     let (initial_mse, _) = evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
     // Constant baseline: predict the training mean delta (zero in normalized units).
@@ -517,7 +529,8 @@ pub fn train(
             let mut lv_grads = [vec![0.0f32; s], vec![0.0f32; s]];
             for (k, p) in members.iter_mut().enumerate() {
                 let rows = &perms[k][b * batch..((b + 1) * batch).min(perms[k].len())];
-                let (x, y) = rows_to_tensors(&dev, data, rows, &state_norm, &delta_norm);
+                let (x, y) =
+                    rows_to_tensors(&dev, data, rows, &state_norm, &action_norm, &delta_norm);
                 let (hi, lo) = (lvt(&max_lv), lvt(&min_lv));
                 let (mean, lv) = forward_traced(p, &x, &hi, &lo, s);
                 let mut loss = batch_loss(mean, lv, &y, cfg.loss);
@@ -596,7 +609,7 @@ pub fn train(
         evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
     let _ = last_mse;
     let model = Ensemble {
-        format: "skyhaul-ensemble-1".into(),
+        format: "skyhaul-ensemble-2".into(),
         scenario: h.scenario.clone(),
         scenario_hash: scenario_hash(scenario),
         drones: h.drones,
@@ -605,6 +618,7 @@ pub fn train(
         state_dim: s,
         action_dim: a,
         state_norm,
+        action_norm,
         delta_norm,
         max_logvar: max_lv,
         min_logvar: min_lv,

@@ -217,7 +217,12 @@ impl MpcController {
                             .enumerate()
                             .map(|(i, v)| self.model.state_norm.apply(i, *v)),
                     );
-                    inputs.extend_from_slice(&actions[r * a_dim..(r + 1) * a_dim]);
+                    inputs.extend(
+                        actions[r * a_dim..(r + 1) * a_dim]
+                            .iter()
+                            .enumerate()
+                            .map(|(i, v)| self.model.action_norm.apply(i, *v)),
+                    );
                 }
                 let out =
                     forward(&self.model, member, &inputs, index.len(), &mut self.scratch).to_vec();
