@@ -39,9 +39,9 @@ impl StepMetrics {
     }
 }
 
-/// Swing angle of each cable, radians: the angle between the cable (from the drone's anchor down
-/// to the payload's) and the downward vertical. Empty without a payload.
-pub fn swing_angles_rad(state: &TeamState, cables: &CableGeometry) -> Vec<f32> {
+/// Each cable's two ends in the world frame: (anchor on the drone, anchor on the payload).
+/// Empty without a payload.
+pub fn cable_anchors_world(state: &TeamState, cables: &CableGeometry) -> Vec<(Vec3, Vec3)> {
     let Some(p) = &state.payload else {
         return Vec::new();
     };
@@ -53,7 +53,24 @@ pub fn swing_angles_rad(state: &TeamState, cables: &CableGeometry) -> Vec<f32> {
         .map(|(i, d)| {
             let drone_anchor =
                 d.position_m + rotation_from_attitude(d.attitude_rad) * cables.drone_anchor_m;
-            let payload_anchor = p.position_m + world_from_payload * cables.payload_anchors_m[i];
+            let payload_anchor = p.position_m
+                + world_from_payload
+                    * cables
+                        .payload_anchors_m
+                        .get(i)
+                        .copied()
+                        .unwrap_or(Vec3::ZERO);
+            (drone_anchor, payload_anchor)
+        })
+        .collect()
+}
+
+/// Swing angle of each cable, radians: the angle between the cable (from the drone's anchor down
+/// to the payload's) and the downward vertical. Empty without a payload.
+pub fn swing_angles_rad(state: &TeamState, cables: &CableGeometry) -> Vec<f32> {
+    cable_anchors_world(state, cables)
+        .into_iter()
+        .map(|(drone_anchor, payload_anchor)| {
             let down = payload_anchor - drone_anchor;
             let len = down.length();
             if len < 1e-6 {

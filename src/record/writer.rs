@@ -102,8 +102,7 @@ struct SceneGeometry {
     drone_radius_m: f32,
     arm_m: f32,
     payload_size_m: [f32; 3],
-    drone_anchor_m: Vec3,
-    payload_anchors_m: Vec<Vec3>,
+    cables: crate::sim::CableGeometry,
 }
 
 /// Writes one session to an MCAP file.
@@ -166,20 +165,19 @@ impl Recorder {
                 metadata: info.to_metadata(),
             })
             .map_err(mc)?;
-        let layout = hover_layout_with(scenario, scenario.cable.length_m).unwrap_or_else(|_| {
-            crate::sim::layout::HoverLayout {
-                drone_positions_m: Vec::new(),
-                payload_position_m: None,
-                payload_anchors_m: Vec::new(),
-                leader_from_payload_m: Vec3::ZERO,
-            }
-        });
+        // A validated scenario always has a hover layout; without one, cables are not drawn.
+        let payload_anchors_m = hover_layout_with(scenario, scenario.cable.length_m)
+            .map(|l| l.payload_anchors_m)
+            .unwrap_or_default();
         let geometry = SceneGeometry {
             drone_radius_m: scenario.drone.collision_radius_m,
             arm_m: scenario.drone.arm_length_m,
             payload_size_m: scenario.payload.size_m,
-            drone_anchor_m: Vec3::from_array(scenario.cable.drone_attachment_m),
-            payload_anchors_m: layout.payload_anchors_m,
+            cables: crate::sim::CableGeometry {
+                drone_anchor_m: Vec3::from_array(scenario.cable.drone_attachment_m),
+                payload_anchors_m,
+                length_m: scenario.cable.length_m,
+            },
         };
         let mut recorder = Recorder {
             writer: Some(writer),
@@ -456,7 +454,7 @@ impl Recorder {
                 vec![],
             ));
         }
-        if let Some(p) = &state.payload {
+        if state.payload.is_some() {
             if full {
                 let [sx, sy, sz] = g.payload_size_m;
                 let cube = json!({ "pose": { "position": v3(Vec3::ZERO), "orientation": identity },
@@ -469,13 +467,8 @@ impl Recorder {
                     vec![],
                 ));
             }
-            let world_from_payload = rotation_from_attitude(p.attitude_rad);
             let mut points = Vec::new();
-            for (i, d) in state.drones.iter().enumerate() {
-                let a = d.position_m + rotation_from_attitude(d.attitude_rad) * g.drone_anchor_m;
-                let b = p.position_m
-                    + world_from_payload
-                        * g.payload_anchors_m.get(i).copied().unwrap_or(Vec3::ZERO);
+            for (a, b) in crate::metrics::cable_anchors_world(state, &g.cables) {
                 points.push(v3(a));
                 points.push(v3(b));
             }

@@ -3,7 +3,7 @@
 
 use crate::episode::StepReport;
 use crate::metrics::StepMetrics;
-use crate::sim::state::{rotation_from_attitude, TeamState};
+use crate::sim::state::TeamState;
 use crate::sim::CableGeometry;
 use rapier3d::glamx::Vec3;
 use std::collections::VecDeque;
@@ -197,25 +197,4 @@ impl Dashboard {
 }
 
 /// Each cable's two anchors in the world frame.
-pub fn cable_segments(state: &TeamState, cables: &CableGeometry) -> Vec<(Vec3, Vec3)> {
-    let Some(p) = &state.payload else {
-        return Vec::new();
-    };
-    let world_from_payload = rotation_from_attitude(p.attitude_rad);
-    state
-        .drones
-        .iter()
-        .enumerate()
-        .map(|(i, d)| {
-            let a = d.position_m + rotation_from_attitude(d.attitude_rad) * cables.drone_anchor_m;
-            let b = p.position_m
-                + world_from_payload
-                    * cables
-                        .payload_anchors_m
-                        .get(i)
-                        .copied()
-                        .unwrap_or(Vec3::ZERO);
-            (a, b)
-        })
-        .collect()
-}
+pub use crate::metrics::cable_anchors_world as cable_segments;
