@@ -110,6 +110,7 @@ pub fn reward_model(s: &Scenario, sim: &Simulation) -> RewardModel {
         cables: sim.cable_geometry().clone(),
         offsets_m: s.formation_offsets(),
         leader: s.team.leader,
+        collision_radius_m: s.drone.collision_radius_m,
     }
 }
 

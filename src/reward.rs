@@ -19,6 +19,8 @@ pub struct RewardModel {
     pub offsets_m: Vec<[f32; 3]>,
     /// The leader's index.
     pub leader: usize,
+    /// Drone collision radius, m (for the proximity term).
+    pub collision_radius_m: f32,
 }
 
 impl RewardModel {
@@ -67,11 +69,24 @@ impl RewardModel {
                     .sum();
                 let actions_sq: f32 =
                     actions.iter().map(action_sq).sum::<f32>() / actions.len() as f32;
+                let mut proximity = 0.0;
+                if c.proximity_weight > 0.0 {
+                    let near = 3.0 * self.collision_radius_m;
+                    for (i, a) in state.drones.iter().enumerate() {
+                        for b in &state.drones[i + 1..] {
+                            let d = a.position_m.distance(b.position_m);
+                            if d < near {
+                                proximity += (1.0 - d / near).powi(2);
+                            }
+                        }
+                    }
+                }
                 -c.distance_weight * pos_term(carried)
                     - c.velocity_weight * vel_term(speed)
                     - c.action_weight * actions_sq
                     - c.swing_weight * mean_swing
                     - c.formation_weight * formation / state.drones.len() as f32
+                    - c.proximity_weight * proximity
             }
         }
     }

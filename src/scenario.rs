@@ -312,6 +312,10 @@ pub struct RewardConfig {
     pub swing_weight: f32,
     /// Weight of the squared formation error, per m².
     pub formation_weight: f32,
+    /// Weight of drones coming close to each other (team reward): per pair closer than three
+    /// collision radii, (1 − distance / 3r)². Lets a planner see collisions coming.
+    #[serde(default)]
+    pub proximity_weight: f32,
     /// Distances are divided by this before squaring, m.
     pub position_scale_m: f32,
     /// Velocities are divided by this before squaring, m/s.
@@ -545,6 +549,7 @@ impl Default for RewardConfig {
             action_weight: 0.001,
             swing_weight: 0.5,
             formation_weight: 0.5,
+            proximity_weight: 0.0,
             position_scale_m: 10.0,
             velocity_scale_m_s: 2.0,
         }
@@ -941,6 +946,7 @@ impl Scenario {
             ("reward.action_weight", rw.action_weight),
             ("reward.swing_weight", rw.swing_weight),
             ("reward.formation_weight", rw.formation_weight),
+            ("reward.proximity_weight", rw.proximity_weight),
         ] {
             non_negative(field, v)?;
         }

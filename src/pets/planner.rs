@@ -117,6 +117,7 @@ impl MpcController {
             },
             offsets_m: s.formation_offsets(),
             leader: s.team.leader,
+            collision_radius_m: s.drone.collision_radius_m,
         };
         let template = TeamState::from_vector(
             &vec![0.0; model.state_dim],
