@@ -390,14 +390,13 @@ pub fn bench_planning(base: &Scenario) -> anyhow::Result<PlanningBenchResult> {
     let mut builder = crate::pets::dataset::DatasetBuilder::new(&small);
     let mut controller =
         crate::control::modal::ModalController::new(&small, crate::control::Mode::Pid);
-    let mut runner = crate::episode::EpisodeRunner::new(&small, 0, 1)?;
-    use crate::control::Controller;
-    controller.reset();
-    while !runner.is_done() {
-        let before = runner.sim().true_state();
-        let report = runner.step(&mut controller, &[])?;
-        builder.push(&before, &report.actions, &report.state);
-    }
+    builder.fly(
+        &small,
+        &mut controller,
+        1..2,
+        &|_, _| Vec::new(),
+        &mut || {},
+    )?;
     let data = builder.finish();
     let cfg = TrainConfig {
         hidden_layers: 4,

@@ -82,6 +82,17 @@ pub enum ControllerKind {
     Mpc,
 }
 
+impl ControllerKind {
+    /// The flight mode of a PID or teleop controller (`what` says why MPC is refused here).
+    pub fn mode(self, what: &str) -> anyhow::Result<Mode> {
+        match self {
+            ControllerKind::Pid => Ok(Mode::Pid),
+            ControllerKind::Teleop => Ok(Mode::Teleop),
+            ControllerKind::Mpc => anyhow::bail!("{what}"),
+        }
+    }
+}
+
 /// Planner options of `--controller mpc`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct PlannerArgs {
@@ -525,6 +536,22 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// Loads a scenario and applies an episode-length override (`flag` names it in errors).
+fn load_scenario_with_duration(
+    path: Option<&PathBuf>,
+    duration_s: Option<f32>,
+    flag: &str,
+) -> anyhow::Result<Scenario> {
+    let mut scenario = load_scenario(path)?;
+    if let Some(d) = duration_s {
+        scenario.episode.duration_s = d;
+        scenario
+            .validate()
+            .map_err(|(f, m)| anyhow::anyhow!("{flag}: field `{f}`: {m}"))?;
+    }
+    Ok(scenario)
+}
+
 /// Loads the scenario named on the command line, or the embedded default.
 pub fn load_scenario(path: Option<&PathBuf>) -> anyhow::Result<Scenario> {
     match path {
@@ -602,16 +629,12 @@ fn tui(args: TuiArgs) -> anyhow::Result<ExitCode> {
         scenario,
         seed,
         record,
-        mode: match args.controller {
-            ControllerKind::Pid => Mode::Pid,
-            ControllerKind::Teleop => Mode::Teleop,
-            ControllerKind::Mpc => anyhow::bail!(
-                "the dashboard does not fly MPC yet: use `skyhaul fly --controller mpc`"
-            ),
-        },
+        mode: args
+            .controller
+            .mode("the dashboard does not fly MPC yet: use `skyhaul fly --controller mpc`")?,
         command_line: command_line(),
         speed: crate::tui::live::REAL_TIME,
-        bus: open_bus(&args.zenoh, &scenario_for_bus, seed)?.map(std::sync::Arc::new),
+        bus: open_bus(&args.zenoh, &scenario_for_bus)?.map(std::sync::Arc::new),
     };
     if let Some(path) = crate::tui::run_live(opts, &INTERRUPTED)? {
         eprintln!("recorded to {}", path.display());
@@ -624,7 +647,7 @@ fn command_line() -> String {
 }
 
 /// Opens the bus of a session unless `--no-zenoh`.
-fn open_bus(z: &ZenohArgs, scenario: &Scenario, seed: u64) -> anyhow::Result<Option<Bus>> {
+fn open_bus(z: &ZenohArgs, scenario: &Scenario) -> anyhow::Result<Option<Bus>> {
     if z.no_zenoh {
         return Ok(None);
     }
@@ -632,7 +655,6 @@ fn open_bus(z: &ZenohArgs, scenario: &Scenario, seed: u64) -> anyhow::Result<Opt
         .session_id
         .clone()
         .unwrap_or_else(|| default_session_id(&scenario.name));
-    let _ = seed;
     let bus = Bus::open(&z.options(), &id, scenario)?;
     eprintln!(
         "zenoh: session {} on {} (key skyhaul/{}/…)",
@@ -644,13 +666,8 @@ fn open_bus(z: &ZenohArgs, scenario: &Scenario, seed: u64) -> anyhow::Result<Opt
 }
 
 fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
-    let mut scenario = load_scenario(args.scenario.as_ref())?;
-    if let Some(d) = args.duration {
-        scenario.episode.duration_s = d;
-        scenario
-            .validate()
-            .map_err(|(f, m)| anyhow::anyhow!("--duration: field `{f}`: {m}"))?;
-    }
+    let scenario =
+        load_scenario_with_duration(args.scenario.as_ref(), args.duration, "--duration")?;
     if let Some(f) = args.realtime {
         anyhow::ensure!(
             f.is_finite() && f > 0.0,
@@ -691,7 +708,7 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         controller: mode_name.to_string(),
         command_line: command_line(),
     };
-    let bus = open_bus(&args.zenoh, &scenario, base_seed)?;
+    let bus = open_bus(&args.zenoh, &scenario)?;
     let mut recorder = if args.no_record {
         None
     } else {
@@ -865,21 +882,11 @@ fn fly_into_dataset(
     builder: &mut crate::pets::dataset::DatasetBuilder,
     bar: &indicatif::ProgressBar,
 ) -> anyhow::Result<Vec<EpisodeSummary>> {
-    let mut out = Vec::new();
-    for (episode, seed) in seeds.enumerate() {
-        let episode = episode as u64;
-        let mut runner = EpisodeRunner::new(s, episode, seed)?;
-        controller.reset();
-        while !runner.is_done() {
-            let before = runner.sim().true_state();
-            let report = runner.step(controller, &script.at(episode, runner.steps()))?;
-            builder.push(&before, &report.actions, &report.state);
-            bar.inc(1);
-        }
-        builder.end_episode();
-        out.push(runner.summary());
-    }
-    Ok(out)
+    Ok(
+        builder.fly(s, controller, seeds, &|e, k| script.at(e, k), &mut || {
+            bar.inc(1)
+        })?,
+    )
 }
 
 fn bar(len: u64, what: &str) -> indicatif::ProgressBar {
@@ -896,13 +903,8 @@ fn bar(len: u64, what: &str) -> indicatif::ProgressBar {
 }
 
 fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
-    let mut scenario = load_scenario(args.scenario.as_ref())?;
-    if let Some(d) = args.duration {
-        scenario.episode.duration_s = d;
-        scenario
-            .validate()
-            .map_err(|(f, m)| anyhow::anyhow!("--duration: field `{f}`: {m}"))?;
-    }
+    let scenario =
+        load_scenario_with_duration(args.scenario.as_ref(), args.duration, "--duration")?;
     let data = if !args.from_recording.is_empty() {
         let mut all: Option<crate::pets::dataset::Dataset> = None;
         for f in &args.from_recording {
@@ -919,13 +921,9 @@ fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
             Some(p) => InputScript::from_file(p)?,
             None => InputScript::default(),
         };
-        let mode = match args.controller {
-            ControllerKind::Pid => Mode::Pid,
-            ControllerKind::Teleop => Mode::Teleop,
-            ControllerKind::Mpc => anyhow::bail!(
-                "collect flies pid or teleop; MPC data comes from `learn` or recordings"
-            ),
-        };
+        let mode = args
+            .controller
+            .mode("collect flies pid or teleop; MPC data comes from `learn` or recordings")?;
         let modal = ModalController::new(&scenario, mode);
         let base = args.seed.unwrap_or(scenario.seeds.base);
         let mut controller =
@@ -974,13 +972,8 @@ fn train_cmd(args: TrainArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
-    let mut scenario = load_scenario(args.scenario.as_ref())?;
-    if let Some(d) = args.episode_s {
-        scenario.episode.duration_s = d;
-        scenario
-            .validate()
-            .map_err(|(f, m)| anyhow::anyhow!("--episode-s: field `{f}`: {m}"))?;
-    }
+    let scenario =
+        load_scenario_with_duration(args.scenario.as_ref(), args.episode_s, "--episode-s")?;
     let per_episode = scenario.episode.duration_s as f64;
     let initial_episodes = (args.initial_s / per_episode).floor().max(1.0) as u64;
     let mpc_episodes = (args.iteration_s / per_episode).floor().max(1.0) as u64;
@@ -1005,14 +998,13 @@ fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
     b.finish_and_clear();
     let mut data = builder.finish();
     let cfg = args.train.config(args.seed)?;
-    let mut model = None;
     for k in 1..=args.iterations {
         let b = bar(cfg.epochs as u64, &format!("train {k}"));
         let (m, report) = crate::pets::model::train(&data, &scenario, &cfg, &mut |_, _| b.inc(1))?;
         b.finish_and_clear();
         let mut mpc = crate::pets::planner::MpcController::new(
             &scenario,
-            m.clone(),
+            m,
             args.planner.config(args.seed + k as u64),
         )?;
         let mut fresh = crate::pets::dataset::DatasetBuilder::new(&scenario);
@@ -1042,13 +1034,11 @@ fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
                 "success_rate": successes as f64 / summaries.len().max(1) as f64,
             })
         );
-        model = Some(m);
     }
     // The final model learns from everything gathered.
     let b = bar(cfg.epochs as u64, "final train");
     let (m, _) = crate::pets::model::train(&data, &scenario, &cfg, &mut |_, _| b.inc(1))?;
     b.finish_and_clear();
-    let _ = model;
     m.save(&args.output)?;
     eprintln!("model written to {}", args.output.display());
     Ok(ExitCode::SUCCESS)
@@ -1070,12 +1060,10 @@ fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
         count: args.count,
         wait_s: args.wait,
         waypoint: args.waypoint.map(|v| [v[0], v[1], v[2]]),
-        mode: match args.mode {
-            None => None,
-            Some(ControllerKind::Pid) => Some(Mode::Pid),
-            Some(ControllerKind::Teleop) => Some(Mode::Teleop),
-            Some(ControllerKind::Mpc) => anyhow::bail!("remote mode commands take pid or teleop"),
-        },
+        mode: args
+            .mode
+            .map(|m| m.mode("remote mode commands take pid or teleop"))
+            .transpose()?,
     };
     if opts.tui {
         require_terminal()?;

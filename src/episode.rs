@@ -50,6 +50,8 @@ pub struct EpisodeSummary {
 pub struct StepReport {
     /// Control step index, from 0.
     pub step: u64,
+    /// Simulated time at the start of the step (when its inputs and action took effect), s.
+    pub start_time_s: f64,
     /// Simulated time after the step, s.
     pub time_s: f64,
     /// Operator inputs that took effect at the start of this step.
@@ -105,13 +107,7 @@ pub fn episode_goal(s: &Scenario, episode: u64, seed: u64) -> Vec3 {
 
 /// The reward model of a scenario for a simulation's cable geometry.
 pub fn reward_model(s: &Scenario, sim: &Simulation) -> RewardModel {
-    RewardModel {
-        cfg: s.reward.clone(),
-        cables: sim.cable_geometry().clone(),
-        offsets_m: s.formation_offsets(),
-        leader: s.team.leader,
-        collision_radius_m: s.drone.collision_radius_m,
-    }
+    RewardModel::new(s, sim.cable_geometry().clone())
 }
 
 /// One episode, advanced a control step at a time.
@@ -216,10 +212,8 @@ impl EpisodeRunner {
         controller: &mut dyn Controller,
         inputs: &[OperatorInput],
     ) -> Result<StepReport, SimError> {
+        self.apply_goal_inputs(inputs);
         for input in inputs {
-            if let OperatorInput::Waypoint { goal_m } = input {
-                self.goal_m = Vec3::new(goal_m[0] as f32, goal_m[1] as f32, goal_m[2] as f32);
-            }
             controller.on_input(input);
         }
         let observation = self.sim.observe();
@@ -237,11 +231,7 @@ impl EpisodeRunner {
         inputs: &[OperatorInput],
         actions: Vec<Stick>,
     ) -> Result<StepReport, SimError> {
-        for input in inputs {
-            if let OperatorInput::Waypoint { goal_m } = input {
-                self.goal_m = Vec3::new(goal_m[0] as f32, goal_m[1] as f32, goal_m[2] as f32);
-            }
-        }
+        self.apply_goal_inputs(inputs);
         let observation = self.sim.true_state();
         self.step_with_actions(
             inputs.to_vec(),
@@ -249,6 +239,15 @@ impl EpisodeRunner {
             actions,
             serde_json::Value::Null,
         )
+    }
+
+    /// The episode's own part of operator inputs: a waypoint moves the goal.
+    fn apply_goal_inputs(&mut self, inputs: &[OperatorInput]) {
+        for input in inputs {
+            if let OperatorInput::Waypoint { goal_m } = input {
+                self.goal_m = Vec3::new(goal_m[0] as f32, goal_m[1] as f32, goal_m[2] as f32);
+            }
+        }
     }
 
     fn step_with_actions(
@@ -259,6 +258,7 @@ impl EpisodeRunner {
         diagnostics: serde_json::Value,
     ) -> Result<StepReport, SimError> {
         let leader = self.scenario.team.leader;
+        let start_time_s = self.sim.time_s();
         let ended = if self.termination.is_some() {
             self.termination.clone()
         } else {
@@ -303,6 +303,7 @@ impl EpisodeRunner {
         }
         Ok(StepReport {
             step: self.steps - 1,
+            start_time_s,
             time_s: self.sim.time_s(),
             inputs,
             observation,

@@ -24,6 +24,17 @@ pub struct RewardModel {
 }
 
 impl RewardModel {
+    /// The reward of a scenario for cables of the given geometry.
+    pub fn new(s: &crate::scenario::Scenario, cables: CableGeometry) -> RewardModel {
+        RewardModel {
+            cfg: s.reward.clone(),
+            cables,
+            offsets_m: s.formation_offsets(),
+            leader: s.team.leader,
+            collision_radius_m: s.drone.collision_radius_m,
+        }
+    }
+
     /// The reward of being in `state` with `actions` applied, for `goal_m` (higher is better, ≤ 0).
     pub fn reward(&self, state: &TeamState, actions: &[Stick], goal_m: Vec3) -> f32 {
         let c = &self.cfg;

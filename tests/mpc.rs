@@ -18,10 +18,8 @@ fn text(o: &Output) -> String {
     )
 }
 
-#[test]
-fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
-    let dir = tempfile::tempdir().unwrap();
-    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+/// Collects a little PID data into `data` and trains a tiny ensemble on it into `model`.
+fn tiny_model(data: &str, model: &str) {
     let collect = skyhaul(&[
         "collect",
         "--episodes",
@@ -31,13 +29,13 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
         "--action-noise",
         "0.1",
         "-o",
-        &p("d.skyds"),
+        data,
     ]);
     assert!(collect.status.success(), "{}", text(&collect));
     let train = skyhaul(&[
         "train",
         "--data",
-        &p("d.skyds"),
+        data,
         "--ensemble",
         "2",
         "--layers",
@@ -47,9 +45,16 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
         "--epochs",
         "3",
         "-o",
-        &p("m.json"),
+        model,
     ]);
     assert!(train.status.success(), "{}", text(&train));
+}
+
+#[test]
+fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+    tiny_model(&p("d.skyds"), &p("m.json"));
     for optimizer in ["cem", "random"] {
         let file = p(&format!("mpc-{optimizer}.mcap"));
         let fly = skyhaul(&[
@@ -115,34 +120,7 @@ fn mpc_without_a_fitting_model_says_why() {
 fn a_model_for_another_team_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
-    assert!(skyhaul(&[
-        "collect",
-        "--episodes",
-        "1",
-        "--duration",
-        "3",
-        "-o",
-        &p("d.skyds")
-    ])
-    .status
-    .success());
-    assert!(skyhaul(&[
-        "train",
-        "--data",
-        &p("d.skyds"),
-        "--ensemble",
-        "1",
-        "--layers",
-        "1",
-        "--units",
-        "8",
-        "--epochs",
-        "1",
-        "-o",
-        &p("m.json")
-    ])
-    .status
-    .success());
+    tiny_model(&p("d.skyds"), &p("m.json"));
     let quad = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/quad.toml");
     let out = skyhaul(&[
         "fly",

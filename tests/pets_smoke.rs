@@ -3,7 +3,7 @@
 //! the mean delta. The fast forward matches dfdx's.
 
 use skyhaul::control::modal::ModalController;
-use skyhaul::control::{Controller, Mode};
+use skyhaul::control::Mode;
 use skyhaul::episode::EpisodeRunner;
 use skyhaul::pets::dataset::{Dataset, DatasetBuilder};
 use skyhaul::pets::model::{train, Loss, TrainConfig};
@@ -12,16 +12,15 @@ use skyhaul::scenario::Scenario;
 fn pid_data(s: &Scenario, episodes: u64) -> Dataset {
     let mut builder = DatasetBuilder::new(s);
     let mut controller = ModalController::new(s, Mode::Pid);
-    for e in 0..episodes {
-        let mut runner = EpisodeRunner::new(s, e, 100 + e).unwrap();
-        controller.reset();
-        while !runner.is_done() {
-            let before = runner.sim().true_state();
-            let report = runner.step(&mut controller, &[]).unwrap();
-            builder.push(&before, &report.actions, &report.state);
-        }
-        builder.end_episode();
-    }
+    builder
+        .fly(
+            s,
+            &mut controller,
+            100..100 + episodes,
+            &|_, _| Vec::new(),
+            &mut || {},
+        )
+        .unwrap();
     builder.finish()
 }
 

@@ -44,6 +44,19 @@ impl Tmux {
             .unwrap_or(false)
     }
 
+    /// Waits until the program in the session has exited (the session closes with it).
+    fn wait_gone(&self, what: &str) {
+        let start = Instant::now();
+        while self.alive() {
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "{what} did not quit:\n{}",
+                self.screen()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
     fn wait_for(&self, what: &str, timeout: Duration) -> String {
         let start = Instant::now();
         loop {
@@ -128,15 +141,7 @@ fn teleop_in_tmux_changes_mode_moves_the_leader_and_finishes_the_recording() {
     assert!(screen.contains("TELEOP"));
 
     tmux.send("q");
-    let start = Instant::now();
-    while tmux.alive() {
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "skyhaul did not quit:\n{}",
-            tmux.screen()
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    tmux.wait_gone("skyhaul");
     let recordings: Vec<_> = std::fs::read_dir(dir.path().join("recordings"))
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -234,14 +239,7 @@ fn attach_tui_shows_a_remote_session_read_only() {
     assert_ne!(before, after, "the remote leader never moved on screen");
     assert!(tmux.screen().contains("skyhaul/watched"));
     tmux.send("q");
-    let start = Instant::now();
-    while tmux.alive() {
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "attach did not quit"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    tmux.wait_gone("attach");
     let _ = fly.kill();
     let _ = fly.wait();
 }

@@ -10,7 +10,7 @@ pub mod attach;
 
 use crate::control::{Mode, OperatorInput};
 use crate::episode::StepReport;
-use crate::record::messages::{ActionMsg, EpisodeEventMsg, MetricsMsg, RewardMsg, StateMsg, F32};
+use crate::record::messages::{ActionMsg, EpisodeEventMsg, MetricsMsg, RewardMsg, StateMsg};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -209,7 +209,6 @@ pub struct Bus {
     accept_remote_commands: bool,
     publish_every: u64,
     bounds: ([f32; 3], [f32; 3]),
-    control_dt_s: f64,
     endpoint: String,
 }
 
@@ -303,7 +302,6 @@ impl Bus {
             accept_remote_commands: opts.accept_remote_commands,
             publish_every: opts.publish_every.max(1),
             bounds,
-            control_dt_s: scenario.world.control_dt_s as f64,
             endpoint,
         })
     }
@@ -330,7 +328,6 @@ impl Bus {
         if r.step % self.publish_every != 0 {
             return;
         }
-        let start_s = r.step as f64 * self.control_dt_s;
         let state = Self::put(
             &self.state,
             &StateMsg::new(episode, r.step, r.time_s, &r.state),
@@ -340,16 +337,9 @@ impl Bus {
         }
         Self::put(
             &self.action,
-            &ActionMsg::new(episode, r.step, start_s, &r.controller, &r.actions),
+            &ActionMsg::new(episode, r.step, r.start_time_s, &r.controller, &r.actions),
         );
-        let reward = RewardMsg {
-            episode,
-            step: r.step,
-            time_s: r.time_s,
-            reward: F32(r.reward),
-            return_: F32(r.return_),
-        };
-        Self::put(&self.reward, &reward);
+        Self::put(&self.reward, &RewardMsg::new(episode, r));
         Self::put(&self.metrics, &MetricsMsg::new(episode, r));
     }
 

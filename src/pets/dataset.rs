@@ -204,12 +204,12 @@ impl DatasetBuilder {
             }
         }
         delta.iter().enumerate().all(|(i, d)| {
-            let (base, k) = if i < DRONE_STATE_DIM * h.drones {
-                (i % DRONE_STATE_DIM, 0)
+            // Component within its body: drones have 12 values, the payload 9 (no body rates).
+            let base = if i < DRONE_STATE_DIM * h.drones {
+                i % DRONE_STATE_DIM
             } else {
-                (i - DRONE_STATE_DIM * h.drones, 1)
+                i - DRONE_STATE_DIM * h.drones
             };
-            let _ = k;
             let limit = match base {
                 0..=2 => self.limits.position_m,
                 3..=5 => self.limits.velocity_m_s,
@@ -253,6 +253,36 @@ impl DatasetBuilder {
     pub fn finish(mut self) -> Dataset {
         self.end_episode();
         self.data
+    }
+}
+
+impl DatasetBuilder {
+    /// Flies one episode per seed with `controller` and adds every transition (episode k of the
+    /// run uses seed k of `seeds`); `inputs(episode, step)` gives the operator inputs of a step,
+    /// `on_step` is told after each step. Returns the episodes' summaries.
+    pub fn fly(
+        &mut self,
+        s: &Scenario,
+        controller: &mut dyn crate::control::Controller,
+        seeds: std::ops::Range<u64>,
+        inputs: &dyn Fn(u64, u64) -> Vec<crate::control::OperatorInput>,
+        on_step: &mut dyn FnMut(),
+    ) -> Result<Vec<crate::episode::EpisodeSummary>, crate::sim::SimError> {
+        let mut out = Vec::new();
+        for (episode, seed) in seeds.enumerate() {
+            let episode = episode as u64;
+            let mut runner = crate::episode::EpisodeRunner::new(s, episode, seed)?;
+            controller.reset();
+            while !runner.is_done() {
+                let before = runner.sim().true_state();
+                let report = runner.step(controller, &inputs(episode, runner.steps()))?;
+                self.push(&before, &report.actions, &report.state);
+                on_step();
+            }
+            self.end_episode();
+            out.push(runner.summary());
+        }
+        Ok(out)
     }
 }
 

@@ -516,7 +516,6 @@ pub fn train(
     let mut t = 0i32;
     let started = std::time::Instant::now();
     let mut samples = 0usize;
-    let mut last_mse = initial_mse;
     for epoch in 0..cfg.epochs {
         let mut perms: Vec<Vec<usize>> = bootstraps.clone();
         for p in &mut perms {
@@ -601,13 +600,11 @@ pub fn train(
             }
         }
         let (mse, _) = evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
-        last_mse = mse;
         progress(epoch, mse);
     }
     let samples_per_s = samples as f64 / started.elapsed().as_secs_f64().max(1e-9);
     let (validation_mse, validation_nll) =
         evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
-    let _ = last_mse;
     let model = Ensemble {
         format: "skyhaul-ensemble-2".into(),
         scenario: h.scenario.clone(),

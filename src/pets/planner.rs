@@ -14,7 +14,6 @@ use crate::control::team::formation_laws;
 use crate::control::{Controller, Stick};
 use crate::reward::RewardModel;
 use crate::scenario::Scenario;
-use crate::sim::layout::hover_layout;
 use crate::sim::rng::standard_normal;
 use crate::sim::state::TeamState;
 use crate::sim::CableGeometry;
@@ -107,18 +106,7 @@ impl MpcController {
             cfg.horizon >= 1 && cfg.sequences >= 1 && cfg.particles >= 1,
             "empty planner"
         );
-        let layout = hover_layout(s).map_err(anyhow::Error::msg)?;
-        let rewards = RewardModel {
-            cfg: s.reward.clone(),
-            cables: CableGeometry {
-                drone_anchor_m: Vec3::from_array(s.cable.drone_attachment_m),
-                payload_anchors_m: layout.payload_anchors_m,
-                length_m: s.cable.length_m,
-            },
-            offsets_m: s.formation_offsets(),
-            leader: s.team.leader,
-            collision_radius_m: s.drone.collision_radius_m,
-        };
+        let rewards = RewardModel::new(s, CableGeometry::nominal(s).map_err(anyhow::Error::msg)?);
         let template = TeamState::from_vector(
             &vec![0.0; model.state_dim],
             s.team.drones,
@@ -174,7 +162,10 @@ impl MpcController {
         let mut returns = vec![0.0f32; rows];
         let mut decoded = self.template.clone();
         let mut sticks = Vec::with_capacity(a_dim / 4);
-        let mut actions = vec![0.0f32; rows * a_dim];
+        // The joint action of every row, kept as sticks (the model reads their values, the
+        // reward the sticks themselves).
+        let per_row = a_dim / 4;
+        let mut joint = vec![Stick::default(); rows * per_row];
         let mut assignment = vec![0usize; rows];
         let mut inputs: Vec<f32> = Vec::new();
         let mut index: Vec<usize> = Vec::new();
@@ -185,10 +176,7 @@ impl MpcController {
             for r in 0..rows {
                 decoded.fill_from_vector(&states[r * s_dim..(r + 1) * s_dim]);
                 self.joint_action(&decoded, seqs[(r / p) * h + t], &mut sticks);
-                for (i, st) in sticks.iter().enumerate() {
-                    actions[r * a_dim + 4 * i..r * a_dim + 4 * i + 4]
-                        .copy_from_slice(&st.to_array());
-                }
+                joint[r * per_row..(r + 1) * per_row].copy_from_slice(&sticks);
             }
             for (r, m) in assignment.iter_mut().enumerate() {
                 *m = match self.cfg.propagation {
@@ -219,10 +207,11 @@ impl MpcController {
                             .map(|(i, v)| self.model.state_norm.apply(i, *v)),
                     );
                     inputs.extend(
-                        actions[r * a_dim..(r + 1) * a_dim]
+                        joint[r * per_row..(r + 1) * per_row]
                             .iter()
+                            .flat_map(|st| st.to_array())
                             .enumerate()
-                            .map(|(i, v)| self.model.action_norm.apply(i, *v)),
+                            .map(|(i, v)| self.model.action_norm.apply(i, v)),
                     );
                 }
                 let out =
@@ -243,11 +232,9 @@ impl MpcController {
             }
             for r in 0..rows {
                 decoded.fill_from_vector(&states[r * s_dim..(r + 1) * s_dim]);
-                let acts: Vec<Stick> = actions[r * a_dim..(r + 1) * a_dim]
-                    .chunks_exact(4)
-                    .map(|c| Stick::from_array([c[0], c[1], c[2], c[3]]))
-                    .collect();
-                let reward = self.rewards.reward(&decoded, &acts, goal);
+                let reward =
+                    self.rewards
+                        .reward(&decoded, &joint[r * per_row..(r + 1) * per_row], goal);
                 returns[r] += if reward.is_finite() { reward } else { -1e6 };
             }
         }

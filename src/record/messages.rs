@@ -236,6 +236,19 @@ pub struct RewardMsg {
     pub return_: F32,
 }
 
+impl RewardMsg {
+    /// The reward of a step.
+    pub fn new(episode: u64, r: &StepReport) -> RewardMsg {
+        RewardMsg {
+            episode,
+            step: r.step,
+            time_s: r.time_s,
+            reward: F32(r.reward),
+            return_: F32(r.return_),
+        }
+    }
+}
+
 /// `/skyhaul/metrics`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MetricsMsg {
@@ -262,6 +275,20 @@ pub struct MetricsMsg {
 }
 
 impl MetricsMsg {
+    /// The metrics it holds.
+    pub fn to_step_metrics(&self) -> crate::metrics::StepMetrics {
+        crate::metrics::StepMetrics {
+            swing_deg: self.swing_deg.iter().map(|x| x.0).collect(),
+            formation_error_m: self.formation_error_m.iter().map(|x| x.0).collect(),
+            goal_error_m: self.goal_error_m.0,
+        }
+    }
+
+    /// The goal it holds.
+    pub fn goal(&self) -> Vec3 {
+        narrow(self.goal_m)
+    }
+
     /// The metrics of a step.
     pub fn new(episode: u64, r: &StepReport) -> MetricsMsg {
         MetricsMsg {

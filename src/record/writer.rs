@@ -9,7 +9,6 @@ use super::messages::{
 use super::schema::{self, Topic, ALL_TOPICS, FORMAT_VERSION, SESSION_METADATA};
 use crate::episode::{EpisodeRunner, EpisodeSummary, StepReport};
 use crate::scenario::Scenario;
-use crate::sim::layout::hover_layout_with;
 use crate::sim::state::{rotation_from_attitude, TeamState};
 use rapier3d::glamx::Vec3;
 use serde::Serialize;
@@ -165,19 +164,18 @@ impl Recorder {
                 metadata: info.to_metadata(),
             })
             .map_err(mc)?;
-        // A validated scenario always has a hover layout; without one, cables are not drawn.
-        let payload_anchors_m = hover_layout_with(scenario, scenario.cable.length_m)
-            .map(|l| l.payload_anchors_m)
-            .unwrap_or_default();
         let geometry = SceneGeometry {
             drone_radius_m: scenario.drone.collision_radius_m,
             arm_m: scenario.drone.arm_length_m,
             payload_size_m: scenario.payload.size_m,
-            cables: crate::sim::CableGeometry {
-                drone_anchor_m: Vec3::from_array(scenario.cable.drone_attachment_m),
-                payload_anchors_m,
-                length_m: scenario.cable.length_m,
-            },
+            // A validated scenario always has one; without it, cables are not drawn.
+            cables: crate::sim::CableGeometry::nominal(scenario).unwrap_or(
+                crate::sim::CableGeometry {
+                    drone_anchor_m: Vec3::ZERO,
+                    payload_anchors_m: Vec::new(),
+                    length_m: 0.0,
+                },
+            ),
         };
         let mut recorder = Recorder {
             writer: Some(writer),
@@ -290,7 +288,7 @@ impl Recorder {
     ) -> Result<(), RecordError> {
         let start_ns = self.log_time_ns(r.step);
         let end_ns = self.log_time_ns(r.step + 1);
-        let start_s = r.step as f64 * self.control_dt_ns as f64 * 1e-9;
+        let start_s = r.start_time_s;
         for (i, input) in r.inputs.iter().enumerate() {
             let source = sources.get(i).copied().unwrap_or("operator").to_string();
             let msg = InputMsg {
@@ -322,14 +320,7 @@ impl Recorder {
             end_ns,
             &StateMsg::new(episode, r.step, r.time_s, &r.state),
         )?;
-        let reward = RewardMsg {
-            episode,
-            step: r.step,
-            time_s: r.time_s,
-            reward: F32(r.reward),
-            return_: F32(r.return_),
-        };
-        self.write_json(schema::REWARD, end_ns, &reward)?;
+        self.write_json(schema::REWARD, end_ns, &RewardMsg::new(episode, r))?;
         self.write_json(schema::METRICS, end_ns, &MetricsMsg::new(episode, r))?;
         self.write_scene(end_ns, &r.state, r.goal_m)?;
         self.steps_in_episode = r.step + 1;

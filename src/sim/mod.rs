@@ -136,6 +136,17 @@ pub struct CableGeometry {
     pub length_m: f32,
 }
 
+impl CableGeometry {
+    /// The nominal cable geometry of a scenario (randomized episodes may differ in length).
+    pub fn nominal(s: &Scenario) -> Result<CableGeometry, String> {
+        Ok(CableGeometry {
+            drone_anchor_m: Vec3::from_array(s.cable.drone_attachment_m),
+            payload_anchors_m: layout::hover_layout(s)?.payload_anchors_m,
+            length_m: s.cable.length_m,
+        })
+    }
+}
+
 /// An error that prevents a simulation from being built.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {

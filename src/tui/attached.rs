@@ -3,10 +3,8 @@
 
 use super::dashboard::Dashboard;
 use super::draw::draw;
-use crate::metrics::StepMetrics;
 use crate::record::messages::{ActionMsg, MetricsMsg, RewardMsg, StateMsg};
 use crate::scenario::Scenario;
-use crate::sim::layout::hover_layout;
 use crate::sim::CableGeometry;
 use rapier3d::glamx::Vec3;
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
@@ -42,12 +40,7 @@ pub fn run_attached(
         .map_err(|e| anyhow::anyhow!("{e}"))?
         .into_owned();
     let scenario = Scenario::from_toml_str(&text, &format!("skyhaul/{id}/scenario"))?;
-    let layout = hover_layout(&scenario).map_err(anyhow::Error::msg)?;
-    let cables = CableGeometry {
-        drone_anchor_m: Vec3::from_array(scenario.cable.drone_attachment_m),
-        payload_anchors_m: layout.payload_anchors_m.clone(),
-        length_m: scenario.cable.length_m,
-    };
+    let cables = CableGeometry::nominal(&scenario).map_err(anyhow::Error::msg)?;
     let start = crate::sim::Simulation::new(&scenario, scenario.seeds.base)?.true_state();
     let mut d = Dashboard::new(&scenario, start, Vec3::ZERO);
     d.zenoh = format!("{endpoint} skyhaul/{id}");
@@ -115,16 +108,12 @@ pub fn run_attached(
                             let seed = d.seed;
                             d.start_episode(m.episode, seed, s.to_state(), Vec3::ZERO, &cables);
                         }
-                        let metrics = StepMetrics {
-                            swing_deg: m.swing_deg.iter().map(|x| x.0).collect(),
-                            formation_error_m: m.formation_error_m.iter().map(|x| x.0).collect(),
-                            goal_error_m: m.goal_error_m.0,
-                        };
+                        let metrics = m.to_step_metrics();
                         let (reward, ret) = latest_reward
                             .as_ref()
                             .map(|r| (r.reward.0, r.return_.0))
                             .unwrap_or((f32::NAN, f32::NAN));
-                        let goal = Vec3::new(m.goal_m[0].0, m.goal_m[1].0, m.goal_m[2].0);
+                        let goal = m.goal();
                         d.push_step(
                             s.time_s,
                             s.to_state(),

@@ -8,7 +8,6 @@ use crate::metrics::StepMetrics;
 use crate::record::messages::{ActionMsg, EpisodeEventMsg, MetricsMsg, RewardMsg, StateMsg};
 use crate::record::{schema, Recording};
 use crate::scenario::Scenario;
-use crate::sim::layout::hover_layout;
 use crate::sim::CableGeometry;
 use rapier3d::glamx::Vec3;
 use ratatui::crossterm::event::{self, Event};
@@ -88,20 +87,14 @@ impl Player {
                     seed: seeds.get(&s.episode).copied().unwrap_or(0),
                     time_s: s.time_s,
                     state: s.to_state(),
-                    metrics: StepMetrics {
-                        swing_deg: m
-                            .map(|m| m.swing_deg.iter().map(|x| x.0).collect())
-                            .unwrap_or_default(),
-                        formation_error_m: m
-                            .map(|m| m.formation_error_m.iter().map(|x| x.0).collect())
-                            .unwrap_or_default(),
-                        goal_error_m: m.map(|m| m.goal_error_m.0).unwrap_or(f32::NAN),
-                    },
+                    metrics: m.map(|m| m.to_step_metrics()).unwrap_or(StepMetrics {
+                        swing_deg: Vec::new(),
+                        formation_error_m: Vec::new(),
+                        goal_error_m: f32::NAN,
+                    }),
                     reward: r.map(|r| r.reward.0).unwrap_or(f32::NAN),
                     return_: r.map(|r| r.return_.0).unwrap_or(f32::NAN),
-                    goal_m: m
-                        .map(|m| Vec3::new(m.goal_m[0].0, m.goal_m[1].0, m.goal_m[2].0))
-                        .unwrap_or(Vec3::ZERO),
+                    goal_m: m.map(|m| m.goal()).unwrap_or(Vec3::ZERO),
                     cables_taut: m.map(|m| m.cables_taut.clone()).unwrap_or_default(),
                     controller: actions
                         .get(&key(s.episode, s.step))
@@ -110,12 +103,7 @@ impl Player {
                 }
             })
             .collect();
-        let layout = hover_layout(&scenario).map_err(anyhow::Error::msg)?;
-        let cables = CableGeometry {
-            drone_anchor_m: Vec3::from_array(scenario.cable.drone_attachment_m),
-            payload_anchors_m: layout.payload_anchors_m,
-            length_m: scenario.cable.length_m,
-        };
+        let cables = CableGeometry::nominal(&scenario).map_err(anyhow::Error::msg)?;
         Ok(Player {
             frames,
             scenario,
