@@ -414,3 +414,74 @@ pub fn bench_planning(base: &Scenario) -> anyhow::Result<PlanningBenchResult> {
         training_samples_per_s: report.samples_per_s,
     })
 }
+
+/// The shipped model flying MPC at given planner settings, as live flight would.
+#[derive(Debug, Clone, Serialize)]
+pub struct LiveMpcBenchResult {
+    /// Planner settings.
+    pub planner: crate::pets::planner::PlannerConfig,
+    /// Hidden layers × units of the model.
+    pub network: String,
+    /// Control period, ms (the budget of one plan).
+    pub control_period_ms: f64,
+    /// Mean time of one control step (plan + physics), ms.
+    pub step_ms_mean: f64,
+    /// 99th percentile of the step time, ms.
+    pub step_ms_p99: f64,
+    /// Simulated time over wall time: ≥ 1 keeps up with real time.
+    pub realtime_factor: f64,
+    /// Episodes flown and how many succeeded.
+    pub episodes: u64,
+    /// Successful episodes.
+    pub successes: u64,
+}
+
+/// Flies `episodes` episodes (seeds from 7000) of `s` with `model` under `cfg`, timing each
+/// control step.
+pub fn bench_live_mpc(
+    s: &Scenario,
+    model: crate::pets::model::Ensemble,
+    cfg: crate::pets::planner::PlannerConfig,
+    episodes: u64,
+) -> anyhow::Result<LiveMpcBenchResult> {
+    use crate::control::Controller;
+    use crate::episode::{episode_seed, EpisodeRunner};
+    let network = format!(
+        "{} × {}",
+        model.members[0].layers.len().saturating_sub(1),
+        model.members[0].layers[0].outputs
+    );
+    let mut mpc = crate::pets::planner::MpcController::new(s, model, cfg.clone())?;
+    let mut steps_ms = Vec::new();
+    let mut successes = 0;
+    let started = Instant::now();
+    let mut sim_s = 0.0;
+    for episode in 0..episodes {
+        let mut runner = EpisodeRunner::new(s, episode, episode_seed(7000, episode))?;
+        mpc.reset();
+        loop {
+            let t = Instant::now();
+            let report = runner.step(&mut mpc, &[])?;
+            steps_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            if report.termination.is_some() {
+                let summary = runner.summary();
+                successes += u64::from(summary.success);
+                sim_s += summary.sim_time_s;
+                break;
+            }
+        }
+    }
+    let wall = started.elapsed().as_secs_f64();
+    steps_ms.sort_by(f64::total_cmp);
+    let p99 = steps_ms[((steps_ms.len() as f64 * 0.99) as usize).min(steps_ms.len() - 1)];
+    Ok(LiveMpcBenchResult {
+        planner: cfg,
+        network,
+        control_period_ms: s.world.control_dt_s as f64 * 1e3,
+        step_ms_mean: steps_ms.iter().sum::<f64>() / steps_ms.len() as f64,
+        step_ms_p99: p99,
+        realtime_factor: sim_s / wall,
+        episodes,
+        successes,
+    })
+}

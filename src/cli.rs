@@ -83,6 +83,15 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
+    /// The flight mode this controller starts in.
+    pub fn start_mode(self) -> Mode {
+        match self {
+            ControllerKind::Pid => Mode::Pid,
+            ControllerKind::Teleop => Mode::Teleop,
+            ControllerKind::Mpc => Mode::Mpc,
+        }
+    }
+
     /// The flight mode of a PID or teleop controller (`what` says why MPC is refused here).
     pub fn mode(self, what: &str) -> anyhow::Result<Mode> {
         match self {
@@ -99,6 +108,10 @@ pub struct PlannerArgs {
     /// The learned model (default: the shipped model of the scenario, `assets/models/<scenario>.json`).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Plan with the simulator itself as the model instead of a learned one: a check of the
+    /// planner and the reward that leaves learning out (slow: one world per rollout).
+    #[arg(long, conflicts_with = "model")]
+    pub oracle: bool,
     /// Optimizer.
     #[arg(long, value_enum, default_value = "cem")]
     pub optimizer: crate::pets::planner::Optimizer,
@@ -122,6 +135,23 @@ pub struct PlannerArgs {
     pub iterations: usize,
 }
 
+impl Default for PlannerArgs {
+    /// The same values as the flags' defaults.
+    fn default() -> Self {
+        PlannerArgs {
+            model: None,
+            oracle: false,
+            optimizer: crate::pets::planner::Optimizer::Cem,
+            horizon: 15,
+            sequences: 40,
+            particles: 5,
+            propagation: crate::pets::planner::Propagation::TsInf,
+            elites: 5,
+            iterations: 2,
+        }
+    }
+}
+
 impl PlannerArgs {
     /// The planner configuration.
     pub fn config(&self, seed: u64) -> crate::pets::planner::PlannerConfig {
@@ -137,6 +167,27 @@ impl PlannerArgs {
             seed,
         }
     }
+}
+
+/// A planner and the bytes a recording attaches so that replay can rebuild it.
+pub type PlannerWithAttachment = (Box<dyn Controller>, Option<Vec<u8>>);
+
+/// The MPC of `--controller mpc` and what a recording attaches so that replay can rebuild it
+/// (nothing for `--oracle`, which plans with the simulator).
+pub fn mpc_planner(
+    args: &PlannerArgs,
+    scenario: &Scenario,
+    seed: u64,
+) -> anyhow::Result<PlannerWithAttachment> {
+    let cfg = args.config(seed);
+    if args.oracle {
+        let mpc = crate::pets::planner::MpcController::with_simulator(scenario, cfg)?;
+        return Ok((Box::new(mpc), None));
+    }
+    let (model, _) = load_model(args.model.as_ref(), scenario)?;
+    let bytes = serde_json::to_vec(&serde_json::json!({ "planner": cfg, "model": model }))?;
+    let mpc = crate::pets::planner::MpcController::new(scenario, model, cfg)?;
+    Ok((Box::new(mpc), Some(bytes)))
 }
 
 /// The model for a scenario: the given file, or the shipped one, or a clear error.
@@ -450,6 +501,9 @@ pub struct TuiArgs {
     /// Zenoh options.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
+    /// The MPC mode's model and planner.
+    #[command(flatten)]
+    pub planner: PlannerArgs,
 }
 
 impl Default for TuiArgs {
@@ -464,6 +518,7 @@ impl Default for TuiArgs {
                 publish_every: 1,
                 ..ZenohArgs::default()
             },
+            planner: PlannerArgs::default(),
         }
     }
 }
@@ -496,6 +551,9 @@ pub struct BenchArgs {
     /// Simulated seconds flown per measurement.
     #[arg(long, default_value_t = 120.0)]
     pub sim_seconds: f64,
+    /// Episodes of live MPC with the shipped model.
+    #[arg(long, default_value_t = 2)]
+    pub mpc_episodes: u64,
 }
 
 /// Set by Ctrl-C or SIGTERM; the flight loop ends the episode and closes the recording.
@@ -623,15 +681,31 @@ fn tui(args: TuiArgs) -> anyhow::Result<ExitCode> {
             default_recording_path(Path::new("recordings"), &scenario.name, seed)
         }))
     };
+    let mpc = if args.planner.oracle {
+        Err("the dashboard flies learned models only (--oracle is for `fly`)".to_string())
+    } else {
+        load_model(args.planner.model.as_ref(), &scenario)
+            .map(|(model, path)| crate::tui::live::MpcSetup {
+                label: path
+                    .file_name()
+                    .map(|f| f.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                model,
+                planner: args.planner.config(seed),
+            })
+            .map_err(|e| e.to_string())
+    };
+    if let (ControllerKind::Mpc, Err(why)) = (args.controller, &mpc) {
+        anyhow::bail!("--controller mpc: {why}");
+    }
     install_interrupt_handler();
     let scenario_for_bus = scenario.clone();
     let opts = crate::tui::LiveOptions {
         scenario,
         seed,
         record,
-        mode: args
-            .controller
-            .mode("the dashboard does not fly MPC yet: use `skyhaul fly --controller mpc`")?,
+        mode: args.controller.start_mode(),
+        mpc,
         command_line: command_line(),
         speed: crate::tui::live::REAL_TIME,
         bus: open_bus(&args.zenoh, &scenario_for_bus)?.map(std::sync::Arc::new),
@@ -687,15 +761,14 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
             "teleop",
         ),
         ControllerKind::Mpc => {
-            let (model, _) = load_model(args.planner.model.as_ref(), &scenario)?;
-            let planner = args.planner.config(base_seed);
-            attachment = Some(serde_json::to_vec(
-                &serde_json::json!({ "planner": planner, "model": model }),
-            )?);
+            let (planner, bytes) = mpc_planner(&args.planner, &scenario, base_seed)?;
+            attachment = bytes;
             (
-                Box::new(crate::pets::planner::MpcController::new(
-                    &scenario, model, planner,
-                )?),
+                Box::new(ModalController::with_planner(
+                    &scenario,
+                    Mode::Mpc,
+                    Some(planner),
+                )),
                 "mpc",
             )
         }
@@ -1060,10 +1133,7 @@ fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
         count: args.count,
         wait_s: args.wait,
         waypoint: args.waypoint.map(|v| [v[0], v[1], v[2]]),
-        mode: args
-            .mode
-            .map(|m| m.mode("remote mode commands take pid or teleop"))
-            .transpose()?,
+        mode: args.mode.map(ControllerKind::start_mode),
     };
     if opts.tui {
         require_terminal()?;
@@ -1327,6 +1397,34 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
             planning.training_samples_per_s
         );
     }
+    // The shipped model at the default planner settings: does live MPC keep up?
+    let live_mpc = match load_model(None, &base) {
+        Ok((model, _)) => {
+            let r = crate::bench::bench_live_mpc(
+                &base,
+                model,
+                PlannerArgs::default().config(1),
+                args.mpc_episodes,
+            )?;
+            if !args.json {
+                println!(
+                    "live MPC (shipped model {}, default planner): {:.1} ms per control step (p99 {:.1}) of a {:.0} ms period, {:.2}× real time, {}/{} episodes succeeded",
+                    r.network,
+                    r.step_ms_mean,
+                    r.step_ms_p99,
+                    r.control_period_ms,
+                    r.realtime_factor,
+                    r.successes,
+                    r.episodes
+                );
+            }
+            Some(r)
+        }
+        Err(e) => {
+            eprintln!("live MPC not measured: {e}");
+            None
+        }
+    };
     if args.json {
         let profile = if cfg!(debug_assertions) {
             "debug"
@@ -1336,6 +1434,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
         let doc = serde_json::json!({
             "bench": "simulation", "profile": profile, "threads": 1,
             "results": results, "recording": recording, "zenoh": bus, "planning": planning,
+            "live_mpc": live_mpc,
         });
         println!("{}", serde_json::to_string_pretty(&doc)?);
     }

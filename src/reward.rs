@@ -21,6 +21,8 @@ pub struct RewardModel {
     pub leader: usize,
     /// Drone collision radius, m (for the proximity term).
     pub collision_radius_m: f32,
+    /// The leader's position minus the payload's in hover, m.
+    pub leader_from_payload_m: Vec3,
 }
 
 impl RewardModel {
@@ -32,6 +34,9 @@ impl RewardModel {
             offsets_m: s.formation_offsets(),
             leader: s.team.leader,
             collision_radius_m: s.drone.collision_radius_m,
+            leader_from_payload_m: crate::sim::layout::hover_layout(s)
+                .map(|l| l.leader_from_payload_m)
+                .unwrap_or(Vec3::ZERO),
         }
     }
 
@@ -49,14 +54,18 @@ impl RewardModel {
                     - c.velocity_weight * vel_term(leader.velocity_m_s)
                     - c.action_weight * action_sq(&actions[self.leader])
             }
-            // Eq. 3.7: eq. 3.6 for the carried payload's drone plus the swing of its cable.
+            // Eq. 3.7: eq. 3.6 for the carried payload's drone plus the swing of its cable; the
+            // payload is what must reach the goal, and the drone's own distance to the point
+            // over the goal (leader_weight) is what a short horizon sees.
             RewardKind::Payload => {
                 let swing = swing_angles_rad(state, &self.cables)
                     .get(self.leader)
                     .copied()
                     .unwrap_or(0.0);
                 let carried = state.carried_position_m(self.leader);
+                let slot = goal_m + self.leader_from_payload_m;
                 -c.distance_weight * pos_term(carried)
+                    - c.leader_weight * pos_term(leader.position_m - slot + goal_m)
                     - c.velocity_weight * vel_term(leader.velocity_m_s)
                     - c.action_weight * action_sq(&actions[self.leader])
                     - c.swing_weight * swing
@@ -92,7 +101,9 @@ impl RewardModel {
                         }
                     }
                 }
+                let slot = goal_m + self.leader_from_payload_m;
                 -c.distance_weight * pos_term(carried)
+                    - c.leader_weight * pos_term(leader.position_m - slot + goal_m)
                     - c.velocity_weight * vel_term(speed)
                     - c.action_weight * actions_sq
                     - c.swing_weight * mean_swing

@@ -314,8 +314,12 @@ pub struct RewardConfig {
     pub formation_weight: f32,
     /// Weight of drones coming close to each other (team reward): per pair closer than three
     /// collision radii, (1 − distance / 3r)². Lets a planner see collisions coming.
-    #[serde(default)]
     pub proximity_weight: f32,
+    /// Weight of the leader's squared normalized distance to its slot over the goal (team and
+    /// payload rewards): the point where it holds the payload at the goal. The leader answers a stick at
+    /// once where the payload follows seconds later, so this is what a short planning horizon
+    /// sees.
+    pub leader_weight: f32,
     /// Distances are divided by this before squaring, m.
     pub position_scale_m: f32,
     /// Velocities are divided by this before squaring, m/s.
@@ -544,13 +548,14 @@ impl Default for RewardConfig {
     fn default() -> Self {
         RewardConfig {
             kind: RewardKind::Team,
-            distance_weight: 1.0,
+            distance_weight: 2.0,
             velocity_weight: 0.1,
             action_weight: 0.001,
             swing_weight: 0.5,
             formation_weight: 0.5,
-            proximity_weight: 0.0,
-            position_scale_m: 10.0,
+            proximity_weight: 1.0,
+            leader_weight: 1.0,
+            position_scale_m: 5.0,
             velocity_scale_m_s: 2.0,
         }
     }
@@ -642,6 +647,34 @@ impl Scenario {
                 message,
             })?;
         Ok(scenario)
+    }
+
+    /// A scenario as a recording stored it. Recordings store every field, so a field missing
+    /// there did not exist when the session was recorded: it takes the value that behaves as
+    /// the code did then (a term that was not there is off), not today's default, so that old
+    /// sessions replay as they flew.
+    pub fn from_recorded_toml(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
+        /// Fields added after recordings began, with the value that means "not there".
+        const ADDED_LATER: [(&str, &str, f64); 2] = [
+            ("reward", "proximity_weight", 0.0),
+            ("reward", "leader_weight", 0.0),
+        ];
+        let Ok(mut table) = text.parse::<toml::Table>() else {
+            return Scenario::from_toml_str(text, file);
+        };
+        let mut patched = false;
+        for (section, field, off) in ADDED_LATER {
+            if let Some(toml::Value::Table(t)) = table.get_mut(section) {
+                if !t.contains_key(field) {
+                    t.insert(field.into(), toml::Value::Float(off));
+                    patched = true;
+                }
+            }
+        }
+        if !patched {
+            return Scenario::from_toml_str(text, file);
+        }
+        Scenario::from_toml_str(&table.to_string(), file)
     }
 
     /// The scenario as TOML text (what recordings store).
@@ -947,6 +980,7 @@ impl Scenario {
             ("reward.swing_weight", rw.swing_weight),
             ("reward.formation_weight", rw.formation_weight),
             ("reward.proximity_weight", rw.proximity_weight),
+            ("reward.leader_weight", rw.leader_weight),
         ] {
             non_negative(field, v)?;
         }
@@ -1094,6 +1128,31 @@ mod tests {
         assert_eq!(find_field_line(text, "drone.mass_kg"), 3);
         assert_eq!(find_field_line(text, "pid.horizontal.kp"), 5);
         assert_eq!(find_field_line(text, "world.gravity_m_s2"), 0);
+    }
+
+    #[test]
+    fn recorded_scenarios_keep_terms_added_after_they_were_recorded_off() {
+        let full = Scenario::default().to_toml_string();
+        let old: String = full
+            .lines()
+            .filter(|l| !l.starts_with("leader_weight") && !l.starts_with("proximity_weight"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert_ne!(old, full);
+        let replayed = Scenario::from_recorded_toml(&old, "old.mcap").unwrap();
+        assert_eq!(replayed.reward.leader_weight, 0.0);
+        assert_eq!(replayed.reward.proximity_weight, 0.0);
+        // A user's file that leaves them out gets today's defaults, like any other field.
+        let user = Scenario::from_toml_str(&old, "user.toml").unwrap();
+        assert_eq!(
+            user.reward.leader_weight,
+            RewardConfig::default().leader_weight
+        );
+        // A complete recording is read as it is.
+        assert_eq!(
+            Scenario::from_recorded_toml(&full, "new.mcap").unwrap(),
+            Scenario::default()
+        );
     }
 
     #[test]

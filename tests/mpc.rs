@@ -140,3 +140,37 @@ fn a_model_for_another_team_is_refused() {
         text(&out)
     );
 }
+
+/// The model shipped for `default.toml` (assets/models/default.json, made by `skyhaul learn`,
+/// command in the README) flies at once without `--model`: on a seed never used in training the
+/// team carries the payload to its goal and holds it there.
+#[test]
+fn the_shipped_model_carries_the_payload() {
+    let fly = skyhaul(&[
+        "fly",
+        "--no-zenoh",
+        "--no-record",
+        "--controller",
+        "mpc",
+        "--seed",
+        "424242",
+        "--json",
+    ]);
+    assert!(fly.status.success(), "{}", text(&fly));
+    assert!(
+        String::from_utf8_lossy(&fly.stderr).contains("using the shipped model"),
+        "{}",
+        text(&fly)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&fly.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let episode = &lines[0];
+    assert_eq!(episode["termination"], "timeout", "{episode}");
+    assert_eq!(episode["success"], true, "{episode}");
+    assert!(
+        episode["final_payload_error_m"].as_f64().unwrap() < 0.5,
+        "{episode}"
+    );
+}

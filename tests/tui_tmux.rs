@@ -90,18 +90,13 @@ fn leader_position(screen: &str) -> [f32; 3] {
     [v[0], v[1], v[2]]
 }
 
-#[test]
-fn teleop_in_tmux_changes_mode_moves_the_leader_and_finishes_the_recording() {
-    if Command::new("tmux").arg("-V").output().is_err() {
-        eprintln!("SKIPPED: tmux is not installed (.ci/run installs it)");
-        return;
-    }
-    let dir = tempfile::tempdir().unwrap();
+/// Starts the dashboard (`skyhaul` with `args`) in a detached 100×30 tmux session in `dir`, on
+/// a tmux server of its own (`label` keeps the tests of this process apart).
+fn start_dashboard(label: &str, dir: &Path, args: &[&str]) -> Tmux {
     let tmux = Tmux {
-        socket: format!("skyhaul-test-{}", std::process::id()),
+        socket: format!("skyhaul-{label}-{}", std::process::id()),
         session: "ui".into(),
     };
-    let bin = env!("CARGO_BIN_EXE_skyhaul");
     let ok = tmux
         .cmd()
         .args([
@@ -115,11 +110,46 @@ fn teleop_in_tmux_changes_mode_moves_the_leader_and_finishes_the_recording() {
             "30",
             "-c",
         ])
-        .arg(dir.path())
-        .arg(bin)
+        .arg(dir)
+        .arg(env!("CARGO_BIN_EXE_skyhaul"))
+        .args(args)
         .status()
         .unwrap();
     assert!(ok.success());
+    tmux
+}
+
+/// The only recording in `dir/recordings`, after checking it replays with the controllers
+/// re-run bit for bit.
+fn the_recording_replans(dir: &Path) -> std::path::PathBuf {
+    let recordings: Vec<_> = std::fs::read_dir(dir.join("recordings"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(recordings.len(), 1);
+    let verify = Command::new(env!("CARGO_BIN_EXE_skyhaul"))
+        .args(["replay", "--replan"])
+        .arg(&recordings[0])
+        .output()
+        .unwrap();
+    assert!(
+        verify.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&verify.stdout),
+        String::from_utf8_lossy(&verify.stderr)
+    );
+    recordings[0].clone()
+}
+
+#[test]
+fn teleop_in_tmux_changes_mode_moves_the_leader_and_finishes_the_recording() {
+    if Command::new("tmux").arg("-V").output().is_err() {
+        eprintln!("SKIPPED: tmux is not installed (.ci/run installs it)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_skyhaul");
+    let tmux = start_dashboard("teleop", dir.path(), &[]);
     tmux.wait_for("mode PID", Duration::from_secs(20));
 
     tmux.send("t");
@@ -142,15 +172,10 @@ fn teleop_in_tmux_changes_mode_moves_the_leader_and_finishes_the_recording() {
 
     tmux.send("q");
     tmux.wait_gone("skyhaul");
-    let recordings: Vec<_> = std::fs::read_dir(dir.path().join("recordings"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    assert_eq!(recordings.len(), 1);
-    let file: &Path = &recordings[0];
+    let file = the_recording_replans(dir.path());
     let out = Command::new(bin)
         .args(["inspect", "--json"])
-        .arg(file)
+        .arg(&file)
         .output()
         .unwrap();
     assert!(
@@ -170,16 +195,29 @@ fn teleop_in_tmux_changes_mode_moves_the_leader_and_finishes_the_recording() {
         report["episodes"][0]["summary"]["termination"],
         "interrupted"
     );
-    let verify = Command::new(bin)
-        .args(["replay", "--replan"])
-        .arg(file)
-        .output()
-        .unwrap();
-    assert!(
-        verify.status.success(),
-        "{}",
-        String::from_utf8_lossy(&verify.stderr)
-    );
+}
+
+/// The dashboard flies MPC with the shipped model: `m` switches to it, the planner's time shows
+/// in the status line, and the recording (which carries the model) replays with the planner
+/// re-run bit for bit.
+#[test]
+fn mpc_mode_in_tmux_flies_the_shipped_model_and_replans() {
+    if Command::new("tmux").arg("-V").output().is_err() {
+        eprintln!("SKIPPED: tmux is not installed (.ci/run installs it)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let tmux = start_dashboard("mpc", dir.path(), &["tui", "--no-zenoh", "--seed", "5"]);
+    tmux.wait_for("mode PID", Duration::from_secs(20));
+    tmux.send("m");
+    tmux.wait_for("mode MPC", Duration::from_secs(10));
+    std::thread::sleep(Duration::from_millis(2000));
+    let screen = tmux.screen();
+    assert!(screen.contains("mode MPC"), "{screen}");
+    assert!(!screen.contains("plan 0.00 ms"), "{screen}");
+    tmux.send("q");
+    tmux.wait_gone("skyhaul");
+    the_recording_replans(dir.path());
 }
 
 #[test]

@@ -183,7 +183,7 @@ pub fn parse_command(key: &str, payload: &[u8], bounds: ([f32; 3], [f32; 3])) ->
         "mode" => match serde_json::from_slice::<SetMode>(payload) {
             Ok(m) => RemoteCommand::Accepted(OperatorInput::Mode { mode: m.mode }),
             Err(e) => RemoteCommand::Rejected(format!(
-                "cmd/mode: {e} (expected {{\"mode\": \"pid\" | \"teleop\"}})"
+                "cmd/mode: {e} (expected {{\"mode\": \"pid\" | \"teleop\" | \"mpc\"}})"
             )),
         },
         other => RemoteCommand::Rejected(format!(

@@ -44,6 +44,8 @@ pub enum Mode {
     Teleop,
     /// The leader flies PID to the waypoint.
     Pid,
+    /// The leader flies the learned model's MPC to the waypoint.
+    Mpc,
 }
 
 impl Mode {
@@ -52,6 +54,7 @@ impl Mode {
         match self {
             Mode::Teleop => "teleop",
             Mode::Pid => "pid",
+            Mode::Mpc => "mpc",
         }
     }
 }
@@ -87,16 +90,22 @@ pub enum OperatorInput {
     Hover,
 }
 
-/// Exploration for data collection: wraps a controller and adds seeded Gaussian noise to the
-/// leader's stick (followers keep their formation law), so the data covers more than the
-/// smooth flights of a PID.
+/// Exploration for data collection: wraps a controller and adds seeded, time-correlated
+/// Gaussian noise to the leader's stick (followers keep their formation law), so the data
+/// covers more than the smooth flights of a PID. The noise is an AR(1) process (correlation
+/// time ≈ 10 control steps) of stationary deviation `std`: white noise of the same size would
+/// be filtered away by the motors and the attitude loop, and the data would hold no real tilt.
 pub struct Explore<C: Controller> {
     inner: C,
     leader: usize,
     std: f32,
     seed: u64,
     rng: rand_chacha::ChaCha8Rng,
+    noise: [f32; 4],
 }
+
+/// Step-to-step correlation of the exploration noise.
+const EXPLORE_CORRELATION: f32 = 0.9;
 
 impl<C: Controller> Explore<C> {
     /// `inner` with noise of standard deviation `std` on the leader's stick.
@@ -108,6 +117,7 @@ impl<C: Controller> Explore<C> {
             std,
             seed,
             rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x00e4_910e),
+            noise: [0.0; 4],
         }
     }
 }
@@ -122,6 +132,7 @@ impl<C: Controller> Controller for Explore<C> {
         self.inner.reset();
         self.seed = self.seed.wrapping_add(1);
         self.rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed ^ 0x00e4_910e);
+        self.noise = [0.0; 4];
     }
 
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
@@ -129,8 +140,11 @@ impl<C: Controller> Controller for Explore<C> {
         if self.std > 0.0 {
             let a = &mut actions[self.leader];
             let mut v = a.to_array();
-            for x in &mut v {
-                *x += self.std * crate::sim::rng::standard_normal(&mut self.rng);
+            let rho = EXPLORE_CORRELATION;
+            let fresh = (1.0 - rho * rho).sqrt();
+            for (x, n) in v.iter_mut().zip(&mut self.noise) {
+                *n = rho * *n + fresh * self.std * crate::sim::rng::standard_normal(&mut self.rng);
+                *x += *n;
             }
             *a = Stick::from_array(v).clamped();
         }

@@ -1,5 +1,6 @@
-//! The session controller: one mode active at a time (teleop or PID), switched live by operator
-//! input. Switching resets the mode that takes over, so it starts from the present state.
+//! The session controller: one mode active at a time (teleop, PID or, where a planner was
+//! given, MPC), switched live by operator input. Switching resets the mode that takes over, so
+//! it starts from the present state.
 
 use super::team::TeamController;
 use super::teleop::TeleopController;
@@ -8,23 +9,48 @@ use crate::scenario::Scenario;
 use crate::sim::state::TeamState;
 use rapier3d::glamx::Vec3;
 
-/// Teleop and PID behind one controller; `OperatorInput::Mode` switches between them.
-#[derive(Debug, Clone)]
+/// Teleop, PID and an optional planner behind one controller; `OperatorInput::Mode` switches
+/// between them. A switch to MPC without a planner is ignored (the caller says why).
 pub struct ModalController {
     mode: Mode,
     initial_mode: Mode,
     teleop: TeleopController,
     pid: TeamController,
+    planner: Option<Box<dyn Controller>>,
+}
+
+impl std::fmt::Debug for ModalController {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ModalController")
+            .field("mode", &self.mode)
+            .field("planner", &self.planner.as_ref().map(|p| p.name()))
+            .finish_non_exhaustive()
+    }
 }
 
 impl ModalController {
-    /// A modal controller for a scenario, starting in `mode`.
+    /// A modal controller for a scenario, starting in `mode` (teleop or PID).
     pub fn new(s: &Scenario, mode: Mode) -> ModalController {
+        Self::with_planner(s, mode, None)
+    }
+
+    /// A modal controller whose MPC mode is `planner`. Starting in MPC without one starts in PID.
+    pub fn with_planner(
+        s: &Scenario,
+        mode: Mode,
+        planner: Option<Box<dyn Controller>>,
+    ) -> ModalController {
+        let mode = if mode == Mode::Mpc && planner.is_none() {
+            Mode::Pid
+        } else {
+            mode
+        };
         ModalController {
             mode,
             initial_mode: mode,
             teleop: TeleopController::new(s),
             pid: TeamController::new(s),
+            planner,
         }
     }
 
@@ -33,10 +59,16 @@ impl ModalController {
         self.mode
     }
 
+    /// Whether MPC can be switched to.
+    pub fn has_planner(&self) -> bool {
+        self.planner.is_some()
+    }
+
     fn active(&mut self) -> &mut dyn Controller {
-        match self.mode {
-            Mode::Teleop => &mut self.teleop,
-            Mode::Pid => &mut self.pid,
+        match (self.mode, self.planner.as_deref_mut()) {
+            (Mode::Mpc, Some(p)) => p,
+            (Mode::Teleop, _) => &mut self.teleop,
+            _ => &mut self.pid,
         }
     }
 }
@@ -50,11 +82,15 @@ impl Controller for ModalController {
         self.mode = self.initial_mode;
         self.teleop.reset();
         self.pid.reset();
+        if let Some(p) = self.planner.as_mut() {
+            p.reset();
+        }
     }
 
     fn on_input(&mut self, input: &OperatorInput) {
         if let OperatorInput::Mode { mode } = input {
-            if *mode != self.mode {
+            let available = *mode != Mode::Mpc || self.planner.is_some();
+            if *mode != self.mode && available {
                 self.mode = *mode;
                 self.active().reset();
             }
@@ -62,6 +98,9 @@ impl Controller for ModalController {
         // Stick inputs reach teleop whatever the mode, so that taking over starts from them.
         self.teleop.on_input(input);
         self.pid.on_input(input);
+        if let Some(p) = self.planner.as_mut() {
+            p.on_input(input);
+        }
     }
 
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
@@ -69,9 +108,10 @@ impl Controller for ModalController {
     }
 
     fn diagnostics(&self) -> serde_json::Value {
-        match self.mode {
-            Mode::Teleop => self.teleop.diagnostics(),
-            Mode::Pid => self.pid.diagnostics(),
+        match (self.mode, self.planner.as_ref()) {
+            (Mode::Mpc, Some(p)) => p.diagnostics(),
+            (Mode::Teleop, _) => self.teleop.diagnostics(),
+            _ => self.pid.diagnostics(),
         }
     }
 }

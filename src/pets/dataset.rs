@@ -61,10 +61,14 @@ pub fn state_delta(state: &[f32], next: &[f32], drones: usize) -> Vec<f32> {
         .collect()
 }
 
-/// A stable hash of the scenario's text (FNV-1a), stored with datasets and models.
+/// A stable hash of the scenario's text (FNV-1a), stored with datasets and models. The episode
+/// length is left out: it changes nothing a model learns (`learn --episode-s` and
+/// `fly --duration` shorten episodes of the same world).
 pub fn scenario_hash(s: &Scenario) -> u64 {
+    let mut canonical = s.clone();
+    canonical.episode.duration_s = Scenario::default().episode.duration_s;
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in s.to_toml_string().bytes() {
+    for b in canonical.to_toml_string().bytes() {
         h ^= b as u64;
         h = h.wrapping_mul(0x0100_0000_01b3);
     }
@@ -427,7 +431,7 @@ pub fn dataset_from_recording(
     use crate::record::messages::{ActionMsg, StateMsg};
     use crate::record::schema;
     let session = rec.session(name)?;
-    let scenario = Scenario::from_toml_str(&session.scenario_toml, name)?;
+    let scenario = Scenario::from_recorded_toml(&session.scenario_toml, name)?;
     let states: Vec<StateMsg> = rec.decode(schema::STATE.name).map_err(anyhow::Error::msg)?;
     let actions: Vec<ActionMsg> = rec
         .decode(schema::ACTION.name)
@@ -449,4 +453,20 @@ pub fn dataset_from_recording(
         previous = Some(s);
     }
     Ok(builder.finish())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_scenario_hash_ignores_episode_length_only() {
+        let s = Scenario::default();
+        let mut shorter = s.clone();
+        shorter.episode.duration_s = 5.0;
+        assert_eq!(scenario_hash(&s), scenario_hash(&shorter));
+        let mut heavier = s.clone();
+        heavier.payload.mass_kg += 0.1;
+        assert_ne!(scenario_hash(&s), scenario_hash(&heavier));
+    }
 }

@@ -5,6 +5,10 @@
 //! member drawn per step, TS∞: a member fixed per particle); the reward of a step is the mean
 //! over particles (eq. 3.5). Optimizers: random shooting with uniform samples (the thesis) and
 //! CEM. Replans every control step and executes the first action. Deterministic for a seed.
+//! The search is over the leader's roll, pitch and throttle; its yaw rate holds the scenario's
+//! heading. With the simulator in place of the model (`fly --oracle`) the same planner and
+//! reward can be checked apart from learning: that check showed the original team reward could
+//! not carry the payload even with perfect dynamics, and led to the leader-slot term.
 
 use super::dataset::is_angle;
 use super::forward::{forward, Scratch};
@@ -81,9 +85,18 @@ impl Default for PlannerConfig {
     }
 }
 
+/// What the planner imagines the future with.
+enum Dynamics {
+    /// The learned ensemble (PETS).
+    Learned(std::sync::Arc<Ensemble>),
+    /// The simulator itself, restarted from the observed state for every rollout: a check of
+    /// planner and reward that leaves the model out (particles differ in their wind).
+    Simulator(std::sync::Arc<Scenario>),
+}
+
 /// The MPC controller: plans the leader, the followers hold formation.
 pub struct MpcController {
-    model: Ensemble,
+    dynamics: Dynamics,
     cfg: PlannerConfig,
     laws: Vec<Option<FormationLaw>>,
     rewards: RewardModel,
@@ -93,6 +106,9 @@ pub struct MpcController {
     scratch: Scratch,
     /// The leader's hover stick: where CEM's search starts.
     hover: [f32; 4],
+    /// Heading the leader holds, rad, and the gain that holds it.
+    yaw_setpoint_rad: f32,
+    yaw_kp: f32,
     plans: u64,
     last_best_return: f32,
     template: TeamState,
@@ -102,13 +118,26 @@ impl MpcController {
     /// An MPC for a scenario with a model that fits it.
     pub fn new(s: &Scenario, model: Ensemble, cfg: PlannerConfig) -> anyhow::Result<MpcController> {
         model.check_fits(s)?;
+        Self::with_dynamics(s, Dynamics::Learned(std::sync::Arc::new(model)), cfg)
+    }
+
+    /// An MPC that plans with the simulator as its model (see [`Dynamics::Simulator`]).
+    pub fn with_simulator(s: &Scenario, cfg: PlannerConfig) -> anyhow::Result<MpcController> {
+        Self::with_dynamics(s, Dynamics::Simulator(std::sync::Arc::new(s.clone())), cfg)
+    }
+
+    fn with_dynamics(
+        s: &Scenario,
+        dynamics: Dynamics,
+        cfg: PlannerConfig,
+    ) -> anyhow::Result<MpcController> {
         anyhow::ensure!(
             cfg.horizon >= 1 && cfg.sequences >= 1 && cfg.particles >= 1,
             "empty planner"
         );
         let rewards = RewardModel::new(s, CableGeometry::nominal(s).map_err(anyhow::Error::msg)?);
         let template = TeamState::from_vector(
-            &vec![0.0; model.state_dim],
+            &vec![0.0; crate::sim::state::state_dim(s.team.drones, s.payload.enabled)],
             s.team.drones,
             s.payload.enabled,
         )
@@ -125,10 +154,12 @@ impl MpcController {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
             mean: vec![hover; cfg.horizon],
             hover,
+            yaw_setpoint_rad: s.pid.yaw_setpoint_deg.to_radians(),
+            yaw_kp: s.pid.yaw.kp,
             laws: formation_laws(s),
             leader: s.team.leader,
             rewards,
-            model,
+            dynamics,
             cfg,
             scratch: Scratch::default(),
             plans: 0,
@@ -137,13 +168,20 @@ impl MpcController {
         })
     }
 
-    /// The joint action for an (imagined) state with the leader's action given.
+    /// The joint action for an (imagined) state with the leader's roll, pitch and throttle
+    /// given. The task sets no heading, so the leader's yaw rate is not searched: it holds the
+    /// scenario's yaw set-point as the PID does (a searched yaw would only turn the meaning of
+    /// roll and pitch under the model's feet).
     fn joint_action(&self, state: &TeamState, leader: [f32; 4], out: &mut Vec<Stick>) {
         out.clear();
         let lead = &state.drones[self.leader];
+        let yaw_error =
+            crate::control::pid::wrap_angle(self.yaw_setpoint_rad - lead.attitude_rad.z);
+        let mut planned = Stick::from_array(leader);
+        planned.yaw_rate = self.yaw_kp * yaw_error;
         for (i, law) in self.laws.iter().enumerate() {
             out.push(match law {
-                None => Stick::from_array(leader).clamped(),
+                None => planned.clamped(),
                 Some(law) => law.stick(&state.drones[i], lead),
             });
         }
@@ -151,9 +189,72 @@ impl MpcController {
 
     /// The expected return of each of `n` leader sequences (`n × H`), from `state`.
     pub fn evaluate(&mut self, state: &[f32], goal: Vec3, seqs: &[[f32; 4]], n: usize) -> Vec<f32> {
-        let (s_dim, a_dim) = (self.model.state_dim, self.model.action_dim);
+        match &self.dynamics {
+            Dynamics::Learned(_) => self.evaluate_learned(state, goal, seqs, n),
+            Dynamics::Simulator(s) => {
+                let s = std::sync::Arc::clone(s);
+                self.evaluate_simulated(&s, state, goal, seqs, n)
+            }
+        }
+    }
+
+    /// Returns with the simulator as the model: every row a fresh world set to `state`.
+    fn evaluate_simulated(
+        &self,
+        s: &Scenario,
+        state: &[f32],
+        goal: Vec3,
+        seqs: &[[f32; 4]],
+        n: usize,
+    ) -> Vec<f32> {
         let (h, p) = (self.cfg.horizon, self.cfg.particles);
-        let members = self.model.members.len();
+        let mut start = self.template.clone();
+        start.fill_from_vector(state);
+        let mut sticks = Vec::new();
+        (0..n)
+            .map(|c| {
+                let mut total = 0.0f32;
+                for particle in 0..p {
+                    let seed = self.cfg.seed ^ (self.plans << 8) ^ particle as u64;
+                    let Ok(mut sim) = crate::sim::Simulation::new(s, seed) else {
+                        return f32::NEG_INFINITY;
+                    };
+                    sim.set_state(&start);
+                    for t in 0..h {
+                        let now = sim.true_state();
+                        self.joint_action(&now, seqs[c * h + t], &mut sticks);
+                        match sim.step_control(&sticks) {
+                            Ok(None) => {
+                                let r = self.rewards.reward(&sim.true_state(), &sticks, goal);
+                                total += if r.is_finite() { r } else { -1e6 };
+                            }
+                            // A crash costs as much as the worst imaginable rest of the horizon.
+                            _ => {
+                                total -= 100.0 * (h - t) as f32;
+                                break;
+                            }
+                        }
+                    }
+                }
+                total / p as f32
+            })
+            .collect()
+    }
+
+    fn evaluate_learned(
+        &mut self,
+        state: &[f32],
+        goal: Vec3,
+        seqs: &[[f32; 4]],
+        n: usize,
+    ) -> Vec<f32> {
+        let Dynamics::Learned(model) = &self.dynamics else {
+            unreachable!("evaluate_learned without a learned model")
+        };
+        let model = std::sync::Arc::clone(model);
+        let (s_dim, a_dim) = (model.state_dim, model.action_dim);
+        let (h, p) = (self.cfg.horizon, self.cfg.particles);
+        let members = model.members.len();
         let rows = n * p;
         let mut states: Vec<f32> = Vec::with_capacity(rows * s_dim);
         for _ in 0..rows {
@@ -170,7 +271,7 @@ impl MpcController {
         let mut inputs: Vec<f32> = Vec::new();
         let mut index: Vec<usize> = Vec::new();
         let mut features: Vec<f32> = Vec::with_capacity(s_dim);
-        let drones = self.model.drones;
+        let drones = model.drones;
         for t in 0..h {
             // Joint actions: the candidate's leader action, the formation law for followers.
             for r in 0..rows {
@@ -196,32 +297,31 @@ impl MpcController {
                     super::dataset::model_features(
                         st,
                         drones,
-                        self.model.payload,
-                        self.model.leader,
+                        model.payload,
+                        model.leader,
                         &mut features,
                     );
                     inputs.extend(
                         features
                             .iter()
                             .enumerate()
-                            .map(|(i, v)| self.model.state_norm.apply(i, *v)),
+                            .map(|(i, v)| model.state_norm.apply(i, *v)),
                     );
                     inputs.extend(
                         joint[r * per_row..(r + 1) * per_row]
                             .iter()
                             .flat_map(|st| st.to_array())
                             .enumerate()
-                            .map(|(i, v)| self.model.action_norm.apply(i, v)),
+                            .map(|(i, v)| model.action_norm.apply(i, v)),
                     );
                 }
-                let out =
-                    forward(&self.model, member, &inputs, index.len(), &mut self.scratch).to_vec();
+                let out = forward(&model, member, &inputs, index.len(), &mut self.scratch).to_vec();
                 for (k, &r) in index.iter().enumerate() {
                     let o = &out[k * 2 * s_dim..(k + 1) * 2 * s_dim];
                     for j in 0..s_dim {
-                        let lv = self.model.bound_logvar(j, o[s_dim + j]);
+                        let lv = model.bound_logvar(j, o[s_dim + j]);
                         let z = o[j] + (0.5 * lv).exp() * standard_normal(&mut self.rng);
-                        let delta = self.model.delta_norm.invert(j, z);
+                        let delta = model.delta_norm.invert(j, z);
                         let x = &mut states[r * s_dim + j];
                         *x += delta;
                         if is_angle(j, drones) {
@@ -266,7 +366,7 @@ impl MpcController {
                 self.mean.rotate_left(1);
                 self.mean[h - 1] = self.hover;
                 // Roll, pitch, yaw rate, throttle: start near hover, search modestly.
-                let mut std = vec![[0.25f32, 0.25, 0.1, 0.15]; h];
+                let mut std = vec![[0.25f32, 0.25, 0.0, 0.15]; h];
                 let n = self.cfg.sequences;
                 let elites = self.cfg.elites.clamp(1, n);
                 for _ in 0..self.cfg.iterations.max(1) {

@@ -76,8 +76,9 @@ fn show(x: f32) -> String {
     format!("{x:e} (bits {:#010x})", x.to_bits())
 }
 
-/// The controller a session starts with, rebuilt for `--replan` (an MPC from the model and
-/// planner settings attached to the recording).
+/// The controller a session starts with, rebuilt for `--replan`: the modal controller in the
+/// recorded mode, with the MPC of the model and planner settings attached to the recording
+/// when there are some (a session that started in MPC must have them).
 pub fn session_controller(
     scenario: &Scenario,
     name: &str,
@@ -86,12 +87,15 @@ pub fn session_controller(
     let mode = match name {
         "pid" => Mode::Pid,
         "teleop" => Mode::Teleop,
-        "mpc" => {
-            let attachment = rec
-                .attachments
-                .iter()
-                .find(|a| a.name == schema::MODEL_ATTACHMENT)
-                .ok_or("the MPC's model is not attached to the recording")?;
+        "mpc" => Mode::Mpc,
+        other => return Err(format!("cannot re-run controller `{other}`")),
+    };
+    let planner: Option<Box<dyn Controller>> = match rec
+        .attachments
+        .iter()
+        .find(|a| a.name == schema::MODEL_ATTACHMENT)
+    {
+        Some(attachment) => {
             #[derive(serde::Deserialize)]
             struct Attached {
                 planner: crate::pets::planner::PlannerConfig,
@@ -101,17 +105,22 @@ pub fn session_controller(
                 .map_err(|e| format!("model attachment: {e}"))?;
             let mpc = crate::pets::planner::MpcController::new(scenario, a.model, a.planner)
                 .map_err(|e| e.to_string())?;
-            return Ok(Box::new(mpc));
+            Some(Box::new(mpc))
         }
-        other => return Err(format!("cannot re-run controller `{other}`")),
+        None if mode == Mode::Mpc => {
+            return Err("the MPC's model is not attached to the recording".into())
+        }
+        None => None,
     };
-    Ok(Box::new(ModalController::new(scenario, mode)))
+    Ok(Box::new(ModalController::with_planner(
+        scenario, mode, planner,
+    )))
 }
 
 /// Replays a recording. `path` names it in errors.
 pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome, ReplayError> {
     let session = rec.session(path)?;
-    let scenario = Scenario::from_toml_str(
+    let scenario = Scenario::from_recorded_toml(
         &session.scenario_toml,
         &format!("{path} (recorded scenario)"),
     )

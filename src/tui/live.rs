@@ -48,6 +48,19 @@ pub struct LiveOptions {
     pub speed: usize,
     /// The session's bus, if Zenoh is on.
     pub bus: Option<std::sync::Arc<crate::bus::Bus>>,
+    /// The model and planner settings of the MPC mode, or why there is no MPC.
+    pub mpc: Result<MpcSetup, String>,
+}
+
+/// What the MPC mode of a live session flies with.
+#[derive(Clone)]
+pub struct MpcSetup {
+    /// The learned model.
+    pub model: crate::pets::model::Ensemble,
+    /// Planner settings.
+    pub planner: crate::pets::planner::PlannerConfig,
+    /// Where the model came from, for the status line.
+    pub label: String,
 }
 
 /// Messages from the UI thread to the simulation thread.
@@ -82,7 +95,15 @@ pub fn simulation_loop(
     commands: Receiver<SimCommand>,
 ) -> anyhow::Result<Option<PathBuf>> {
     let s = &opts.scenario;
-    let mut controller = ModalController::new(s, opts.mode);
+    let planner: Option<Box<dyn Controller>> = match &opts.mpc {
+        Ok(m) => Some(Box::new(crate::pets::planner::MpcController::new(
+            s,
+            m.model.clone(),
+            m.planner.clone(),
+        )?)),
+        Err(_) => None,
+    };
+    let mut controller = ModalController::with_planner(s, opts.mode, planner);
     let info = SessionInfo {
         scenario_toml: s.to_toml_string(),
         scenario_name: s.name.clone(),
@@ -92,7 +113,21 @@ pub fn simulation_loop(
         command_line: opts.command_line.clone(),
     };
     let mut recorder = match &opts.record {
-        Some(p) => Some(Recorder::create(p, s, &info)?),
+        Some(p) => {
+            let mut r = Recorder::create(p, s, &info)?;
+            // The MPC's model and settings, so that replay can re-run a switch to MPC.
+            if let Ok(m) = &opts.mpc {
+                let bytes = serde_json::to_vec(
+                    &serde_json::json!({ "planner": m.planner, "model": m.model }),
+                )?;
+                r.attach(
+                    crate::record::schema::MODEL_ATTACHMENT,
+                    "application/json",
+                    &bytes,
+                )?;
+            }
+            Some(r)
+        }
         None => None,
     };
     let recording_label = opts
@@ -128,6 +163,10 @@ pub fn simulation_loop(
             .map(|b| format!("{} skyhaul/{}", b.endpoint(), b.id()))
             .unwrap_or_else(|| "off".into());
         d.mode = mode_label(&controller);
+        d.learning = match &opts.mpc {
+            Ok(m) => format!("model {} (m: MPC)", m.label),
+            Err(_) => "no model".into(),
+        };
     }
 
     let mut axes = TeleopAxes::default();
@@ -189,16 +228,13 @@ pub fn simulation_loop(
                         axes.centre();
                         pending.push((OperatorInput::Mode { mode: Mode::Pid }, "keyboard"));
                     }
-                    KeyAction::Mpc => {
-                        let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                            .join("assets/models")
-                            .join(format!("{}.json", s.name));
-                        message = if shipped.exists() {
-                            "MPC is not in the dashboard yet: fly it with `skyhaul fly --controller mpc`".to_string()
-                        } else {
-                            format!("MPC unavailable: no learned model for scenario `{}` ({} missing; `skyhaul learn` makes one)", s.name, shipped.display())
+                    KeyAction::Mpc => match &opts.mpc {
+                        Ok(_) => {
+                            axes.centre();
+                            pending.push((OperatorInput::Mode { mode: Mode::Mpc }, "keyboard"));
                         }
-                    }
+                        Err(why) => message = format!("MPC unavailable: {why}"),
+                    },
                     KeyAction::Pause => paused = !paused,
                     KeyAction::Step => {
                         paused = true;

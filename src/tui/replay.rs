@@ -56,7 +56,7 @@ impl Player {
     /// Prepares a recording; fails when it is not a skyhaul recording.
     pub fn new(rec: &Recording, name: &str) -> anyhow::Result<Player> {
         let session = rec.session(name)?;
-        let scenario = Scenario::from_toml_str(&session.scenario_toml, name)?;
+        let scenario = Scenario::from_recorded_toml(&session.scenario_toml, name)?;
         let decode = |e: String| anyhow::anyhow!(e);
         let states: Vec<StateMsg> = rec.decode(schema::STATE.name).map_err(decode)?;
         let metrics: Vec<MetricsMsg> = rec.decode(schema::METRICS.name).map_err(decode)?;
