@@ -185,7 +185,7 @@ pub fn mpc_planner(
         return Ok((Box::new(mpc), None));
     }
     let (model, _) = load_model(args.model.as_ref(), scenario)?;
-    let bytes = serde_json::to_vec(&serde_json::json!({ "planner": cfg, "model": model }))?;
+    let bytes = crate::pets::planner::recording_attachment(&model, &cfg)?;
     let mpc = crate::pets::planner::MpcController::new(scenario, model, cfg)?;
     Ok((Box::new(mpc), Some(bytes)))
 }

@@ -174,3 +174,44 @@ fn the_shipped_model_carries_the_payload() {
         "{episode}"
     );
 }
+
+/// `--oracle` plans with the simulator as the model (the check that separates planner and reward
+/// from learning): it flies, and its recording says it cannot be re-planned without a model.
+#[test]
+fn the_oracle_plans_with_the_simulator() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("oracle.mcap");
+    let file = file.to_str().unwrap();
+    let fly = skyhaul(&[
+        "fly",
+        "--no-zenoh",
+        "--controller",
+        "mpc",
+        "--oracle",
+        "--particles",
+        "1",
+        "--sequences",
+        "6",
+        "--horizon",
+        "3",
+        "--duration",
+        "1",
+        "--json",
+        "--record",
+        file,
+    ]);
+    assert!(fly.status.success(), "{}", text(&fly));
+    let summary: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&fly.stdout).lines().last().unwrap()).unwrap();
+    assert_eq!(summary["controller"], "mpc");
+    assert_eq!(summary["steps"], 20);
+    let verify = skyhaul(&["replay", file, "--verify"]);
+    assert!(verify.status.success(), "{}", text(&verify));
+    let replan = skyhaul(&["replay", file, "--replan"]);
+    assert!(!replan.status.success());
+    assert!(
+        text(&replan).contains("model is not attached"),
+        "{}",
+        text(&replan)
+    );
+}

@@ -94,6 +94,12 @@ enum Dynamics {
     Simulator(std::sync::Arc<Scenario>),
 }
 
+/// What a recording attaches for an MPC (`schema::MODEL_ATTACHMENT`): the model and the
+/// planner settings, from which `replay --replan` rebuilds the same controller.
+pub fn recording_attachment(model: &Ensemble, cfg: &PlannerConfig) -> serde_json::Result<Vec<u8>> {
+    serde_json::to_vec(&serde_json::json!({ "planner": cfg, "model": model }))
+}
+
 /// The MPC controller: plans the leader, the followers hold formation.
 pub struct MpcController {
     dynamics: Dynamics,

@@ -1,5 +1,5 @@
 //! The live dashboard: the simulation runs at a fixed rate in its own thread (the controllers,
-//! and later the planner, run there, so a slow plan never freezes input or drawing); the UI
+//! and the MPC planner, run there, so a slow plan never freezes input or drawing); the UI
 //! thread reads keys, sends them over a channel and redraws at most 30 times a second, only when
 //! something changed.
 
@@ -117,9 +117,7 @@ pub fn simulation_loop(
             let mut r = Recorder::create(p, s, &info)?;
             // The MPC's model and settings, so that replay can re-run a switch to MPC.
             if let Ok(m) = &opts.mpc {
-                let bytes = serde_json::to_vec(
-                    &serde_json::json!({ "planner": m.planner, "model": m.model }),
-                )?;
+                let bytes = crate::pets::planner::recording_attachment(&m.model, &m.planner)?;
                 r.attach(
                     crate::record::schema::MODEL_ATTACHMENT,
                     "application/json",
