@@ -426,8 +426,16 @@ pub struct LiveMpcBenchResult {
     pub control_period_ms: f64,
     /// Mean time of one control step (plan + physics), ms.
     pub step_ms_mean: f64,
+    /// Median step time, ms.
+    pub step_ms_p50: f64,
     /// 99th percentile of the step time, ms.
     pub step_ms_p99: f64,
+    /// Longest step, ms.
+    pub step_ms_max: f64,
+    /// Steps that took longer than the control period.
+    pub steps_over_period: usize,
+    /// Steps timed.
+    pub steps: usize,
     /// Simulated time over wall time: ≥ 1 keeps up with real time.
     pub realtime_factor: f64,
     /// Episodes flown and how many succeeded.
@@ -473,13 +481,19 @@ pub fn bench_live_mpc(
     }
     let wall = started.elapsed().as_secs_f64();
     steps_ms.sort_by(f64::total_cmp);
-    let p99 = steps_ms[((steps_ms.len() as f64 * 0.99) as usize).min(steps_ms.len() - 1)];
+    let quantile =
+        |q: f64| steps_ms[((steps_ms.len() as f64 * q) as usize).min(steps_ms.len() - 1)];
+    let period_ms = s.world.control_dt_s as f64 * 1e3;
     Ok(LiveMpcBenchResult {
         planner: cfg,
         network,
-        control_period_ms: s.world.control_dt_s as f64 * 1e3,
+        control_period_ms: period_ms,
         step_ms_mean: steps_ms.iter().sum::<f64>() / steps_ms.len() as f64,
-        step_ms_p99: p99,
+        step_ms_p50: quantile(0.5),
+        step_ms_p99: quantile(0.99),
+        step_ms_max: steps_ms[steps_ms.len() - 1],
+        steps_over_period: steps_ms.iter().filter(|t| **t > period_ms).count(),
+        steps: steps_ms.len(),
         realtime_factor: sim_s / wall,
         episodes,
         successes,

@@ -554,6 +554,9 @@ pub struct BenchArgs {
     /// Episodes of live MPC with the shipped model.
     #[arg(long, default_value_t = 2)]
     pub mpc_episodes: u64,
+    /// Only the live-MPC measurement.
+    #[arg(long)]
+    pub mpc_only: bool,
 }
 
 /// Set by Ctrl-C or SIGTERM; the flight loop ends the episode and closes the recording.
@@ -1350,6 +1353,17 @@ fn recover_cmd(file: &Path, output: &Path) -> anyhow::Result<ExitCode> {
 
 fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let base = Scenario::embedded_default();
+    if args.mpc_only {
+        let (model, _) = load_model(None, &base)?;
+        let r = crate::bench::bench_live_mpc(
+            &base,
+            model,
+            PlannerArgs::default().config(1),
+            args.mpc_episodes,
+        )?;
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(ExitCode::SUCCESS);
+    }
     let mut results = Vec::new();
     for drones in [1, 3, 8] {
         let r = bench_simulation(&base, drones, args.sim_seconds)?;
@@ -1408,10 +1422,13 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
             )?;
             if !args.json {
                 println!(
-                    "live MPC (shipped model {}, default planner): {:.1} ms per control step (p99 {:.1}) of a {:.0} ms period, {:.2}× real time, {}/{} episodes succeeded",
+                    "live MPC (shipped model {}, default planner): {:.1} ms per control step (p50 {:.1}, p99 {:.1}, {} of {} over) of a {:.0} ms period, {:.2}× real time, {}/{} episodes succeeded",
                     r.network,
                     r.step_ms_mean,
+                    r.step_ms_p50,
                     r.step_ms_p99,
+                    r.steps_over_period,
+                    r.steps,
                     r.control_period_ms,
                     r.realtime_factor,
                     r.successes,

@@ -48,12 +48,6 @@ fn affine(x: &[f32], rows: usize, k: usize, w: &[f32], bias: &[f32], n: usize, d
     }
 }
 
-fn silu_in_place(v: &mut [f32]) {
-    for z in v.iter_mut() {
-        *z /= 1.0 + (-*z).exp();
-    }
-}
-
 /// Member `member`'s raw output (rows × 2·state_dim: mean, raw log-variance; normalized units)
 /// for normalized inputs `x` (rows × input_dim).
 pub fn forward<'s>(
@@ -73,7 +67,7 @@ pub fn forward<'s>(
             std::mem::swap(a, b);
         }
         if i + 1 < layers.len() {
-            silu_in_place(a);
+            super::fastmath::silu_in_place(a);
         }
     }
     &a[..]

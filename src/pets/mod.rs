@@ -3,6 +3,7 @@
 //! leader's actions with trajectory sampling while the followers hold formation.
 
 pub mod dataset;
+pub mod fastmath;
 pub mod forward;
 pub mod model;
 pub mod planner;

@@ -11,6 +11,7 @@
 //! not carry the payload even with perfect dynamics, and led to the leader-slot term.
 
 use super::dataset::is_angle;
+use super::fastmath;
 use super::forward::{forward, Scratch};
 use super::model::Ensemble;
 use crate::control::formation::FormationLaw;
@@ -18,7 +19,7 @@ use crate::control::team::formation_laws;
 use crate::control::{Controller, Stick};
 use crate::reward::RewardModel;
 use crate::scenario::Scenario;
-use crate::sim::rng::standard_normal;
+use crate::sim::rng::{fill_standard_normal, standard_normal};
 use crate::sim::state::TeamState;
 use crate::sim::CableGeometry;
 use rand::{Rng, SeedableRng};
@@ -277,6 +278,8 @@ impl MpcController {
         let mut inputs: Vec<f32> = Vec::new();
         let mut index: Vec<usize> = Vec::new();
         let mut features: Vec<f32> = Vec::with_capacity(s_dim);
+        let mut noise: Vec<f32> = Vec::new();
+        let mut spread = vec![0.0f32; s_dim];
         let drones = model.drones;
         for t in 0..h {
             // Joint actions: the candidate's leader action, the formation law for followers.
@@ -321,12 +324,20 @@ impl MpcController {
                             .map(|(i, v)| model.action_norm.apply(i, v)),
                     );
                 }
-                let out = forward(&model, member, &inputs, index.len(), &mut self.scratch).to_vec();
+                noise.resize(index.len() * s_dim, 0.0);
+                fill_standard_normal(&mut self.rng, &mut noise);
+                let out = forward(&model, member, &inputs, index.len(), &mut self.scratch);
                 for (k, &r) in index.iter().enumerate() {
-                    let o = &out[k * 2 * s_dim..(k + 1) * 2 * s_dim];
+                    let (mean, raw) = out[k * 2 * s_dim..(k + 1) * 2 * s_dim].split_at(s_dim);
+                    fastmath::spread_from_logvar(
+                        raw,
+                        &model.min_logvar,
+                        &model.max_logvar,
+                        &mut spread,
+                    );
+                    let noise = &noise[k * s_dim..(k + 1) * s_dim];
                     for j in 0..s_dim {
-                        let lv = model.bound_logvar(j, o[s_dim + j]);
-                        let z = o[j] + (0.5 * lv).exp() * standard_normal(&mut self.rng);
+                        let z = mean[j] + spread[j] * noise[j];
                         let delta = model.delta_norm.invert(j, z);
                         let x = &mut states[r * s_dim + j];
                         *x += delta;
