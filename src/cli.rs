@@ -1353,15 +1353,17 @@ fn recover_cmd(file: &Path, output: &Path) -> anyhow::Result<ExitCode> {
 
 fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let base = Scenario::embedded_default();
+    // The shipped model at the default planner settings: does live MPC keep up?
+    let measure_live_mpc = |model| {
+        let cfg = PlannerArgs::default().config(1);
+        crate::bench::bench_live_mpc(&base, model, cfg, args.mpc_episodes)
+    };
     if args.mpc_only {
         let (model, _) = load_model(None, &base)?;
-        let r = crate::bench::bench_live_mpc(
-            &base,
-            model,
-            PlannerArgs::default().config(1),
-            args.mpc_episodes,
-        )?;
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&measure_live_mpc(model)?)?
+        );
         return Ok(ExitCode::SUCCESS);
     }
     let mut results = Vec::new();
@@ -1411,15 +1413,9 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
             planning.training_samples_per_s
         );
     }
-    // The shipped model at the default planner settings: does live MPC keep up?
     let live_mpc = match load_model(None, &base) {
         Ok((model, _)) => {
-            let r = crate::bench::bench_live_mpc(
-                &base,
-                model,
-                PlannerArgs::default().config(1),
-                args.mpc_episodes,
-            )?;
+            let r = measure_live_mpc(model)?;
             if !args.json {
                 println!(
                     "live MPC (shipped model {}, default planner): {:.1} ms per control step (p50 {:.1}, p99 {:.1}, {} of {} over) of a {:.0} ms period, {:.2}× real time, {}/{} episodes succeeded",

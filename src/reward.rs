@@ -45,7 +45,13 @@ impl RewardModel {
         let c = &self.cfg;
         let leader = &state.drones[self.leader];
         let action_sq = |a: &Stick| a.to_array().iter().map(|x| x * x).sum::<f32>();
-        let pos_term = |p: Vec3| ((p - goal_m) / c.position_scale_m).length_squared();
+        let distance_term =
+            |p: Vec3, target: Vec3| ((p - target) / c.position_scale_m).length_squared();
+        let pos_term = |p: Vec3| distance_term(p, goal_m);
+        // The leader to the point from which the payload would hang at the goal.
+        let leader_slot_term = || {
+            c.leader_weight * distance_term(leader.position_m, goal_m + self.leader_from_payload_m)
+        };
         let vel_term = |v: Vec3| (v / c.velocity_scale_m_s).length_squared();
         match c.kind {
             // Eq. 3.6: −(p − p_goal)² − 0.1 v² − 0.001 u², normalized positions and velocities.
@@ -63,9 +69,8 @@ impl RewardModel {
                     .copied()
                     .unwrap_or(0.0);
                 let carried = state.carried_position_m(self.leader);
-                let slot = goal_m + self.leader_from_payload_m;
                 -c.distance_weight * pos_term(carried)
-                    - c.leader_weight * pos_term(leader.position_m - slot + goal_m)
+                    - leader_slot_term()
                     - c.velocity_weight * vel_term(leader.velocity_m_s)
                     - c.action_weight * action_sq(&actions[self.leader])
                     - c.swing_weight * swing
@@ -101,9 +106,8 @@ impl RewardModel {
                         }
                     }
                 }
-                let slot = goal_m + self.leader_from_payload_m;
                 -c.distance_weight * pos_term(carried)
-                    - c.leader_weight * pos_term(leader.position_m - slot + goal_m)
+                    - leader_slot_term()
                     - c.velocity_weight * vel_term(speed)
                     - c.action_weight * actions_sq
                     - c.swing_weight * mean_swing

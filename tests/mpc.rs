@@ -18,6 +18,11 @@ fn text(o: &Output) -> String {
     )
 }
 
+/// The last line of stdout (`fly --json` ends with the last episode's summary), parsed.
+fn last_json_line(o: &Output) -> serde_json::Value {
+    serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap()
+}
+
 /// Collects a little PID data into `data` and trains a tiny ensemble on it into `model`.
 fn tiny_model(data: &str, model: &str) {
     let collect = skyhaul(&[
@@ -83,9 +88,7 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
             &file,
         ]);
         assert!(fly.status.success(), "{}", text(&fly));
-        let summary: serde_json::Value =
-            serde_json::from_str(String::from_utf8_lossy(&fly.stdout).lines().last().unwrap())
-                .unwrap();
+        let summary = last_json_line(&fly);
         assert_eq!(summary["controller"], "mpc");
         let replan = skyhaul(&["replay", &file, "--replan"]);
         assert!(replan.status.success(), "{optimizer}: {}", text(&replan));
@@ -162,11 +165,7 @@ fn the_shipped_model_carries_the_payload() {
         "{}",
         text(&fly)
     );
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&fly.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    let episode = &lines[0];
+    let episode = &last_json_line(&fly);
     assert_eq!(episode["termination"], "timeout", "{episode}");
     assert_eq!(episode["success"], true, "{episode}");
     assert!(
@@ -201,8 +200,7 @@ fn the_oracle_plans_with_the_simulator() {
         file,
     ]);
     assert!(fly.status.success(), "{}", text(&fly));
-    let summary: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&fly.stdout).lines().last().unwrap()).unwrap();
+    let summary = last_json_line(&fly);
     assert_eq!(summary["controller"], "mpc");
     assert_eq!(summary["steps"], 20);
     let verify = skyhaul(&["replay", file, "--verify"]);

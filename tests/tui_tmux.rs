@@ -248,28 +248,21 @@ fn attach_tui_shows_a_remote_session_read_only() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let tmux = Tmux {
-        socket: format!("skyhaul-attach-{}", std::process::id()),
-        session: "ui".into(),
-    };
-    let ok = tmux
-        .cmd()
-        .args([
-            "new-session",
-            "-d",
-            "-s",
-            &tmux.session,
-            "-x",
-            "100",
-            "-y",
-            "30",
-        ])
-        .arg(format!(
-            "{bin} attach --tui --session watched --connect {endpoint} --wait 20"
-        ))
-        .status()
-        .unwrap();
-    assert!(ok.success());
+    let dir = tempfile::tempdir().unwrap();
+    let tmux = start_dashboard(
+        "attach",
+        dir.path(),
+        &[
+            "attach",
+            "--tui",
+            "--session",
+            "watched",
+            "--connect",
+            &endpoint,
+            "--wait",
+            "20",
+        ],
+    );
     let screen = tmux.wait_for("mode PID", Duration::from_secs(25));
     let before = leader_position(&screen);
     std::thread::sleep(Duration::from_millis(2500));

@@ -59,11 +59,6 @@ impl ModalController {
         self.mode
     }
 
-    /// Whether MPC can be switched to.
-    pub fn has_planner(&self) -> bool {
-        self.planner.is_some()
-    }
-
     fn active(&mut self) -> &mut dyn Controller {
         match (self.mode, self.planner.as_deref_mut()) {
             (Mode::Mpc, Some(p)) => p,
