@@ -87,7 +87,9 @@ fn attach_receives_the_state_stream_complete_and_in_order() {
     let fly = flight(
         1,
         "stream",
-        &["--realtime", "4", "--duration", "12", "--no-record"],
+        // At 1x the flight lasts 12 s, so a slow start of `attach` on a loaded machine (CI runs
+        // these tests side by side on two cores) still leaves most of the stream to check.
+        &["--realtime", "1", "--duration", "12", "--no-record"],
     );
     let attach = skyhaul()
         .args([
@@ -121,7 +123,7 @@ fn attach_receives_the_state_stream_complete_and_in_order() {
     let (first, last) = (steps[0], *steps.last().unwrap());
     let expected = last - first + 1;
     assert_eq!(last, 239, "the stream should run to the last step");
-    assert!(first < 60, "attached late: first step {first}");
+    assert!(first < 120, "attached late: first step {first}");
     assert!(
         steps.len() as f64 >= 0.99 * expected as f64,
         "received {} of {expected}",
@@ -134,7 +136,7 @@ fn liveliness_token_appears_and_disappears_with_the_session() {
     let mut fly = flight(
         2,
         "lively",
-        &["--realtime", "2", "--duration", "6", "--no-record"],
+        &["--realtime", "1", "--duration", "6", "--no-record"],
     );
     let session = client(2);
     let tokens = session
@@ -166,7 +168,7 @@ fn queryables_answer_the_scenario_and_the_latest_state() {
     let mut fly = flight(
         3,
         "asked",
-        &["--realtime", "2", "--duration", "8", "--no-record"],
+        &["--realtime", "1", "--duration", "20", "--no-record"],
     );
     let session = client(3);
     wait_alive(&session, "asked");
@@ -191,11 +193,12 @@ fn queryables_answer_the_scenario_and_the_latest_state() {
 }
 
 fn remote_waypoint_flight(k: u16, id: &str, accept: bool, record: &Path) -> (Output, Output) {
+    // 8 s at 1x: time for the client, the liveliness wait and `attach` to start on a loaded machine.
     let mut args = vec![
         "--realtime",
-        "2",
+        "1",
         "--duration",
-        "6",
+        "8",
         "--record",
         record.to_str().unwrap(),
     ];
@@ -349,9 +352,9 @@ fn the_documented_user_password_config_admits_only_its_user() {
             "fly",
             "--no-record",
             "--realtime",
-            "2",
+            "1",
             "--duration",
-            "8",
+            "30",
             "--session-id",
             "guarded",
         ])

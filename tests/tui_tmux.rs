@@ -49,7 +49,7 @@ impl Tmux {
         let start = Instant::now();
         while self.alive() {
             assert!(
-                start.elapsed() < Duration::from_secs(10),
+                start.elapsed() < Duration::from_secs(30),
                 "{what} did not quit:\n{}",
                 self.screen()
             );
