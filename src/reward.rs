@@ -47,7 +47,11 @@ impl RewardModel {
         let action_sq = |a: &Stick| a.to_array().iter().map(|x| x * x).sum::<f32>();
         let distance_term =
             |p: Vec3, target: Vec3| ((p - target) / c.position_scale_m).length_squared();
-        let pos_term = |p: Vec3| distance_term(p, goal_m);
+        let pos_term = |p: Vec3| {
+            let d = (p - goal_m).length() / c.precision_radius_m;
+            c.distance_weight * distance_term(p, goal_m)
+                + c.precision_weight * (1.0 - (-d * d).exp())
+        };
         // The leader to the point from which the payload would hang at the goal.
         let leader_slot_term = || {
             c.leader_weight * distance_term(leader.position_m, goal_m + self.leader_from_payload_m)
@@ -56,7 +60,7 @@ impl RewardModel {
         match c.kind {
             // Eq. 3.6: −(p − p_goal)² − 0.1 v² − 0.001 u², normalized positions and velocities.
             RewardKind::Navigation => {
-                -c.distance_weight * pos_term(leader.position_m)
+                -pos_term(leader.position_m)
                     - c.velocity_weight * vel_term(leader.velocity_m_s)
                     - c.action_weight * action_sq(&actions[self.leader])
             }
@@ -69,7 +73,7 @@ impl RewardModel {
                     .copied()
                     .unwrap_or(0.0);
                 let carried = state.carried_position_m(self.leader);
-                -c.distance_weight * pos_term(carried)
+                -pos_term(carried)
                     - leader_slot_term()
                     - c.velocity_weight * vel_term(leader.velocity_m_s)
                     - c.action_weight * action_sq(&actions[self.leader])
@@ -106,7 +110,7 @@ impl RewardModel {
                         }
                     }
                 }
-                -c.distance_weight * pos_term(carried)
+                -pos_term(carried)
                     - leader_slot_term()
                     - c.velocity_weight * vel_term(speed)
                     - c.action_weight * actions_sq
@@ -115,5 +119,57 @@ impl RewardModel {
                     - c.proximity_weight * proximity
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Scenario;
+    use crate::sim::state::state_dim;
+
+    /// The reward of the default team at rest at the origin (payload included) for `goal`.
+    fn reward_at_origin(cfg: RewardConfig, goal: Vec3) -> f32 {
+        let s = Scenario {
+            reward: cfg,
+            ..Scenario::default()
+        };
+        let model = RewardModel::new(&s, CableGeometry::nominal(&s).unwrap());
+        let dim = state_dim(s.team.drones, s.payload.enabled);
+        let state = TeamState::from_vector(&vec![0.0; dim], s.team.drones, true).unwrap();
+        let sticks = vec![Stick::from_array([0.0; 4]); s.team.drones];
+        model.reward(&state, &sticks, goal)
+    }
+
+    fn navigation(distance: f32, precision: f32) -> RewardConfig {
+        RewardConfig {
+            kind: RewardKind::Navigation,
+            distance_weight: distance,
+            velocity_weight: 0.1,
+            action_weight: 0.001,
+            precision_weight: precision,
+            precision_radius_m: 1.0,
+            position_scale_m: 10.0,
+            ..RewardConfig::default()
+        }
+    }
+
+    #[test]
+    fn navigation_is_eq_3_6_squared_normalized_distance() {
+        let r = reward_at_origin(navigation(1.0, 0.0), Vec3::new(3.0, 4.0, 0.0));
+        assert!((r + 0.25).abs() < 1e-6, "{r}");
+    }
+
+    #[test]
+    fn precision_term_is_steep_near_the_goal_and_saturates_far_from_it() {
+        let at = |d: f32| reward_at_origin(navigation(0.0, 1.0), Vec3::new(d, 0.0, 0.0));
+        assert_eq!(at(0.0), 0.0);
+        assert!((at(1.0) + (1.0 - (-1.0f32).exp())).abs() < 1e-6);
+        assert!((at(10.0) + 1.0).abs() < 1e-6);
+        // Between 0.2 and 0.4 m it changes 30 times more than the squared distance over 10 m.
+        let quadratic = |d: f32| reward_at_origin(navigation(1.0, 0.0), Vec3::new(d, 0.0, 0.0));
+        let steep = at(0.2) - at(0.4);
+        let flat = quadratic(0.2) - quadratic(0.4);
+        assert!(steep > 30.0 * flat, "{steep} vs {flat}");
     }
 }

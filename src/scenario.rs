@@ -320,6 +320,13 @@ pub struct RewardConfig {
     /// once where the payload follows seconds later, so this is what a short planning horizon
     /// sees.
     pub leader_weight: f32,
+    /// Weight of the precision term, 1 − exp(−(d / precision_radius_m)²) with d the distance
+    /// of what must reach the goal (the payload, or the drone for navigation): steep within about
+    /// a radius of the goal, where the squared distance over `position_scale_m` is nearly flat
+    /// and a sampling planner cannot tell a good final approach from a poor one.
+    pub precision_weight: f32,
+    /// Radius of the precision term, m.
+    pub precision_radius_m: f32,
     /// Distances are divided by this before squaring, m.
     pub position_scale_m: f32,
     /// Velocities are divided by this before squaring, m/s.
@@ -555,6 +562,8 @@ impl Default for RewardConfig {
             formation_weight: 0.5,
             proximity_weight: 1.0,
             leader_weight: 1.0,
+            precision_weight: 1.0,
+            precision_radius_m: 1.0,
             position_scale_m: 5.0,
             velocity_scale_m_s: 2.0,
         }
@@ -655,9 +664,10 @@ impl Scenario {
     /// sessions replay as they flew.
     pub fn from_recorded_toml(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
         /// Fields added after recordings began, with the value that means "not there".
-        const ADDED_LATER: [(&str, &str, f64); 2] = [
+        const ADDED_LATER: [(&str, &str, f64); 3] = [
             ("reward", "proximity_weight", 0.0),
             ("reward", "leader_weight", 0.0),
+            ("reward", "precision_weight", 0.0),
         ];
         let Ok(mut table) = text.parse::<toml::Table>() else {
             return Scenario::from_toml_str(text, file);
@@ -985,6 +995,7 @@ impl Scenario {
             non_negative(field, v)?;
         }
         positive("reward.position_scale_m", rw.position_scale_m)?;
+        positive("reward.precision_radius_m", rw.precision_radius_m)?;
         positive("reward.velocity_scale_m_s", rw.velocity_scale_m_s)?;
         if !p.enabled && rw.kind != RewardKind::Navigation {
             return err(
@@ -1135,13 +1146,18 @@ mod tests {
         let full = Scenario::default().to_toml_string();
         let old: String = full
             .lines()
-            .filter(|l| !l.starts_with("leader_weight") && !l.starts_with("proximity_weight"))
+            .filter(|l| {
+                !["leader_weight", "proximity_weight", "precision_weight"]
+                    .iter()
+                    .any(|f| l.starts_with(f))
+            })
             .map(|l| format!("{l}\n"))
             .collect();
         assert_ne!(old, full);
         let replayed = Scenario::from_recorded_toml(&old, "old.mcap").unwrap();
         assert_eq!(replayed.reward.leader_weight, 0.0);
         assert_eq!(replayed.reward.proximity_weight, 0.0);
+        assert_eq!(replayed.reward.precision_weight, 0.0);
         // A user's file that leaves them out gets today's defaults, like any other field.
         let user = Scenario::from_toml_str(&old, "user.toml").unwrap();
         assert_eq!(
