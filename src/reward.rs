@@ -45,16 +45,15 @@ impl RewardModel {
         let c = &self.cfg;
         let leader = &state.drones[self.leader];
         let action_sq = |a: &Stick| a.to_array().iter().map(|x| x * x).sum::<f32>();
-        let distance_term =
-            |p: Vec3, target: Vec3| ((p - target) / c.position_scale_m).length_squared();
+        let scaled_sq = |offset: Vec3| (offset / c.position_scale_m).length_squared();
         let pos_term = |p: Vec3| {
-            let d = (p - goal_m).length() / c.precision_radius_m;
-            c.distance_weight * distance_term(p, goal_m)
-                + c.precision_weight * (1.0 - (-d * d).exp())
+            let offset = p - goal_m;
+            let d = offset.length() / c.precision_radius_m;
+            c.distance_weight * scaled_sq(offset) + c.precision_weight * (1.0 - (-d * d).exp())
         };
         // The leader to the point from which the payload would hang at the goal.
         let leader_slot_term = || {
-            c.leader_weight * distance_term(leader.position_m, goal_m + self.leader_from_payload_m)
+            c.leader_weight * scaled_sq(leader.position_m - (goal_m + self.leader_from_payload_m))
         };
         let vel_term = |v: Vec3| (v / c.velocity_scale_m_s).length_squared();
         match c.kind {

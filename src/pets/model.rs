@@ -137,26 +137,10 @@ pub struct TrainReport {
     pub samples_per_s: f64,
 }
 
-fn softplus(x: f32) -> f32 {
-    if x > 20.0 {
-        x
-    } else {
-        libm::log1pf(libm::expf(x))
-    }
-}
-
 impl Ensemble {
     /// Input length (state and action).
     pub fn input_dim(&self) -> usize {
         self.state_dim + self.action_dim
-    }
-
-    /// Bounded log-variance of output `j` from its raw value (the PETS soft clamp).
-    pub fn bound_logvar(&self, j: usize, raw: f32) -> f32 {
-        let hi = self.max_logvar[j];
-        let lo = self.min_logvar[j];
-        let lv = hi - softplus(hi - raw);
-        lo + softplus(lv - lo)
     }
 
     /// An untrained ensemble with uniform random weights (for benchmarks and tests).
