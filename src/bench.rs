@@ -316,37 +316,220 @@ pub fn bench_bus(
     })
 }
 
+/// The CPU the figures were measured on.
+#[derive(Debug, Clone, Serialize)]
+pub struct CpuInfo {
+    /// `model name` of /proc/cpuinfo.
+    pub model: String,
+    /// Logical CPUs this process may use.
+    pub logical_cpus: usize,
+    /// Vector features that matter to the planner, as the CPU reports them.
+    pub features: Vec<String>,
+}
+
+impl CpuInfo {
+    /// Reads the CPU's model and features (at run time: the CPU changes between machines).
+    pub fn detect() -> CpuInfo {
+        let text = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let field = |name: &str| {
+            text.lines()
+                .find(|l| l.starts_with(name))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|v| v.trim().to_string())
+        };
+        let flags = field("flags").unwrap_or_default();
+        let wanted = ["fma", "avx2", "avx512f", "avx512_bf16", "amx_bf16"];
+        CpuInfo {
+            model: field("model name").unwrap_or_else(|| "unknown".into()),
+            logical_cpus: crate::pets::planner::default_threads(),
+            features: wanted
+                .iter()
+                .filter(|f| flags.split_whitespace().any(|x| x == **f))
+                .map(|f| f.to_string())
+                .collect(),
+        }
+    }
+}
+
+/// The f32 FMA peak, measured: `threads` threads each run 16 independent register-only FMA
+/// chains on the widest vectors the CPU has, for about `seconds`. GFLOP/s over all threads.
+pub fn measure_fma_peak(threads: usize, seconds: f64) -> f64 {
+    let per_thread = |_| {
+        let mut iters = 1u64 << 16;
+        loop {
+            let t = Instant::now();
+            let flops = fma_chains(iters);
+            let wall = t.elapsed().as_secs_f64();
+            if wall >= seconds || iters >= 1 << 40 {
+                return flops / wall / 1e9;
+            }
+            iters *= 2;
+        }
+    };
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads.max(1))
+            .map(|i| scope.spawn(move || per_thread(i)))
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or(0.0)).sum()
+    })
+}
+
+/// Runs `iters` rounds of 16 FMA chains; returns the floating-point operations done.
+fn fma_chains(iters: u64) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        #[target_feature(enable = "avx512f")]
+        fn chains512(iters: u64) -> f32 {
+            let (a, b) = (_mm512_set1_ps(0.999_999), _mm512_set1_ps(1e-7));
+            let mut acc = [_mm512_set1_ps(1.0); 16];
+            for _ in 0..iters {
+                for v in acc.iter_mut() {
+                    *v = _mm512_fmadd_ps(*v, a, b);
+                }
+            }
+            let mut sum = _mm512_setzero_ps();
+            for v in acc {
+                sum = _mm512_add_ps(sum, v);
+            }
+            _mm512_reduce_add_ps(sum)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        fn chains256(iters: u64) -> f32 {
+            let (a, b) = (_mm256_set1_ps(0.999_999), _mm256_set1_ps(1e-7));
+            let mut acc = [_mm256_set1_ps(1.0); 16];
+            for _ in 0..iters {
+                for v in acc.iter_mut() {
+                    *v = _mm256_fmadd_ps(*v, a, b);
+                }
+            }
+            let mut out = [0.0f32; 8];
+            let mut sum = _mm256_setzero_ps();
+            for v in acc {
+                sum = _mm256_add_ps(sum, v);
+            }
+            // SAFETY: `out` holds 8 floats.
+            unsafe { _mm256_storeu_ps(out.as_mut_ptr(), sum) };
+            out.iter().sum()
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
+            std::hint::black_box(unsafe { chains512(std::hint::black_box(iters)) });
+            return iters as f64 * 16.0 * 16.0 * 2.0;
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA.
+            std::hint::black_box(unsafe { chains256(std::hint::black_box(iters)) });
+            return iters as f64 * 16.0 * 8.0 * 2.0;
+        }
+    }
+    let mut acc = [1.0f32; 16];
+    for _ in 0..std::hint::black_box(iters) {
+        for v in acc.iter_mut() {
+            *v = v.mul_add(0.999_999, 1e-7);
+        }
+    }
+    std::hint::black_box(acc);
+    iters as f64 * 16.0 * 2.0
+}
+
+/// Timings of one planner configuration.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlanTiming {
+    /// Median wall time of one planning step, ms (after one warm-up call).
+    pub median_ms: f64,
+    /// Every timed call, ms.
+    pub calls_ms: Vec<f64>,
+    /// Network operations of one planning step, GFLOP.
+    pub gflop_per_plan: f64,
+    /// Those over the median time, GFLOP/s.
+    pub gflops: f64,
+    /// That as a percentage of the measured FMA peak of the threads used.
+    pub percent_of_peak: f64,
+}
+
 /// Planning figures (3-drone state 45, joint action 12, B = 5 members of 4 × 200 SiLU).
 #[derive(Debug, Clone, Serialize)]
 pub struct PlanningBenchResult {
-    /// Random shooting N = 1000, H = 15, P = 20: ms per planning step.
+    /// The CPU.
+    pub cpu: CpuInfo,
+    /// Threads the planner used.
+    pub threads: usize,
+    /// Kernel path of the forward.
+    pub kernel: String,
+    /// Measured f32 FMA peak of one thread, GFLOP/s.
+    pub fma_peak_gflops_one_thread: f64,
+    /// Measured f32 FMA peak of `threads` threads together, GFLOP/s.
+    pub fma_peak_gflops: f64,
+    /// Random shooting N = 1000, H = 15, P = 20.
+    pub random_shooting: PlanTiming,
+    /// CEM population 400, 5 iterations, 40 elites, H = 15, P = 20.
+    pub cem: PlanTiming,
+    /// Random shooting: median ms per planning step (as before; = `random_shooting.median_ms`).
     pub random_shooting_ms: f64,
-    /// CEM population 400, 5 iterations, 40 elites, H = 15, P = 20: ms per planning step.
+    /// CEM: median ms per planning step (= `cem.median_ms`).
     pub cem_ms: f64,
-    /// Fused forward throughput on 20,000 rows, GFLOP/s.
+    /// The kernel's forward on one thread, 4,000 rows per member, GFLOP/s, per path.
+    pub forward_gflops_by_path: std::collections::BTreeMap<String, f64>,
+    /// The forward on the path in use, one thread, GFLOP/s.
     pub forward_gflops: f64,
     /// dfdx's forward of the same rows and weights, GFLOP/s.
     pub dfdx_forward_gflops: f64,
-    /// Fused forward speed-up over dfdx.
+    /// Kernel forward speed-up over dfdx.
     pub fused_speedup: f64,
     /// Training samples per second (B = 5, batch 256, Gaussian NLL + Adam).
     pub training_samples_per_s: f64,
 }
 
-/// Measures planning, forward and training speed.
-pub fn bench_planning(base: &Scenario) -> anyhow::Result<PlanningBenchResult> {
-    use crate::pets::forward::{flops_per_row, forward, Scratch};
+/// Measures planning (`plans` timed calls per optimizer after a warm-up, on `threads`
+/// threads), forward and training speed.
+pub fn bench_planning(
+    base: &Scenario,
+    threads: usize,
+    plans: usize,
+) -> anyhow::Result<PlanningBenchResult> {
+    use crate::pets::kernel::{forward, Buffers, KernelPath, PackedMember};
     use crate::pets::model::{dfdx_forward, train, Ensemble, TrainConfig};
     use crate::pets::planner::{MpcController, Optimizer, PlannerConfig, Propagation};
     let s = base.clone();
     let model = Ensemble::random(45, 12, 3, true, &[200, 200, 200, 200], 5, 7);
+    let packed: Vec<PackedMember> = model.members.iter().map(PackedMember::pack).collect();
+    let flops_per_row = packed[0].flops_per_row();
     let start_state = crate::sim::Simulation::new(&s, 1)?.true_state();
     let goal = rapier3d::glamx::Vec3::new(3.0, -2.0, 3.0);
-    let time_plan = |cfg: PlannerConfig| -> anyhow::Result<f64> {
+    let kernel = KernelPath::from_env().map_err(anyhow::Error::msg)?;
+    let fma_peak_gflops_one_thread = measure_fma_peak(1, 0.3);
+    let fma_peak_gflops = measure_fma_peak(threads, 0.3);
+    let time_plans = |cfg: PlannerConfig| -> anyhow::Result<PlanTiming> {
+        let rows = (cfg.sequences * cfg.particles * cfg.horizon) as f64;
+        let evaluations = match cfg.optimizer {
+            Optimizer::Random => 1.0,
+            Optimizer::Cem => cfg.iterations.max(1) as f64,
+        };
         let mut mpc = MpcController::new(&s, model.clone(), cfg)?;
-        let t = Instant::now();
+        mpc.set_threads(threads);
         mpc.plan(&start_state, goal);
-        Ok(t.elapsed().as_secs_f64() * 1e3)
+        let mut calls_ms: Vec<f64> = (0..plans.max(1))
+            .map(|_| {
+                let t = Instant::now();
+                mpc.plan(&start_state, goal);
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        let mut sorted = calls_ms.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median_ms = sorted[sorted.len() / 2];
+        let gflop_per_plan = rows * evaluations * flops_per_row / 1e9;
+        let gflops = gflop_per_plan / (median_ms / 1e3);
+        calls_ms.shrink_to_fit();
+        Ok(PlanTiming {
+            median_ms,
+            calls_ms,
+            gflop_per_plan,
+            gflops,
+            percent_of_peak: 100.0 * gflops / fma_peak_gflops,
+        })
     };
     let rs = PlannerConfig {
         optimizer: Optimizer::Random,
@@ -366,24 +549,34 @@ pub fn bench_planning(base: &Scenario) -> anyhow::Result<PlanningBenchResult> {
         propagation: Propagation::TsInf,
         ..PlannerConfig::default()
     };
-    let random_shooting_ms = time_plan(rs)?;
-    let cem_ms = time_plan(cem)?;
+    let random_shooting = time_plans(rs)?;
+    let cem = time_plans(cem)?;
 
-    let rows = 20_000;
+    // The forward alone, one thread: 4,000 rows through each member.
+    let rows = 4_000;
     let x: Vec<f32> = (0..rows * 57).map(|i| ((i as f32) * 0.001).sin()).collect();
-    let mut scratch = Scratch::default();
-    forward(&model, 0, &x, rows, &mut scratch);
-    let t = Instant::now();
-    for m in 0..5 {
-        forward(&model, m, &x, rows / 5, &mut scratch);
+    let flops = flops_per_row * (rows * packed.len()) as f64;
+    let mut buffers = Buffers::default();
+    let mut time_forward = |path: KernelPath, rows: usize| {
+        forward(path, &packed[0], &x, 57, rows, &mut buffers);
+        let t = Instant::now();
+        for member in &packed {
+            forward(path, member, &x, 57, rows, &mut buffers);
+        }
+        flops_per_row * (rows * packed.len()) as f64 / t.elapsed().as_secs_f64() / 1e9
+    };
+    let mut forward_gflops_by_path = std::collections::BTreeMap::new();
+    for path in KernelPath::supported_paths() {
+        // The scalar path is slow (a library call per multiply-add): fewer rows.
+        let n = if path == KernelPath::Scalar { 40 } else { rows };
+        forward_gflops_by_path.insert(path.name().to_string(), time_forward(path, n));
     }
-    let fused_s = t.elapsed().as_secs_f64();
+    let forward_gflops = forward_gflops_by_path[kernel.name()];
     let t = Instant::now();
-    for m in 0..5 {
-        dfdx_forward(&model, m, &x[..rows / 5 * 57], rows / 5);
+    for m in 0..packed.len() {
+        dfdx_forward(&model, m, &x, rows);
     }
-    let dfdx_s = t.elapsed().as_secs_f64();
-    let flops = flops_per_row(&model) * rows as f64;
+    let dfdx_forward_gflops = flops / t.elapsed().as_secs_f64() / 1e9;
 
     let mut small = s.clone();
     small.episode.duration_s = 30.0;
@@ -406,11 +599,19 @@ pub fn bench_planning(base: &Scenario) -> anyhow::Result<PlanningBenchResult> {
     };
     let (_, report) = train(&data, &small, &cfg, &mut |_, _| {})?;
     Ok(PlanningBenchResult {
-        random_shooting_ms,
-        cem_ms,
-        forward_gflops: flops / fused_s / 1e9,
-        dfdx_forward_gflops: flops / dfdx_s / 1e9,
-        fused_speedup: dfdx_s / fused_s,
+        cpu: CpuInfo::detect(),
+        threads,
+        kernel: kernel.name().into(),
+        fma_peak_gflops_one_thread,
+        fma_peak_gflops,
+        random_shooting_ms: random_shooting.median_ms,
+        cem_ms: cem.median_ms,
+        random_shooting,
+        cem,
+        forward_gflops_by_path,
+        forward_gflops,
+        dfdx_forward_gflops,
+        fused_speedup: forward_gflops / dfdx_forward_gflops,
         training_samples_per_s: report.samples_per_s,
     })
 }

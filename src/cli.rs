@@ -133,6 +133,10 @@ pub struct PlannerArgs {
     /// CEM iterations.
     #[arg(id = "cem_iterations", long = "cem-iterations", default_value_t = 2)]
     pub iterations: usize,
+    /// Threads the planner's rollouts are split over (default: every core). The plans are the
+    /// same bits for any count.
+    #[arg(long)]
+    pub threads: Option<usize>,
 }
 
 impl Default for PlannerArgs {
@@ -148,6 +152,7 @@ impl Default for PlannerArgs {
             propagation: crate::pets::planner::Propagation::TsInf,
             elites: 5,
             iterations: 2,
+            threads: None,
         }
     }
 }
@@ -165,6 +170,9 @@ impl PlannerArgs {
             iterations: self.iterations,
             alpha: 0.1,
             seed,
+            threads: self.threads.unwrap_or(0),
+            deadline_s: None,
+            version: crate::pets::planner::PLANNER_VERSION,
         }
     }
 }
@@ -173,13 +181,16 @@ impl PlannerArgs {
 pub type PlannerWithAttachment = (Box<dyn Controller>, Option<Vec<u8>>);
 
 /// The MPC of `--controller mpc` and what a recording attaches so that replay can rebuild it
-/// (nothing for `--oracle`, which plans with the simulator).
+/// (nothing for `--oracle`, which plans with the simulator). `deadline_s`: live flight's time
+/// limit per plan (see `PlannerConfig::deadline_s`).
 pub fn mpc_planner(
     args: &PlannerArgs,
     scenario: &Scenario,
     seed: u64,
+    deadline_s: Option<f32>,
 ) -> anyhow::Result<PlannerWithAttachment> {
-    let cfg = args.config(seed);
+    let mut cfg = args.config(seed);
+    cfg.deadline_s = deadline_s;
     if args.oracle {
         let mpc = crate::pets::planner::MpcController::with_simulator(scenario, cfg)?;
         return Ok((Box::new(mpc), None));
@@ -557,6 +568,15 @@ pub struct BenchArgs {
     /// Only the live-MPC measurement.
     #[arg(long)]
     pub mpc_only: bool,
+    /// Only the planning, forward and training measurements.
+    #[arg(long, conflicts_with = "mpc_only")]
+    pub planning_only: bool,
+    /// Threads of the planner (default: every core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Timed planning steps per optimizer (after one warm-up); the median is reported.
+    #[arg(long, default_value_t = 5)]
+    pub plans: usize,
 }
 
 /// Set by Ctrl-C or SIGTERM; the flight loop ends the episode and closes the recording.
@@ -764,7 +784,12 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
             "teleop",
         ),
         ControllerKind::Mpc => {
-            let (planner, bytes) = mpc_planner(&args.planner, &scenario, base_seed)?;
+            // Paced flight plans within the control period (80 % of it, the rest for physics,
+            // recording and publishing); flat-out flight keeps the fixed budget.
+            let deadline = args
+                .realtime
+                .map(|f| 0.8 * scenario.world.control_dt_s / f as f32);
+            let (planner, bytes) = mpc_planner(&args.planner, &scenario, base_seed, deadline)?;
             attachment = bytes;
             (
                 Box::new(ModalController::with_planner(
@@ -1354,8 +1379,12 @@ fn recover_cmd(file: &Path, output: &Path) -> anyhow::Result<ExitCode> {
 fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let base = Scenario::embedded_default();
     // The shipped model at the default planner settings: does live MPC keep up?
+    let threads = args
+        .threads
+        .unwrap_or_else(crate::pets::planner::default_threads);
     let measure_live_mpc = |model| {
-        let cfg = PlannerArgs::default().config(1);
+        let mut cfg = PlannerArgs::default().config(1);
+        cfg.threads = threads;
         crate::bench::bench_live_mpc(&base, model, cfg, args.mpc_episodes)
     };
     if args.mpc_only {
@@ -1364,6 +1393,11 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
             "{}",
             serde_json::to_string_pretty(&measure_live_mpc(model)?)?
         );
+        return Ok(ExitCode::SUCCESS);
+    }
+    if args.planning_only {
+        let planning = crate::bench::bench_planning(&base, threads, args.plans)?;
+        println!("{}", serde_json::to_string_pretty(&planning)?);
         return Ok(ExitCode::SUCCESS);
     }
     let mut results = Vec::new();
@@ -1401,12 +1435,18 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
             bus.realtime_factor_plain
         );
     }
-    let planning = crate::bench::bench_planning(&base)?;
+    let planning = crate::bench::bench_planning(&base, threads, args.plans)?;
     if !args.json {
         println!(
-            "planning (45-state, 12-action, 5 × 4×200 SiLU): random shooting N=1000 H=15 P=20 {:.0} ms; CEM 400×5 it, 40 elites, H=15 P=20 {:.0} ms; forward {:.1} GFLOP/s fused vs {:.1} dfdx ({:.2}× faster); training {:.0} samples/s",
+            "planning ({}, {} threads, {} kernel, FMA peak {:.0} GFLOP/s; 45-state, 12-action, 5 × 4×200 SiLU): random shooting N=1000 H=15 P=20 {:.0} ms ({:.0}% of peak); CEM 400×5 it, 40 elites, H=15 P=20 {:.0} ms ({:.0}% of peak); forward {:.1} GFLOP/s on one thread vs {:.1} dfdx ({:.2}× faster); training {:.0} samples/s",
+            planning.cpu.model,
+            planning.threads,
+            planning.kernel,
+            planning.fma_peak_gflops,
             planning.random_shooting_ms,
+            planning.random_shooting.percent_of_peak,
             planning.cem_ms,
+            planning.cem.percent_of_peak,
             planning.forward_gflops,
             planning.dfdx_forward_gflops,
             planning.fused_speedup,
@@ -1445,7 +1485,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
             "release"
         };
         let doc = serde_json::json!({
-            "bench": "simulation", "profile": profile, "threads": 1,
+            "bench": "simulation", "profile": profile, "threads": threads,
             "results": results, "recording": recording, "zenoh": bus, "planning": planning,
             "live_mpc": live_mpc,
         });

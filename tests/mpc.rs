@@ -100,6 +100,64 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
     }
 }
 
+/// A paced flight whose planning deadline is always spent (`--realtime 1000`: 40 µs per plan)
+/// runs one CEM iteration per step where the settings ask for three; the recording says so per
+/// step, and `--replan` (no deadline) follows it bit for bit. It also plans on 2 threads and
+/// replans on 1.
+#[test]
+fn a_live_flight_cut_short_by_its_deadline_replans_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+    tiny_model(&p("d.skyds"), &p("m.json"));
+    let file = p("live.mcap");
+    let fly = skyhaul(&[
+        "fly",
+        "--no-zenoh",
+        "--controller",
+        "mpc",
+        "--model",
+        &p("m.json"),
+        "--sequences",
+        "12",
+        "--particles",
+        "3",
+        "--horizon",
+        "4",
+        "--cem-iterations",
+        "3",
+        "--cem-elites",
+        "3",
+        "--threads",
+        "2",
+        "--realtime",
+        "1000",
+        "--duration",
+        "1",
+        "--json",
+        "--record",
+        &file,
+    ]);
+    assert!(fly.status.success(), "{}", text(&fly));
+    let rec = skyhaul::record::Recording::read(std::path::Path::new(&file)).unwrap();
+    let diagnostics: Vec<skyhaul::record::messages::ControllerMsg> = rec
+        .decode(skyhaul::record::schema::CONTROLLER.name)
+        .unwrap();
+    assert!(!diagnostics.is_empty());
+    assert!(
+        diagnostics
+            .iter()
+            .all(|d| d.diagnostics["iterations"].as_u64() == Some(1)),
+        "every plan ran out of time after one iteration"
+    );
+    let replan = skyhaul(&["replay", &file, "--replan"]);
+    assert!(replan.status.success(), "{}", text(&replan));
+    assert!(
+        text(&replan).contains("physics and controllers"),
+        "{}",
+        text(&replan)
+    );
+}
+
 #[test]
 fn mpc_without_a_fitting_model_says_why() {
     let out = skyhaul(&[

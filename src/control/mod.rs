@@ -34,6 +34,10 @@ pub trait Controller {
     fn diagnostics(&self) -> serde_json::Value {
         serde_json::Value::Null
     }
+    /// Replay: the diagnostics recorded at the step about to be re-run, given before `act`, for
+    /// a controller whose decisions depended on something outside the recording (the live
+    /// planner's deadline).
+    fn follow_recorded(&mut self, _diagnostics: &serde_json::Value) {}
 }
 
 /// Flight modes an operator can switch between.
@@ -156,5 +160,9 @@ impl<C: Controller> Controller for Explore<C> {
 
     fn diagnostics(&self) -> serde_json::Value {
         self.inner.diagnostics()
+    }
+
+    fn follow_recorded(&mut self, diagnostics: &serde_json::Value) {
+        self.inner.follow_recorded(diagnostics);
     }
 }

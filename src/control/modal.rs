@@ -102,6 +102,12 @@ impl Controller for ModalController {
         self.active().act(state, goal_m, actions);
     }
 
+    fn follow_recorded(&mut self, diagnostics: &serde_json::Value) {
+        if let Some(p) = self.planner.as_mut() {
+            p.follow_recorded(diagnostics);
+        }
+    }
+
     fn diagnostics(&self) -> serde_json::Value {
         match (self.mode, self.planner.as_ref()) {
             (Mode::Mpc, Some(p)) => p.diagnostics(),

@@ -78,7 +78,9 @@ pub fn softplus(x: f32) -> f32 {
 
 /// The standard deviation of each predicted value from its raw log-variance output:
 /// `exp(½ · lv)` with `lv` soft-bounded to [lo, hi] as in PETS
-/// (`lv = hi − softplus(hi − raw)`, then `lo + softplus(lv − lo)`).
+/// (`lv = hi − softplus(hi − raw)`, then `lo + softplus(lv − lo)`). Inlined, so that it is
+/// compiled for the instruction set of the caller.
+#[inline(always)]
 pub fn spread_from_logvar(raw: &[f32], lo: &[f32], hi: &[f32], out: &mut [f32]) {
     for (((o, r), l), h) in out.iter_mut().zip(raw).zip(lo).zip(hi) {
         let lv = h - softplus(h - r);

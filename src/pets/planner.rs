@@ -11,15 +11,15 @@
 //! not carry the payload even with perfect dynamics, and led to the leader-slot term.
 
 use super::dataset::is_angle;
-use super::fastmath;
-use super::forward::{forward, Scratch};
+use super::kernel::{self, KernelPath, PackedMember};
 use super::model::Ensemble;
+use super::{fastmath, streams};
 use crate::control::formation::FormationLaw;
 use crate::control::team::formation_laws;
 use crate::control::{Controller, Stick};
 use crate::reward::RewardModel;
 use crate::scenario::Scenario;
-use crate::sim::rng::{fill_standard_normal, standard_normal};
+use crate::sim::rng::standard_normal;
 use crate::sim::state::TeamState;
 use crate::sim::CableGeometry;
 use rand::{Rng, SeedableRng};
@@ -68,6 +68,29 @@ pub struct PlannerConfig {
     pub alpha: f32,
     /// Seed of the planner's random stream.
     pub seed: u64,
+    /// Threads the rollouts are split over (0: every core). Not recorded: a plan is the same
+    /// bits for any count.
+    #[serde(skip)]
+    pub threads: usize,
+    /// Live flight: CEM stops refining when one more iteration would end past this many
+    /// seconds from the start of the plan, and returns the best plan so far (at least one
+    /// iteration). How many iterations ran is recorded with every step, and a replay runs
+    /// exactly that many, so the deadline never breaks replay. `None`: every iteration.
+    #[serde(skip)]
+    pub deadline_s: Option<f32>,
+    /// The planner's arithmetic and random streams (see [`PLANNER_VERSION`]); a recording made
+    /// before the field existed reads as version 1.
+    #[serde(default = "first_version")]
+    pub version: u32,
+}
+
+/// Version of the planner's arithmetic and random streams. 1: single thread, gemm forward,
+/// one sequential ChaCha stream. 2: the fixed-order kernel and counter-based streams per row,
+/// the same bits on any thread count and kernel path.
+pub const PLANNER_VERSION: u32 = 2;
+
+fn first_version() -> u32 {
+    1
 }
 
 impl Default for PlannerConfig {
@@ -82,8 +105,18 @@ impl Default for PlannerConfig {
             iterations: 3,
             alpha: 0.1,
             seed: 1,
+            threads: 0,
+            deadline_s: None,
+            version: PLANNER_VERSION,
         }
     }
+}
+
+/// Every core this process may use.
+pub fn default_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
 }
 
 /// What the planner imagines the future with.
@@ -97,8 +130,20 @@ enum Dynamics {
 
 /// What a recording attaches for an MPC (`schema::MODEL_ATTACHMENT`): the model and the
 /// planner settings, from which `replay --replan` rebuilds the same controller.
+/// Beside them, for the reader, the engine it ran on (kernel path, threads, CPU): none of it
+/// changes a plan.
 pub fn recording_attachment(model: &Ensemble, cfg: &PlannerConfig) -> serde_json::Result<Vec<u8>> {
-    serde_json::to_vec(&serde_json::json!({ "planner": cfg, "model": model }))
+    let threads = if cfg.threads == 0 {
+        default_threads()
+    } else {
+        cfg.threads
+    };
+    let engine = serde_json::json!({
+        "kernel": KernelPath::from_env().unwrap_or(KernelPath::Scalar).name(),
+        "threads": threads,
+        "cpu": crate::bench::CpuInfo::detect().model,
+    });
+    serde_json::to_vec(&serde_json::json!({ "planner": cfg, "model": model, "engine": engine }))
 }
 
 /// The MPC controller: plans the leader, the followers hold formation.
@@ -110,7 +155,12 @@ pub struct MpcController {
     leader: usize,
     rng: ChaCha8Rng,
     mean: Vec<[f32; 4]>,
-    scratch: Scratch,
+    /// The members packed for the kernel (empty for the simulator).
+    packed: std::sync::Arc<Vec<PackedMember>>,
+    kernel: KernelPath,
+    /// Threads the rollouts are split over; the plan is the same bits for any count.
+    threads: usize,
+    tiles: Vec<TileScratch>,
     /// The leader's hover stick: where CEM's search starts.
     hover: [f32; 4],
     /// Heading the leader holds, rad, and the gain that holds it.
@@ -118,6 +168,10 @@ pub struct MpcController {
     yaw_kp: f32,
     plans: u64,
     last_best_return: f32,
+    /// CEM iterations the last plan ran.
+    last_iterations: usize,
+    /// The iterations the next plan must run (a replay of a recorded step).
+    recorded_iterations: Option<usize>,
     template: TeamState,
 }
 
@@ -141,6 +195,13 @@ impl MpcController {
         anyhow::ensure!(
             cfg.horizon >= 1 && cfg.sequences >= 1 && cfg.particles >= 1,
             "empty planner"
+        );
+        anyhow::ensure!(
+            cfg.version == PLANNER_VERSION,
+            "the plans were made by planner version {} and this build plans with version {}: \
+             its arithmetic and random streams differ, so the plans cannot be re-made bit for bit",
+            cfg.version,
+            PLANNER_VERSION
         );
         let rewards = RewardModel::new(s, CableGeometry::nominal(s).map_err(anyhow::Error::msg)?);
         let template = TeamState::from_vector(
@@ -166,13 +227,51 @@ impl MpcController {
             laws: formation_laws(s),
             leader: s.team.leader,
             rewards,
+            packed: std::sync::Arc::new(match &dynamics {
+                Dynamics::Learned(m) => m.members.iter().map(PackedMember::pack).collect(),
+                Dynamics::Simulator(_) => Vec::new(),
+            }),
+            kernel: KernelPath::from_env().map_err(anyhow::Error::msg)?,
+            threads: if cfg.threads == 0 {
+                default_threads()
+            } else {
+                cfg.threads
+            },
+            tiles: Vec::new(),
             dynamics,
             cfg,
-            scratch: Scratch::default(),
             plans: 0,
             last_best_return: 0.0,
+            last_iterations: 0,
+            recorded_iterations: None,
             template,
         })
+    }
+
+    /// Splits the rollouts over `threads` threads (at least one). The plan does not change.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
+    }
+
+    /// Computes the network on `path` (the CPU must run it). The plan does not change.
+    pub fn set_kernel(&mut self, path: KernelPath) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            path.supported(),
+            "this CPU does not run the {} kernel",
+            path.name()
+        );
+        self.kernel = path;
+        Ok(())
+    }
+
+    /// The kernel path and thread count in use.
+    pub fn engine(&self) -> (KernelPath, usize) {
+        (self.kernel, self.threads)
+    }
+
+    /// The expected return of the last plan's best sequence.
+    pub fn last_best_return(&self) -> f32 {
+        self.last_best_return
     }
 
     /// The joint action for an (imagined) state with the leader's roll, pitch and throttle
@@ -195,9 +294,18 @@ impl MpcController {
     }
 
     /// The expected return of each of `n` leader sequences (`n × H`), from `state`.
-    pub fn evaluate(&mut self, state: &[f32], goal: Vec3, seqs: &[[f32; 4]], n: usize) -> Vec<f32> {
+    /// `iteration` numbers the evaluations of one plan (CEM's iterations): with the plan count
+    /// and the seed it keys the rollouts' random streams.
+    pub fn evaluate(
+        &mut self,
+        state: &[f32],
+        goal: Vec3,
+        seqs: &[[f32; 4]],
+        n: usize,
+        iteration: u64,
+    ) -> Vec<f32> {
         match &self.dynamics {
-            Dynamics::Learned(_) => self.evaluate_learned(state, goal, seqs, n),
+            Dynamics::Learned(_) => self.evaluate_learned(state, goal, seqs, n, iteration),
             Dynamics::Simulator(s) => {
                 let s = std::sync::Arc::clone(s);
                 self.evaluate_simulated(&s, state, goal, seqs, n)
@@ -254,106 +362,58 @@ impl MpcController {
         goal: Vec3,
         seqs: &[[f32; 4]],
         n: usize,
+        iteration: u64,
     ) -> Vec<f32> {
         let Dynamics::Learned(model) = &self.dynamics else {
             unreachable!("evaluate_learned without a learned model")
         };
-        let model = std::sync::Arc::clone(model);
-        let (s_dim, a_dim) = (model.state_dim, model.action_dim);
-        let (h, p) = (self.cfg.horizon, self.cfg.particles);
+        let p = self.cfg.particles;
         let members = model.members.len();
         let rows = n * p;
-        let mut states: Vec<f32> = Vec::with_capacity(rows * s_dim);
-        for _ in 0..rows {
-            states.extend_from_slice(state);
-        }
+        // The order rows are computed in: with TS∞ the rows of one member side by side, so a
+        // tile goes through the network in one batch. Every row's numbers depend on the row
+        // alone (its sequence, particle and keyed random stream), never on this order, the tile
+        // it shares or the thread it runs on.
+        let order: Vec<usize> = match self.cfg.propagation {
+            Propagation::TsInf => (0..members)
+                .flat_map(|m| {
+                    (0..n).flat_map(move |c| (m..p).step_by(members).map(move |k| c * p + k))
+                })
+                .collect(),
+            Propagation::Ts1 => (0..rows).collect(),
+        };
+        let threads = self.threads.clamp(1, rows.div_ceil(TILE_ROWS).max(1));
+        let chunk = rows.div_ceil(threads).div_ceil(TILE_ROWS) * TILE_ROWS;
+        let mut tiles = std::mem::take(&mut self.tiles);
+        tiles.resize_with(threads, TileScratch::default);
+        let mut in_order = vec![0.0f32; rows];
+        let key = streams::key(&[self.cfg.seed, self.plans, iteration]);
+        let job = Rollouts {
+            planner: self,
+            state,
+            goal,
+            seqs,
+            key,
+        };
+        std::thread::scope(|scope| {
+            let mut parts = in_order
+                .chunks_mut(chunk)
+                .zip(order.chunks(chunk))
+                .zip(tiles.iter_mut());
+            // The first part on this thread, the others on their own.
+            let first = parts.next();
+            for ((out, rows), scratch) in parts {
+                let job = &job;
+                scope.spawn(move || job.run(rows, out, scratch));
+            }
+            if let Some(((out, rows), scratch)) = first {
+                job.run(rows, out, scratch);
+            }
+        });
+        self.tiles = tiles;
         let mut returns = vec![0.0f32; rows];
-        let mut decoded = self.template.clone();
-        let mut sticks = Vec::with_capacity(a_dim / 4);
-        // The joint action of every row, kept as sticks (the model reads their values, the
-        // reward the sticks themselves).
-        let per_row = a_dim / 4;
-        let mut joint = vec![Stick::default(); rows * per_row];
-        let mut assignment = vec![0usize; rows];
-        let mut inputs: Vec<f32> = Vec::new();
-        let mut index: Vec<usize> = Vec::new();
-        let mut features: Vec<f32> = Vec::with_capacity(s_dim);
-        let mut noise: Vec<f32> = Vec::new();
-        let mut spread = vec![0.0f32; s_dim];
-        let drones = model.drones;
-        for t in 0..h {
-            // Joint actions: the candidate's leader action, the formation law for followers.
-            for r in 0..rows {
-                decoded.fill_from_vector(&states[r * s_dim..(r + 1) * s_dim]);
-                self.joint_action(&decoded, seqs[(r / p) * h + t], &mut sticks);
-                joint[r * per_row..(r + 1) * per_row].copy_from_slice(&sticks);
-            }
-            for (r, m) in assignment.iter_mut().enumerate() {
-                *m = match self.cfg.propagation {
-                    Propagation::TsInf => (r % p) % members,
-                    Propagation::Ts1 => self.rng.random_range(0..members),
-                };
-            }
-            for member in 0..members {
-                index.clear();
-                index.extend((0..rows).filter(|r| assignment[*r] == member));
-                if index.is_empty() {
-                    continue;
-                }
-                inputs.clear();
-                for &r in &index {
-                    let st = &states[r * s_dim..(r + 1) * s_dim];
-                    super::dataset::model_features(
-                        st,
-                        drones,
-                        model.payload,
-                        model.leader,
-                        &mut features,
-                    );
-                    inputs.extend(
-                        features
-                            .iter()
-                            .enumerate()
-                            .map(|(i, v)| model.state_norm.apply(i, *v)),
-                    );
-                    inputs.extend(
-                        joint[r * per_row..(r + 1) * per_row]
-                            .iter()
-                            .flat_map(|st| st.to_array())
-                            .enumerate()
-                            .map(|(i, v)| model.action_norm.apply(i, v)),
-                    );
-                }
-                noise.resize(index.len() * s_dim, 0.0);
-                fill_standard_normal(&mut self.rng, &mut noise);
-                let out = forward(&model, member, &inputs, index.len(), &mut self.scratch);
-                for (k, &r) in index.iter().enumerate() {
-                    let (mean, raw) = out[k * 2 * s_dim..(k + 1) * 2 * s_dim].split_at(s_dim);
-                    fastmath::spread_from_logvar(
-                        raw,
-                        &model.min_logvar,
-                        &model.max_logvar,
-                        &mut spread,
-                    );
-                    let noise = &noise[k * s_dim..(k + 1) * s_dim];
-                    for j in 0..s_dim {
-                        let z = mean[j] + spread[j] * noise[j];
-                        let delta = model.delta_norm.invert(j, z);
-                        let x = &mut states[r * s_dim + j];
-                        *x += delta;
-                        if is_angle(j, drones) {
-                            *x = crate::control::pid::wrap_angle(*x);
-                        }
-                    }
-                }
-            }
-            for r in 0..rows {
-                decoded.fill_from_vector(&states[r * s_dim..(r + 1) * s_dim]);
-                let reward =
-                    self.rewards
-                        .reward(&decoded, &joint[r * per_row..(r + 1) * per_row], goal);
-                returns[r] += if reward.is_finite() { reward } else { -1e6 };
-            }
+        for (q, &r) in order.iter().enumerate() {
+            returns[r] = in_order[q];
         }
         (0..n)
             .map(|c| returns[c * p..(c + 1) * p].iter().sum::<f32>() / p as f32)
@@ -371,7 +431,8 @@ impl MpcController {
                 let seqs: Vec<[f32; 4]> = (0..n * h)
                     .map(|_| [0; 4].map(|_| self.rng.random_range(-1.0f32..=1.0)))
                     .collect();
-                let returns = self.evaluate(&current, goal, &seqs, n);
+                let returns = self.evaluate(&current, goal, &seqs, n, 0);
+                self.last_iterations = 1;
                 let best = (0..n)
                     .max_by(|a, b| returns[*a].total_cmp(&returns[*b]))
                     .unwrap_or(0);
@@ -386,7 +447,25 @@ impl MpcController {
                 let mut std = vec![[0.25f32, 0.25, 0.0, 0.15]; h];
                 let n = self.cfg.sequences;
                 let elites = self.cfg.elites.clamp(1, n);
-                for _ in 0..self.cfg.iterations.max(1) {
+                // The one reading of the wall clock in a controller: live flight's deadline. What
+                // it decided is recorded (`iterations` in the diagnostics) and replayed.
+                let started = self.cfg.deadline_s.map(|_| std::time::Instant::now());
+                let recorded = self.recorded_iterations.take();
+                let mut iterations = 0;
+                for iteration in 0..self.cfg.iterations.max(1) {
+                    let go_on = match (recorded, started, self.cfg.deadline_s) {
+                        _ if iteration == 0 => true,
+                        (Some(r), _, _) => iteration < r,
+                        (None, Some(t0), Some(limit)) => {
+                            let spent = t0.elapsed().as_secs_f32();
+                            spent + spent / iteration as f32 <= limit
+                        }
+                        _ => true,
+                    };
+                    if !go_on {
+                        break;
+                    }
+                    iterations += 1;
                     let seqs: Vec<[f32; 4]> = (0..n * h)
                         .map(|i| {
                             let t = i % h;
@@ -399,7 +478,7 @@ impl MpcController {
                             a
                         })
                         .collect();
-                    let returns = self.evaluate(&current, goal, &seqs, n);
+                    let returns = self.evaluate(&current, goal, &seqs, n, iteration as u64);
                     let mut order: Vec<usize> = (0..n).collect();
                     order.sort_by(|a, b| returns[*b].total_cmp(&returns[*a]));
                     self.last_best_return = returns[order[0]];
@@ -418,7 +497,186 @@ impl MpcController {
                         }
                     }
                 }
+                self.last_iterations = iterations;
                 self.mean[0]
+            }
+        }
+    }
+}
+
+/// Rows per tile: a tile's states, inputs and activations stay in cache through all H steps.
+const TILE_ROWS: usize = 64;
+/// The word of a row's stream that picks its TS1 member (the noise uses words 0, 1, …).
+const MEMBER_WORD: u64 = 1 << 32;
+
+/// One tile's working memory (one per thread, reused across plans).
+#[derive(Default)]
+struct TileScratch {
+    states: Vec<f32>,
+    joint: Vec<Stick>,
+    members: Vec<usize>,
+    inputs: Vec<f32>,
+    gathered: Vec<f32>,
+    index: Vec<usize>,
+    features: Vec<f32>,
+    noise: Vec<f32>,
+    spread: Vec<f32>,
+    sticks: Vec<Stick>,
+    decoded: Option<TeamState>,
+    buffers: kernel::Buffers,
+}
+
+/// One evaluation's rollouts: what every thread reads.
+struct Rollouts<'a> {
+    planner: &'a MpcController,
+    state: &'a [f32],
+    goal: Vec3,
+    seqs: &'a [[f32; 4]],
+    /// Key of this plan and iteration's random streams.
+    key: u64,
+}
+
+impl Rollouts<'_> {
+    /// The returns of `rows` (row numbers), tile by tile, into `out`.
+    fn run(&self, rows: &[usize], out: &mut [f32], scratch: &mut TileScratch) {
+        for (rows, out) in rows.chunks(TILE_ROWS).zip(out.chunks_mut(TILE_ROWS)) {
+            self.tile(rows, out, scratch);
+        }
+    }
+
+    /// [`Rollouts::tile_body`] compiled for the kernel's instruction set, so that the work
+    /// around the network (the log-variance bound, the noise, the state update) runs on the same
+    /// vector width. Pure IEEE arithmetic without contraction: the same bits on every path.
+    fn tile(&self, rows: &[usize], out: &mut [f32], sc: &mut TileScratch) {
+        match self.planner.kernel {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the controller only holds a path the CPU runs (`KernelPath::supported`).
+            KernelPath::Avx512 => unsafe { self.tile_avx512(rows, out, sc) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            KernelPath::Avx2 => unsafe { self.tile_avx2(rows, out, sc) },
+            _ => self.tile_body(rows, out, sc),
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    unsafe fn tile_avx512(&self, rows: &[usize], out: &mut [f32], sc: &mut TileScratch) {
+        self.tile_body(rows, out, sc)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn tile_avx2(&self, rows: &[usize], out: &mut [f32], sc: &mut TileScratch) {
+        self.tile_body(rows, out, sc)
+    }
+
+    /// Rolls a tile of rows through the whole horizon; `out` gets each row's summed reward.
+    #[inline(always)]
+    fn tile_body(&self, rows: &[usize], out: &mut [f32], sc: &mut TileScratch) {
+        let mpc = self.planner;
+        let Dynamics::Learned(model) = &mpc.dynamics else {
+            unreachable!("learned rollouts without a learned model")
+        };
+        let (s_dim, a_dim) = (model.state_dim, model.action_dim);
+        let in_dim = s_dim + a_dim;
+        let per_row = a_dim / 4;
+        let (h, p) = (mpc.cfg.horizon, mpc.cfg.particles);
+        let members = model.members.len();
+        let drones = model.drones;
+        let count = rows.len();
+        let TileScratch {
+            states,
+            joint,
+            members: member_of,
+            inputs,
+            gathered,
+            index,
+            features,
+            noise,
+            spread,
+            sticks,
+            decoded,
+            buffers,
+        } = sc;
+        let decoded = decoded.get_or_insert_with(|| mpc.template.clone());
+        let angles: Vec<usize> = (0..s_dim).filter(|j| is_angle(*j, drones)).collect();
+        states.clear();
+        for _ in 0..count {
+            states.extend_from_slice(self.state);
+        }
+        joint.resize(count * per_row, Stick::default());
+        member_of.resize(count, 0);
+        inputs.resize(count * in_dim, 0.0);
+        noise.resize(s_dim, 0.0);
+        spread.resize(s_dim, 0.0);
+        out.fill(0.0);
+        for t in 0..h {
+            let step_key = streams::key(&[self.key, t as u64]);
+            // Joint actions (the candidate's leader action, the formation law for followers),
+            // members and the network's normalized inputs.
+            for (i, &r) in rows.iter().enumerate() {
+                let st = &states[i * s_dim..(i + 1) * s_dim];
+                decoded.fill_from_vector(st);
+                mpc.joint_action(decoded, self.seqs[(r / p) * h + t], sticks);
+                joint[i * per_row..(i + 1) * per_row].copy_from_slice(sticks);
+                member_of[i] = match mpc.cfg.propagation {
+                    Propagation::TsInf => (r % p) % members,
+                    Propagation::Ts1 => {
+                        streams::RowStream::new(step_key, r as u64).index(MEMBER_WORD, members)
+                    }
+                };
+                super::dataset::model_features(st, drones, model.payload, model.leader, features);
+                let x = &mut inputs[i * in_dim..(i + 1) * in_dim];
+                for (j, v) in features.iter().enumerate() {
+                    x[j] = model.state_norm.apply(j, *v);
+                }
+                for (j, v) in sticks.iter().flat_map(|st| st.to_array()).enumerate() {
+                    x[s_dim + j] = model.action_norm.apply(j, v);
+                }
+            }
+            for member in 0..members {
+                index.clear();
+                index.extend((0..count).filter(|i| member_of[*i] == member));
+                if index.is_empty() {
+                    continue;
+                }
+                let x: &[f32] = if index.len() == count {
+                    inputs
+                } else {
+                    gathered.clear();
+                    for &i in index.iter() {
+                        gathered.extend_from_slice(&inputs[i * in_dim..(i + 1) * in_dim]);
+                    }
+                    gathered
+                };
+                let packed = &mpc.packed[member];
+                let stride = packed.output_stride();
+                let y = kernel::forward(mpc.kernel, packed, x, in_dim, index.len(), buffers);
+                for (k, &i) in index.iter().enumerate() {
+                    let mean = &y[k * stride..k * stride + s_dim];
+                    let raw = &y[k * stride + s_dim..k * stride + 2 * s_dim];
+                    fastmath::spread_from_logvar(raw, &model.min_logvar, &model.max_logvar, spread);
+                    streams::RowStream::new(step_key, rows[i] as u64).fill_normals(0, noise);
+                    let st = &mut states[i * s_dim..(i + 1) * s_dim];
+                    // `Normalizer::invert` written over the slices, so that it vectorizes; the
+                    // angles are wrapped after.
+                    let (dm, ds) = (&model.delta_norm.mean, &model.delta_norm.std);
+                    for j in 0..s_dim {
+                        let z = mean[j] + spread[j] * noise[j];
+                        st[j] += z * ds[j] + dm[j];
+                    }
+                    for &j in angles.iter() {
+                        st[j] = crate::control::pid::wrap_angle(st[j]);
+                    }
+                }
+            }
+            for i in 0..count {
+                decoded.fill_from_vector(&states[i * s_dim..(i + 1) * s_dim]);
+                let reward =
+                    mpc.rewards
+                        .reward(decoded, &joint[i * per_row..(i + 1) * per_row], self.goal);
+                out[i] += if reward.is_finite() { reward } else { -1e6 };
             }
         }
     }
@@ -433,6 +691,8 @@ impl Controller for MpcController {
         self.rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
         self.mean = vec![self.hover; self.cfg.horizon];
         self.plans = 0;
+        // A recorded iteration count is kept: a replayed switch into MPC resets the planner
+        // after the count for that very step was given.
     }
 
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
@@ -443,6 +703,140 @@ impl Controller for MpcController {
     }
 
     fn diagnostics(&self) -> serde_json::Value {
-        serde_json::json!({ "plans": self.plans, "best_expected_return": self.last_best_return })
+        serde_json::json!({
+            "plans": self.plans,
+            "best_expected_return": self.last_best_return,
+            "iterations": self.last_iterations,
+        })
+    }
+
+    fn follow_recorded(&mut self, diagnostics: &serde_json::Value) {
+        self.recorded_iterations = diagnostics
+            .get("iterations")
+            .and_then(|v| v.as_u64())
+            .map(|v| v as usize);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The chosen action and expected return of a few plans, as bits.
+    fn plan_bits(
+        model: &Ensemble,
+        cfg: &PlannerConfig,
+        kernel: KernelPath,
+        threads: usize,
+    ) -> Vec<u32> {
+        let s = Scenario::embedded_default();
+        let mut mpc = MpcController::new(&s, model.clone(), cfg.clone()).unwrap();
+        mpc.set_kernel(kernel).unwrap();
+        mpc.set_threads(threads);
+        let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+        let mut out = Vec::new();
+        for goal in [Vec3::new(3.0, -2.0, 3.0), Vec3::new(-1.0, 1.0, 2.0)] {
+            let action = mpc.plan(&state, goal);
+            out.extend(action.map(f32::to_bits));
+            out.push(mpc.last_best_return().to_bits());
+        }
+        out
+    }
+
+    #[test]
+    fn plans_are_the_same_bits_on_every_thread_count_and_kernel_path() {
+        // Odd sizes: tiles, row groups and vector widths all have remainders.
+        let model = Ensemble::random(45, 12, 3, true, &[40, 24], 3, 11);
+        for (optimizer, propagation) in [
+            (Optimizer::Cem, Propagation::TsInf),
+            (Optimizer::Cem, Propagation::Ts1),
+            (Optimizer::Random, Propagation::TsInf),
+        ] {
+            let cfg = PlannerConfig {
+                optimizer,
+                propagation,
+                horizon: 4,
+                sequences: 37,
+                particles: 5,
+                elites: 6,
+                iterations: 2,
+                ..PlannerConfig::default()
+            };
+            let reference = plan_bits(&model, &cfg, KernelPath::Scalar, 1);
+            for kernel in KernelPath::supported_paths() {
+                for threads in [1, 2, 4] {
+                    assert_eq!(
+                        plan_bits(&model, &cfg, kernel, threads),
+                        reference,
+                        "{optimizer:?} {propagation:?} on {} with {threads} threads",
+                        kernel.name()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_deadline_cuts_cem_short_and_a_recorded_count_overrides_it() {
+        let s = Scenario::embedded_default();
+        let model = Ensemble::random(45, 12, 3, true, &[16], 2, 5);
+        let cfg = PlannerConfig {
+            horizon: 3,
+            sequences: 8,
+            particles: 2,
+            elites: 2,
+            iterations: 4,
+            ..PlannerConfig::default()
+        };
+        let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+        let goal = Vec3::new(1.0, 0.0, 2.0);
+        let iterations = |mpc: &MpcController| mpc.diagnostics()["iterations"].as_u64();
+        // Without a deadline every iteration runs.
+        let mut full = MpcController::new(&s, model.clone(), cfg.clone()).unwrap();
+        let full_action = full.plan(&state, goal);
+        assert_eq!(iterations(&full), Some(4));
+        // A deadline already spent after the first iteration: one iteration.
+        let mut live = MpcController::new(
+            &s,
+            model.clone(),
+            PlannerConfig {
+                deadline_s: Some(0.0),
+                ..cfg.clone()
+            },
+        )
+        .unwrap();
+        live.plan(&state, goal);
+        assert_eq!(iterations(&live), Some(1));
+        // Told that the step ran four, the same planner runs four despite its deadline, and
+        // makes the plan of the planner without one — also when a replayed switch into MPC
+        // resets it after the count was given (the order `replay` calls them in).
+        live.follow_recorded(&serde_json::json!({ "iterations": 4 }));
+        live.reset();
+        let replayed = live.plan(&state, goal);
+        assert_eq!(iterations(&live), Some(4));
+        assert_eq!(replayed.map(f32::to_bits), full_action.map(f32::to_bits));
+    }
+
+    #[test]
+    fn a_plan_of_another_planner_version_is_refused_with_the_reason() {
+        let model = Ensemble::random(45, 12, 3, true, &[8], 1, 1);
+        let cfg = PlannerConfig {
+            version: 1,
+            ..PlannerConfig::default()
+        };
+        let err = MpcController::new(&Scenario::embedded_default(), model, cfg)
+            .err()
+            .expect("version 1 refused")
+            .to_string();
+        assert!(err.contains("planner version 1"), "{err}");
+    }
+
+    #[test]
+    fn recorded_settings_without_a_version_read_as_version_1() {
+        let mut json = serde_json::to_value(PlannerConfig::default()).unwrap();
+        json.as_object_mut().unwrap().remove("version");
+        let cfg: PlannerConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(cfg.version, 1);
+        assert_eq!(PlannerConfig::default().version, PLANNER_VERSION);
     }
 }

@@ -2,7 +2,7 @@
 //! recorded operator inputs at their steps and the recorded actions, and compare every state bit
 //! for bit. With `replan`, the controllers are re-run too and their actions compared.
 
-use super::messages::{ActionMsg, EpisodeEventMsg, InputMsg, StateMsg};
+use super::messages::{ActionMsg, ControllerMsg, EpisodeEventMsg, InputMsg, StateMsg};
 use super::reader::{ReadError, Recording};
 use super::schema;
 use crate::control::modal::ModalController;
@@ -130,6 +130,11 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
     let actions: Vec<ActionMsg> = rec.decode(schema::ACTION.name).map_err(invalid)?;
     let states: Vec<StateMsg> = rec.decode(schema::STATE.name).map_err(invalid)?;
     let inputs: Vec<InputMsg> = rec.decode(schema::INPUT.name).map_err(invalid)?;
+    let diagnostics: Vec<ControllerMsg> = rec.decode(schema::CONTROLLER.name).map_err(invalid)?;
+    let diagnostics_at: BTreeMap<(u64, u64), &serde_json::Value> = diagnostics
+        .iter()
+        .map(|d| ((d.episode, d.step), &d.diagnostics))
+        .collect();
     let mut actions_at: BTreeMap<(u64, u64), &ActionMsg> = BTreeMap::new();
     for a in &actions {
         actions_at.insert((a.episode, a.step), a);
@@ -178,6 +183,9 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
             let recorded_sticks = recorded_action.to_sticks();
             let report = match controller.as_mut() {
                 Some(c) => {
+                    if let Some(d) = diagnostics_at.get(&(episode, step)) {
+                        c.follow_recorded(d);
+                    }
                     let report = runner
                         .step(c.as_mut(), &step_inputs)
                         .map_err(|e| ReplayError::Invalid(e.to_string()))?;

@@ -33,21 +33,6 @@ pub fn standard_normal(rng: &mut ChaCha8Rng) -> f32 {
     (libm::sqrt(-2.0 * libm::log(u1)) * libm::cos(std::f64::consts::TAU * u2)) as f32
 }
 
-/// Fills `out` with standard normal samples, two per Box–Muller pair (half the logarithms
-/// and roots of drawing them one by one; a different stream from [`standard_normal`]).
-pub fn fill_standard_normal(rng: &mut ChaCha8Rng, out: &mut [f32]) {
-    for pair in out.chunks_mut(2) {
-        let u1 = 1.0 - rng.random::<f64>();
-        let u2 = rng.random::<f64>();
-        let r = libm::sqrt(-2.0 * libm::log(u1));
-        let (s, c) = libm::sincos(std::f64::consts::TAU * u2);
-        pair[0] = (r * c) as f32;
-        if let Some(second) = pair.get_mut(1) {
-            *second = (r * s) as f32;
-        }
-    }
-}
-
 /// A uniform sample in [lo, hi].
 pub fn uniform(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
     lo + (hi - lo) * rng.random::<f32>()

@@ -96,11 +96,16 @@ pub fn simulation_loop(
 ) -> anyhow::Result<Option<PathBuf>> {
     let s = &opts.scenario;
     let planner: Option<Box<dyn Controller>> = match &opts.mpc {
-        Ok(m) => Some(Box::new(crate::pets::planner::MpcController::new(
-            s,
-            m.model.clone(),
-            m.planner.clone(),
-        )?)),
+        Ok(m) => {
+            // The dashboard flies live: plans stop refining at 80 % of the control period.
+            let mut cfg = m.planner.clone();
+            cfg.deadline_s = Some(0.8 * s.world.control_dt_s);
+            Some(Box::new(crate::pets::planner::MpcController::new(
+                s,
+                m.model.clone(),
+                cfg,
+            )?))
+        }
         Err(_) => None,
     };
     let mut controller = ModalController::with_planner(s, opts.mode, planner);

@@ -1,0 +1,922 @@
+//! The planner's matrix kernel: one dense layer `y = act(bias + x · W)` for a block of rows, in
+//! one fixed arithmetic order. Every output is a single chain over its inputs, `k = 0, 1, …`,
+//! each step one fused multiply-add (`acc = x[k]·w[k] + acc`, rounded once) starting from the
+//! bias; SiLU is applied to the finished sum with the same IEEE operations on every path. The
+//! scalar path (`f32::mul_add`), the AVX2+FMA path (8 lanes) and the AVX-512 path (16 lanes) only
+//! differ in how many outputs they carry side by side, so they give the same bits — which is
+//! what lets a plan made on one x86-64 machine be re-made on another. `SKYHAUL_KERNEL=scalar|
+//! avx2|avx512` forces a path (tests do); otherwise the widest the CPU runs is chosen.
+//!
+//! Weights are packed once per model: `k × n_pad` row-major, the outputs padded with zero
+//! columns to a multiple of 16 so that both vector widths tile them without a remainder.
+
+use super::model::Member;
+use serde::{Deserialize, Serialize};
+
+/// Output columns are padded to a multiple of this.
+pub const COLUMN_PAD: usize = 16;
+
+/// A way of computing the same layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum KernelPath {
+    /// One output at a time with `f32::mul_add`: any CPU.
+    Scalar,
+    /// 8 outputs side by side (x86-64 with AVX2 and FMA).
+    Avx2,
+    /// 16 outputs side by side (x86-64 with AVX-512F and DQ).
+    Avx512,
+}
+
+impl KernelPath {
+    /// Every path, narrowest first.
+    pub const ALL: [KernelPath; 3] = [KernelPath::Scalar, KernelPath::Avx2, KernelPath::Avx512];
+
+    /// Its name, as `SKYHAUL_KERNEL` spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            KernelPath::Scalar => "scalar",
+            KernelPath::Avx2 => "avx2",
+            KernelPath::Avx512 => "avx512",
+        }
+    }
+
+    /// Whether this CPU runs it.
+    pub fn supported(self) -> bool {
+        match self {
+            KernelPath::Scalar => true,
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(target_arch = "x86_64")]
+            KernelPath::Avx512 => {
+                std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx512dq")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+
+    /// The paths this CPU runs.
+    pub fn supported_paths() -> Vec<KernelPath> {
+        KernelPath::ALL
+            .into_iter()
+            .filter(|p| p.supported())
+            .collect()
+    }
+
+    /// The widest path this CPU runs.
+    pub fn widest() -> KernelPath {
+        *KernelPath::supported_paths()
+            .last()
+            .unwrap_or(&KernelPath::Scalar)
+    }
+
+    /// The path to use: `SKYHAUL_KERNEL` when set (an error when it names an unknown path or one
+    /// this CPU cannot run), else the widest.
+    pub fn from_env() -> Result<KernelPath, String> {
+        match std::env::var("SKYHAUL_KERNEL") {
+            Err(_) => Ok(KernelPath::widest()),
+            Ok(v) => KernelPath::parse(&v).map_err(|e| format!("SKYHAUL_KERNEL={v}: {e}")),
+        }
+    }
+
+    /// The path named `name`, if this CPU runs it.
+    pub fn parse(name: &str) -> Result<KernelPath, String> {
+        let path = KernelPath::ALL
+            .into_iter()
+            .find(|p| p.name() == name.trim())
+            .ok_or_else(|| "expected one of scalar, avx2, avx512".to_string())?;
+        if path.supported() {
+            Ok(path)
+        } else {
+            Err(format!("this CPU does not run the {} path", path.name()))
+        }
+    }
+}
+
+/// f32 values whose first one sits on a 64-byte boundary, so that the kernel's vector loads and
+/// stores never straddle two cache lines (every row stride is a multiple of 16 values too).
+#[derive(Debug, Default)]
+pub struct Aligned {
+    buf: Vec<f32>,
+    start: usize,
+    len: usize,
+}
+
+impl Aligned {
+    /// `len` zeros.
+    pub fn zeros(len: usize) -> Aligned {
+        let buf = vec![0.0f32; len + 16];
+        let misalign = (buf.as_ptr() as usize % 64) / 4;
+        let start = (16 - misalign) % 16;
+        Aligned { buf, start, len }
+    }
+
+    /// A copy of `values`.
+    pub fn from_slice(values: &[f32]) -> Aligned {
+        let mut a = Aligned::zeros(values.len());
+        a.as_mut_slice().copy_from_slice(values);
+        a
+    }
+
+    /// The values.
+    pub fn as_slice(&self) -> &[f32] {
+        &self.buf[self.start..self.start + self.len]
+    }
+
+    /// The values, to write.
+    pub fn as_mut_slice(&mut self) -> &mut [f32] {
+        &mut self.buf[self.start..self.start + self.len]
+    }
+
+    /// How many values.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+impl Clone for Aligned {
+    // A copy is aligned anew: its allocation may sit elsewhere.
+    fn clone(&self) -> Aligned {
+        Aligned::from_slice(self.as_slice())
+    }
+}
+
+/// One layer, packed for the kernel.
+#[derive(Debug, Clone)]
+pub struct PackedLayer {
+    /// Inputs.
+    pub inputs: usize,
+    /// Real outputs.
+    pub outputs: usize,
+    /// Outputs padded to [`COLUMN_PAD`]: the row stride of the layer's result.
+    pub padded: usize,
+    /// Weights, `inputs × padded`, zero in the padding.
+    pub weights: Aligned,
+    /// Biases, `padded`, zero in the padding.
+    pub bias: Aligned,
+    /// SiLU after the sum (hidden layers).
+    pub silu: bool,
+}
+
+/// One ensemble member, packed.
+#[derive(Debug, Clone)]
+pub struct PackedMember {
+    /// Layers, input first.
+    pub layers: Vec<PackedLayer>,
+}
+
+impl PackedMember {
+    /// Packs a member (hidden layers SiLU, the last linear).
+    pub fn pack(member: &Member) -> PackedMember {
+        let last = member.layers.len().saturating_sub(1);
+        let layers = member
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(i, l)| {
+                let padded = l.outputs.div_ceil(COLUMN_PAD) * COLUMN_PAD;
+                let mut weights = vec![0.0f32; l.inputs * padded];
+                for k in 0..l.inputs {
+                    weights[k * padded..k * padded + l.outputs]
+                        .copy_from_slice(&l.weights[k * l.outputs..(k + 1) * l.outputs]);
+                }
+                let mut bias = vec![0.0f32; padded];
+                bias[..l.outputs].copy_from_slice(&l.bias);
+                PackedLayer {
+                    inputs: l.inputs,
+                    outputs: l.outputs,
+                    padded,
+                    weights: Aligned::from_slice(&weights),
+                    bias: Aligned::from_slice(&bias),
+                    silu: i < last,
+                }
+            })
+            .collect();
+        PackedMember { layers }
+    }
+
+    /// The widest padded layer (the size of a row of the working buffers).
+    pub fn max_padded(&self) -> usize {
+        self.layers.iter().map(|l| l.padded).max().unwrap_or(0)
+    }
+
+    /// Row stride of the output.
+    pub fn output_stride(&self) -> usize {
+        self.layers.last().map(|l| l.padded).unwrap_or(0)
+    }
+
+    /// Multiply-adds of one row's forward, counted as two operations each (padding excluded).
+    pub fn flops_per_row(&self) -> f64 {
+        self.layers
+            .iter()
+            .map(|l| 2.0 * (l.inputs * l.outputs) as f64)
+            .sum()
+    }
+}
+
+/// Working buffers of [`forward`].
+#[derive(Debug, Default, Clone)]
+pub struct Buffers {
+    a: Aligned,
+    b: Aligned,
+}
+
+/// The member's output for `rows` rows of `x` (row stride `x_stride`, at least the input
+/// count): `rows × output_stride()` values, of which the first `outputs` of each row are real.
+pub fn forward<'b>(
+    path: KernelPath,
+    member: &PackedMember,
+    x: &[f32],
+    x_stride: usize,
+    rows: usize,
+    buffers: &'b mut Buffers,
+) -> &'b [f32] {
+    let width = member.max_padded();
+    let Buffers { a, b } = buffers;
+    if a.len() < rows * width {
+        *a = Aligned::zeros(rows * width);
+        *b = Aligned::zeros(rows * width);
+    }
+    for (i, l) in member.layers.iter().enumerate() {
+        if i == 0 {
+            layer(path, l, x, x_stride, rows, a.as_mut_slice());
+        } else {
+            let stride = member.layers[i - 1].padded;
+            layer(path, l, a.as_slice(), stride, rows, b.as_mut_slice());
+            std::mem::swap(a, b);
+        }
+    }
+    &a.as_slice()[..rows * member.output_stride()]
+}
+
+/// `y (rows × l.padded) = act(bias + x · W)` for `rows` rows of `x` (stride `x_stride`).
+pub fn layer(
+    path: KernelPath,
+    l: &PackedLayer,
+    x: &[f32],
+    x_stride: usize,
+    rows: usize,
+    y: &mut [f32],
+) {
+    if rows == 0 {
+        return;
+    }
+    assert!(x_stride >= l.inputs && x.len() >= (rows - 1) * x_stride + l.inputs);
+    assert!(y.len() >= rows * l.padded && l.padded % COLUMN_PAD == 0);
+    assert!(
+        path.supported(),
+        "kernel path {} not supported here",
+        path.name()
+    );
+    match path {
+        KernelPath::Scalar => layer_scalar(l, x, x_stride, rows, y),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU runs the path (asserted) and the sizes are checked above.
+        KernelPath::Avx2 => unsafe { x86::layer_avx2(l, x, x_stride, rows, y) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        KernelPath::Avx512 => unsafe { x86::layer_avx512(l, x, x_stride, rows, y) },
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => unreachable!("vector paths exist on x86-64 only"),
+    }
+}
+
+fn layer_scalar(l: &PackedLayer, x: &[f32], x_stride: usize, rows: usize, y: &mut [f32]) {
+    for r in 0..rows {
+        let xr = &x[r * x_stride..r * x_stride + l.inputs];
+        let yr = &mut y[r * l.padded..(r + 1) * l.padded];
+        for (o, out) in yr.iter_mut().enumerate() {
+            let mut acc = l.bias.as_slice()[o];
+            let w = l.weights.as_slice();
+            for (k, xv) in xr.iter().enumerate() {
+                acc = xv.mul_add(w[k * l.padded + o], acc);
+            }
+            *out = if l.silu { silu(acc) } else { acc };
+        }
+    }
+}
+
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+const LN2_HI: f32 = 0.693_359_375;
+const LN2_LO: f32 = -2.121_944_4e-4;
+// Cephes' expf polynomial, highest power first.
+#[allow(clippy::excessive_precision)]
+const EXP_POLY: [f32; 6] = [
+    1.987_569_1e-4,
+    1.398_199_9e-3,
+    8.333_452e-3,
+    4.166_579_6e-2,
+    1.666_666_5e-1,
+    5.000_000_1e-1,
+];
+
+/// SiLU, `z / (1 + e^−z)`, with the exact operation sequence of the vector paths: the clamp of
+/// `−z` to [−87, 88] as `max`/`min` instructions do it (a NaN becomes −87), Cephes' exp with
+/// separate multiplies and adds, one IEEE division. Equal to `fastmath::silu_in_place` for every
+/// non-NaN input.
+#[inline(always)]
+pub fn silu(z: f32) -> f32 {
+    let x = -z;
+    let x = if x > -87.0 { x } else { -87.0 };
+    let x = if x < 88.0 { x } else { 88.0 };
+    let y = x * LOG2E + 0.5;
+    let t = y as i32;
+    let n = if (t as f32) > y { t - 1 } else { t };
+    let nf = n as f32;
+    let r = x - nf * LN2_HI - nf * LN2_LO;
+    let zz = r * r;
+    let mut p = EXP_POLY[0];
+    for c in &EXP_POLY[1..] {
+        p = p * r + c;
+    }
+    let p = p * zz + r + 1.0;
+    let e = p * f32::from_bits(((n + 127) as u32) << 23);
+    z / (1.0 + e)
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::{PackedLayer, EXP_POLY, LN2_HI, LN2_LO, LOG2E};
+    use std::arch::x86_64::*;
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn silu16(z: __m512) -> __m512 {
+        let sign = _mm512_set1_epi32(i32::MIN);
+        let x = _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(z), sign));
+        let x = _mm512_max_ps(x, _mm512_set1_ps(-87.0));
+        let x = _mm512_min_ps(x, _mm512_set1_ps(88.0));
+        let y = _mm512_add_ps(_mm512_mul_ps(x, _mm512_set1_ps(LOG2E)), _mm512_set1_ps(0.5));
+        let t = _mm512_cvttps_epi32(y);
+        let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(_mm512_cvtepi32_ps(t), y);
+        let n = _mm512_mask_sub_epi32(t, above, t, _mm512_set1_epi32(1));
+        let nf = _mm512_cvtepi32_ps(n);
+        let r = _mm512_sub_ps(
+            _mm512_sub_ps(x, _mm512_mul_ps(nf, _mm512_set1_ps(LN2_HI))),
+            _mm512_mul_ps(nf, _mm512_set1_ps(LN2_LO)),
+        );
+        let zz = _mm512_mul_ps(r, r);
+        let mut p = _mm512_set1_ps(EXP_POLY[0]);
+        for c in &EXP_POLY[1..] {
+            p = _mm512_add_ps(_mm512_mul_ps(p, r), _mm512_set1_ps(*c));
+        }
+        let p = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(p, zz), r), _mm512_set1_ps(1.0));
+        let scale = _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_add_epi32(
+            n,
+            _mm512_set1_epi32(127),
+        )));
+        let e = _mm512_mul_ps(p, scale);
+        _mm512_div_ps(z, _mm512_add_ps(_mm512_set1_ps(1.0), e))
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn silu8(z: __m256) -> __m256 {
+        let x = _mm256_xor_ps(z, _mm256_set1_ps(-0.0));
+        let x = _mm256_max_ps(x, _mm256_set1_ps(-87.0));
+        let x = _mm256_min_ps(x, _mm256_set1_ps(88.0));
+        let y = _mm256_add_ps(_mm256_mul_ps(x, _mm256_set1_ps(LOG2E)), _mm256_set1_ps(0.5));
+        let t = _mm256_cvttps_epi32(y);
+        // The comparison's all-ones lanes are −1: adding them subtracts one where t > y.
+        let above = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_cvtepi32_ps(t), y));
+        let n = _mm256_add_epi32(t, above);
+        let nf = _mm256_cvtepi32_ps(n);
+        let r = _mm256_sub_ps(
+            _mm256_sub_ps(x, _mm256_mul_ps(nf, _mm256_set1_ps(LN2_HI))),
+            _mm256_mul_ps(nf, _mm256_set1_ps(LN2_LO)),
+        );
+        let zz = _mm256_mul_ps(r, r);
+        let mut p = _mm256_set1_ps(EXP_POLY[0]);
+        for c in &EXP_POLY[1..] {
+            p = _mm256_add_ps(_mm256_mul_ps(p, r), _mm256_set1_ps(*c));
+        }
+        let p = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(p, zz), r), _mm256_set1_ps(1.0));
+        let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+            n,
+            _mm256_set1_epi32(127),
+        )));
+        let e = _mm256_mul_ps(p, scale);
+        _mm256_div_ps(z, _mm256_add_ps(_mm256_set1_ps(1.0), e))
+    }
+
+    /// `MR` rows × `NV` vectors of 16 outputs, starting at row `x`/`y` and column `col`.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn block512<const MR: usize, const NV: usize>(
+        l: &PackedLayer,
+        x: *const f32,
+        x_stride: usize,
+        y: *mut f32,
+        col: usize,
+    ) {
+        let w = l.weights.as_slice().as_ptr().add(col);
+        let mut acc = [[_mm512_setzero_ps(); NV]; MR];
+        for j in 0..NV {
+            let b = _mm512_loadu_ps(l.bias.as_slice().as_ptr().add(col + 16 * j));
+            for row in acc.iter_mut() {
+                row[j] = b;
+            }
+        }
+        for k in 0..l.inputs {
+            let wk = w.add(k * l.padded);
+            let mut wv = [_mm512_setzero_ps(); NV];
+            for (j, v) in wv.iter_mut().enumerate() {
+                *v = _mm512_loadu_ps(wk.add(16 * j));
+            }
+            for (i, row) in acc.iter_mut().enumerate() {
+                let xv = _mm512_set1_ps(*x.add(i * x_stride + k));
+                for j in 0..NV {
+                    row[j] = _mm512_fmadd_ps(xv, wv[j], row[j]);
+                }
+            }
+        }
+        for (i, row) in acc.iter().enumerate() {
+            for (j, v) in row.iter().enumerate() {
+                let v = if l.silu { silu16(*v) } else { *v };
+                _mm512_storeu_ps(y.add(i * l.padded + col + 16 * j), v);
+            }
+        }
+    }
+
+    /// `MR` rows × `NV` vectors of 8 outputs.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn block256<const MR: usize, const NV: usize>(
+        l: &PackedLayer,
+        x: *const f32,
+        x_stride: usize,
+        y: *mut f32,
+        col: usize,
+    ) {
+        let w = l.weights.as_slice().as_ptr().add(col);
+        let mut acc = [[_mm256_setzero_ps(); NV]; MR];
+        for j in 0..NV {
+            let b = _mm256_loadu_ps(l.bias.as_slice().as_ptr().add(col + 8 * j));
+            for row in acc.iter_mut() {
+                row[j] = b;
+            }
+        }
+        for k in 0..l.inputs {
+            let wk = w.add(k * l.padded);
+            let mut wv = [_mm256_setzero_ps(); NV];
+            for (j, v) in wv.iter_mut().enumerate() {
+                *v = _mm256_loadu_ps(wk.add(8 * j));
+            }
+            for (i, row) in acc.iter_mut().enumerate() {
+                let xv = _mm256_set1_ps(*x.add(i * x_stride + k));
+                for j in 0..NV {
+                    row[j] = _mm256_fmadd_ps(xv, wv[j], row[j]);
+                }
+            }
+        }
+        for (i, row) in acc.iter().enumerate() {
+            for (j, v) in row.iter().enumerate() {
+                let v = if l.silu { silu8(*v) } else { *v };
+                _mm256_storeu_ps(y.add(i * l.padded + col + 8 * j), v);
+            }
+        }
+    }
+
+    /// 8 rows × 3 vectors of 16 outputs, written out so that the 24 accumulators stay in registers.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn block512_8x3(
+        l: &PackedLayer,
+        x: *const f32,
+        x_stride: usize,
+        y: *mut f32,
+        col: usize,
+    ) {
+        let w = l.weights.as_slice().as_ptr().add(col);
+        let b0 = _mm512_loadu_ps(l.bias.as_slice().as_ptr().add(col));
+        let b1 = _mm512_loadu_ps(l.bias.as_slice().as_ptr().add(col + 16));
+        let b2 = _mm512_loadu_ps(l.bias.as_slice().as_ptr().add(col + 32));
+        let mut a0_0 = b0;
+        let mut a0_1 = b1;
+        let mut a0_2 = b2;
+        let mut a1_0 = b0;
+        let mut a1_1 = b1;
+        let mut a1_2 = b2;
+        let mut a2_0 = b0;
+        let mut a2_1 = b1;
+        let mut a2_2 = b2;
+        let mut a3_0 = b0;
+        let mut a3_1 = b1;
+        let mut a3_2 = b2;
+        let mut a4_0 = b0;
+        let mut a4_1 = b1;
+        let mut a4_2 = b2;
+        let mut a5_0 = b0;
+        let mut a5_1 = b1;
+        let mut a5_2 = b2;
+        let mut a6_0 = b0;
+        let mut a6_1 = b1;
+        let mut a6_2 = b2;
+        let mut a7_0 = b0;
+        let mut a7_1 = b1;
+        let mut a7_2 = b2;
+        let x0 = x;
+        let x1 = x.add(1 * x_stride);
+        let x2 = x.add(2 * x_stride);
+        let x3 = x.add(3 * x_stride);
+        let x4 = x.add(4 * x_stride);
+        let x5 = x.add(5 * x_stride);
+        let x6 = x.add(6 * x_stride);
+        let x7 = x.add(7 * x_stride);
+        for k in 0..l.inputs {
+            let wk = w.add(k * l.padded);
+            let w0 = _mm512_loadu_ps(wk);
+            let w1 = _mm512_loadu_ps(wk.add(16));
+            let w2 = _mm512_loadu_ps(wk.add(32));
+            let v = _mm512_set1_ps(*x0.add(k));
+            a0_0 = _mm512_fmadd_ps(v, w0, a0_0);
+            a0_1 = _mm512_fmadd_ps(v, w1, a0_1);
+            a0_2 = _mm512_fmadd_ps(v, w2, a0_2);
+            let v = _mm512_set1_ps(*x1.add(k));
+            a1_0 = _mm512_fmadd_ps(v, w0, a1_0);
+            a1_1 = _mm512_fmadd_ps(v, w1, a1_1);
+            a1_2 = _mm512_fmadd_ps(v, w2, a1_2);
+            let v = _mm512_set1_ps(*x2.add(k));
+            a2_0 = _mm512_fmadd_ps(v, w0, a2_0);
+            a2_1 = _mm512_fmadd_ps(v, w1, a2_1);
+            a2_2 = _mm512_fmadd_ps(v, w2, a2_2);
+            let v = _mm512_set1_ps(*x3.add(k));
+            a3_0 = _mm512_fmadd_ps(v, w0, a3_0);
+            a3_1 = _mm512_fmadd_ps(v, w1, a3_1);
+            a3_2 = _mm512_fmadd_ps(v, w2, a3_2);
+            let v = _mm512_set1_ps(*x4.add(k));
+            a4_0 = _mm512_fmadd_ps(v, w0, a4_0);
+            a4_1 = _mm512_fmadd_ps(v, w1, a4_1);
+            a4_2 = _mm512_fmadd_ps(v, w2, a4_2);
+            let v = _mm512_set1_ps(*x5.add(k));
+            a5_0 = _mm512_fmadd_ps(v, w0, a5_0);
+            a5_1 = _mm512_fmadd_ps(v, w1, a5_1);
+            a5_2 = _mm512_fmadd_ps(v, w2, a5_2);
+            let v = _mm512_set1_ps(*x6.add(k));
+            a6_0 = _mm512_fmadd_ps(v, w0, a6_0);
+            a6_1 = _mm512_fmadd_ps(v, w1, a6_1);
+            a6_2 = _mm512_fmadd_ps(v, w2, a6_2);
+            let v = _mm512_set1_ps(*x7.add(k));
+            a7_0 = _mm512_fmadd_ps(v, w0, a7_0);
+            a7_1 = _mm512_fmadd_ps(v, w1, a7_1);
+            a7_2 = _mm512_fmadd_ps(v, w2, a7_2);
+        }
+        if l.silu {
+            a0_0 = silu16(a0_0);
+            a0_1 = silu16(a0_1);
+            a0_2 = silu16(a0_2);
+            a1_0 = silu16(a1_0);
+            a1_1 = silu16(a1_1);
+            a1_2 = silu16(a1_2);
+            a2_0 = silu16(a2_0);
+            a2_1 = silu16(a2_1);
+            a2_2 = silu16(a2_2);
+            a3_0 = silu16(a3_0);
+            a3_1 = silu16(a3_1);
+            a3_2 = silu16(a3_2);
+            a4_0 = silu16(a4_0);
+            a4_1 = silu16(a4_1);
+            a4_2 = silu16(a4_2);
+            a5_0 = silu16(a5_0);
+            a5_1 = silu16(a5_1);
+            a5_2 = silu16(a5_2);
+            a6_0 = silu16(a6_0);
+            a6_1 = silu16(a6_1);
+            a6_2 = silu16(a6_2);
+            a7_0 = silu16(a7_0);
+            a7_1 = silu16(a7_1);
+            a7_2 = silu16(a7_2);
+        }
+        _mm512_storeu_ps(y.add(col), a0_0);
+        _mm512_storeu_ps(y.add(col + 16), a0_1);
+        _mm512_storeu_ps(y.add(col + 32), a0_2);
+        _mm512_storeu_ps(y.add(1 * l.padded + col), a1_0);
+        _mm512_storeu_ps(y.add(1 * l.padded + col + 16), a1_1);
+        _mm512_storeu_ps(y.add(1 * l.padded + col + 32), a1_2);
+        _mm512_storeu_ps(y.add(2 * l.padded + col), a2_0);
+        _mm512_storeu_ps(y.add(2 * l.padded + col + 16), a2_1);
+        _mm512_storeu_ps(y.add(2 * l.padded + col + 32), a2_2);
+        _mm512_storeu_ps(y.add(3 * l.padded + col), a3_0);
+        _mm512_storeu_ps(y.add(3 * l.padded + col + 16), a3_1);
+        _mm512_storeu_ps(y.add(3 * l.padded + col + 32), a3_2);
+        _mm512_storeu_ps(y.add(4 * l.padded + col), a4_0);
+        _mm512_storeu_ps(y.add(4 * l.padded + col + 16), a4_1);
+        _mm512_storeu_ps(y.add(4 * l.padded + col + 32), a4_2);
+        _mm512_storeu_ps(y.add(5 * l.padded + col), a5_0);
+        _mm512_storeu_ps(y.add(5 * l.padded + col + 16), a5_1);
+        _mm512_storeu_ps(y.add(5 * l.padded + col + 32), a5_2);
+        _mm512_storeu_ps(y.add(6 * l.padded + col), a6_0);
+        _mm512_storeu_ps(y.add(6 * l.padded + col + 16), a6_1);
+        _mm512_storeu_ps(y.add(6 * l.padded + col + 32), a6_2);
+        _mm512_storeu_ps(y.add(7 * l.padded + col), a7_0);
+        _mm512_storeu_ps(y.add(7 * l.padded + col + 16), a7_1);
+        _mm512_storeu_ps(y.add(7 * l.padded + col + 32), a7_2);
+    }
+
+    /// 6 rows × 2 vectors of 8 outputs, written out so that the 12 accumulators stay in registers.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn block256_6x2(
+        l: &PackedLayer,
+        x: *const f32,
+        x_stride: usize,
+        y: *mut f32,
+        col: usize,
+    ) {
+        let w = l.weights.as_slice().as_ptr().add(col);
+        let b0 = _mm256_loadu_ps(l.bias.as_slice().as_ptr().add(col));
+        let b1 = _mm256_loadu_ps(l.bias.as_slice().as_ptr().add(col + 8));
+        let mut a0_0 = b0;
+        let mut a0_1 = b1;
+        let mut a1_0 = b0;
+        let mut a1_1 = b1;
+        let mut a2_0 = b0;
+        let mut a2_1 = b1;
+        let mut a3_0 = b0;
+        let mut a3_1 = b1;
+        let mut a4_0 = b0;
+        let mut a4_1 = b1;
+        let mut a5_0 = b0;
+        let mut a5_1 = b1;
+        let x0 = x;
+        let x1 = x.add(1 * x_stride);
+        let x2 = x.add(2 * x_stride);
+        let x3 = x.add(3 * x_stride);
+        let x4 = x.add(4 * x_stride);
+        let x5 = x.add(5 * x_stride);
+        for k in 0..l.inputs {
+            let wk = w.add(k * l.padded);
+            let w0 = _mm256_loadu_ps(wk);
+            let w1 = _mm256_loadu_ps(wk.add(8));
+            let v = _mm256_set1_ps(*x0.add(k));
+            a0_0 = _mm256_fmadd_ps(v, w0, a0_0);
+            a0_1 = _mm256_fmadd_ps(v, w1, a0_1);
+            let v = _mm256_set1_ps(*x1.add(k));
+            a1_0 = _mm256_fmadd_ps(v, w0, a1_0);
+            a1_1 = _mm256_fmadd_ps(v, w1, a1_1);
+            let v = _mm256_set1_ps(*x2.add(k));
+            a2_0 = _mm256_fmadd_ps(v, w0, a2_0);
+            a2_1 = _mm256_fmadd_ps(v, w1, a2_1);
+            let v = _mm256_set1_ps(*x3.add(k));
+            a3_0 = _mm256_fmadd_ps(v, w0, a3_0);
+            a3_1 = _mm256_fmadd_ps(v, w1, a3_1);
+            let v = _mm256_set1_ps(*x4.add(k));
+            a4_0 = _mm256_fmadd_ps(v, w0, a4_0);
+            a4_1 = _mm256_fmadd_ps(v, w1, a4_1);
+            let v = _mm256_set1_ps(*x5.add(k));
+            a5_0 = _mm256_fmadd_ps(v, w0, a5_0);
+            a5_1 = _mm256_fmadd_ps(v, w1, a5_1);
+        }
+        if l.silu {
+            a0_0 = silu8(a0_0);
+            a0_1 = silu8(a0_1);
+            a1_0 = silu8(a1_0);
+            a1_1 = silu8(a1_1);
+            a2_0 = silu8(a2_0);
+            a2_1 = silu8(a2_1);
+            a3_0 = silu8(a3_0);
+            a3_1 = silu8(a3_1);
+            a4_0 = silu8(a4_0);
+            a4_1 = silu8(a4_1);
+            a5_0 = silu8(a5_0);
+            a5_1 = silu8(a5_1);
+        }
+        _mm256_storeu_ps(y.add(col), a0_0);
+        _mm256_storeu_ps(y.add(col + 8), a0_1);
+        _mm256_storeu_ps(y.add(1 * l.padded + col), a1_0);
+        _mm256_storeu_ps(y.add(1 * l.padded + col + 8), a1_1);
+        _mm256_storeu_ps(y.add(2 * l.padded + col), a2_0);
+        _mm256_storeu_ps(y.add(2 * l.padded + col + 8), a2_1);
+        _mm256_storeu_ps(y.add(3 * l.padded + col), a3_0);
+        _mm256_storeu_ps(y.add(3 * l.padded + col + 8), a3_1);
+        _mm256_storeu_ps(y.add(4 * l.padded + col), a4_0);
+        _mm256_storeu_ps(y.add(4 * l.padded + col + 8), a4_1);
+        _mm256_storeu_ps(y.add(5 * l.padded + col), a5_0);
+        _mm256_storeu_ps(y.add(5 * l.padded + col + 8), a5_1);
+    }
+
+    /// Rows in groups of `MR` with `$full` (the written-out block), the last group smaller with
+    /// `$block::<rest, NV>`.
+    macro_rules! row_groups {
+        ($block:ident, $full:path, $mr:literal, $nv:literal, $l:expr, $x:expr, $xs:expr, $rows:expr, $y:expr, $col:expr) => {{
+            let mut r = 0;
+            while r + $mr <= $rows {
+                $full($l, $x.add(r * $xs), $xs, $y.add(r * $l.padded), $col);
+                r += $mr;
+            }
+            let (x, y) = ($x.add(r * $xs), $y.add(r * $l.padded));
+            match $rows - r {
+                0 => {}
+                1 => $block::<1, $nv>($l, x, $xs, y, $col),
+                2 => $block::<2, $nv>($l, x, $xs, y, $col),
+                3 => $block::<3, $nv>($l, x, $xs, y, $col),
+                4 => $block::<4, $nv>($l, x, $xs, y, $col),
+                5 => $block::<5, $nv>($l, x, $xs, y, $col),
+                6 => $block::<6, $nv>($l, x, $xs, y, $col),
+                7 => $block::<7, $nv>($l, x, $xs, y, $col),
+                _ => unreachable!(),
+            }
+        }};
+    }
+
+    /// The AVX-512 layer: rows in groups of 8, and for each group the columns in blocks of 48
+    /// (then 32 or 16), so that 24 accumulators stay in registers. The row group is the outer
+    /// loop: its inputs stay in L1 while the weights stream from L2 (the other order, weights
+    /// resident and rows streaming, measured 10–20 % slower on a 64-row tile).
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn layer_avx512(
+        l: &PackedLayer,
+        x: &[f32],
+        x_stride: usize,
+        rows: usize,
+        y: &mut [f32],
+    ) {
+        let mut r0 = 0;
+        while r0 < rows {
+            let n = 8.min(rows - r0);
+            let (xp, yp) = (
+                x.as_ptr().add(r0 * x_stride),
+                y.as_mut_ptr().add(r0 * l.padded),
+            );
+            let mut col = 0;
+            while col < l.padded {
+                match (l.padded - col) / 16 {
+                    1 => row_groups!(
+                        block512,
+                        block512::<8, 1>,
+                        8,
+                        1,
+                        l,
+                        xp,
+                        x_stride,
+                        n,
+                        yp,
+                        col
+                    ),
+                    2 => row_groups!(
+                        block512,
+                        block512::<8, 2>,
+                        8,
+                        2,
+                        l,
+                        xp,
+                        x_stride,
+                        n,
+                        yp,
+                        col
+                    ),
+                    _ => row_groups!(block512, block512_8x3, 8, 3, l, xp, x_stride, n, yp, col),
+                }
+                col += 48.min(l.padded - col);
+            }
+            r0 += n;
+        }
+    }
+
+    /// The AVX2 layer: rows in groups of 6, columns in blocks of 16 (12 accumulators).
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn layer_avx2(
+        l: &PackedLayer,
+        x: &[f32],
+        x_stride: usize,
+        rows: usize,
+        y: &mut [f32],
+    ) {
+        let mut r0 = 0;
+        while r0 < rows {
+            let n = 6.min(rows - r0);
+            let (xp, yp) = (
+                x.as_ptr().add(r0 * x_stride),
+                y.as_mut_ptr().add(r0 * l.padded),
+            );
+            let mut col = 0;
+            while col < l.padded {
+                row_groups!(block256, block256_6x2, 6, 2, l, xp, x_stride, n, yp, col);
+                col += 16;
+            }
+            r0 += n;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pets::model::{dfdx_forward, Ensemble};
+    use rand::{Rng, SeedableRng};
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    #[test]
+    fn silu_matches_fastmath_and_handles_extremes() {
+        let xs: Vec<f32> = (0..200_001).map(|i| -100.0 + i as f32 * 0.001).collect();
+        let mut reference = xs.clone();
+        crate::pets::fastmath::silu_in_place(&mut reference);
+        for (x, r) in xs.iter().zip(&reference) {
+            assert_eq!(silu(*x).to_bits(), r.to_bits(), "silu({x})");
+        }
+        assert!(silu(f32::NAN).is_nan());
+        assert_eq!(silu(f32::INFINITY), f32::INFINITY);
+    }
+
+    #[test]
+    fn every_path_gives_the_same_bits_and_matches_dfdx() {
+        // Odd sizes: rows not a multiple of any row group, outputs not of any vector width.
+        let model = Ensemble::random(13, 5, 2, true, &[37, 50], 2, 4);
+        let rows = 23;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let stride = 20;
+        let mut x: Vec<f32> = (0..rows * stride)
+            .map(|_| rng.random_range(-3.0..3.0))
+            .collect();
+        // Extremes reach SiLU's clamp; a NaN row stays NaN on every path.
+        x[3] = 1e4;
+        x[stride * 5] = -1e4;
+        x[stride * 7 + 2] = f32::NAN;
+        for member in 0..2 {
+            let packed = PackedMember::pack(&model.members[member]);
+            let mut outs = Vec::new();
+            for path in KernelPath::supported_paths() {
+                let mut buffers = Buffers::default();
+                let out = forward(path, &packed, &x, stride, rows, &mut buffers).to_vec();
+                outs.push((path, out));
+            }
+            let (_, scalar) = &outs[0];
+            for (path, out) in &outs[1..] {
+                for (i, (a, b)) in scalar.iter().zip(out).enumerate() {
+                    assert!(
+                        a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                        "{}: value {i}: {a} vs {b}",
+                        path.name()
+                    );
+                }
+            }
+            // Against dfdx, on rows without extremes.
+            let clean: Vec<f32> = (0..rows)
+                .filter(|r| ![0, 5, 7].contains(r))
+                .flat_map(|r| x[r * stride..r * stride + 18].to_vec())
+                .collect();
+            let n = clean.len() / 18;
+            let reference = dfdx_forward(&model, member, &clean, n);
+            let mut buffers = Buffers::default();
+            let out = forward(KernelPath::widest(), &packed, &clean, 18, n, &mut buffers);
+            let scale = reference.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+            for r in 0..n {
+                for o in 0..26 {
+                    let (a, b) = (out[r * packed.output_stride() + o], reference[r * 26 + o]);
+                    assert!(
+                        (a - b).abs() / scale <= 1e-5,
+                        "row {r} output {o}: {a} vs {b}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_row_does_not_depend_on_its_neighbours() {
+        let model = Ensemble::random(9, 4, 2, true, &[40, 40], 1, 8);
+        let packed = PackedMember::pack(&model.members[0]);
+        let x: Vec<f32> = (0..17 * 13).map(|i| (i as f32 * 0.31).sin()).collect();
+        let mut buffers = Buffers::default();
+        let all = forward(KernelPath::widest(), &packed, &x, 13, 17, &mut buffers).to_vec();
+        let stride = packed.output_stride();
+        for r in [0, 8, 16] {
+            let one = forward(
+                KernelPath::widest(),
+                &packed,
+                &x[r * 13..],
+                13,
+                1,
+                &mut buffers,
+            );
+            assert_eq!(
+                bits(&one[..stride]),
+                bits(&all[r * stride..(r + 1) * stride])
+            );
+        }
+    }
+
+    #[test]
+    fn kernel_names_parse_and_unknown_ones_are_refused() {
+        assert_eq!(KernelPath::parse("scalar"), Ok(KernelPath::Scalar));
+        assert!(KernelPath::parse("avx9")
+            .unwrap_err()
+            .contains("expected one of"));
+        for path in KernelPath::ALL {
+            assert_eq!(KernelPath::parse(path.name()).is_ok(), path.supported());
+        }
+    }
+}
