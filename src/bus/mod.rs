@@ -325,7 +325,7 @@ impl Bus {
 
     /// Publishes one control step (every `publish_every` steps).
     pub fn publish_step(&self, episode: u64, r: &StepReport) {
-        if r.step % self.publish_every != 0 {
+        if !r.step.is_multiple_of(self.publish_every) {
             return;
         }
         let state = Self::put(

@@ -10,6 +10,9 @@
 //! Weights are packed once per model: `k × n_pad` row-major, the outputs padded with zero
 //! columns to a multiple of 16 so that both vector widths tile them without a remainder.
 
+// The constants are written as Cephes publishes them; each rounds to the f32 it names.
+#![allow(clippy::excessive_precision)]
+
 use super::model::Member;
 use serde::{Deserialize, Serialize};
 
@@ -272,7 +275,7 @@ pub fn layer(
         return;
     }
     assert!(x_stride >= l.inputs && x.len() >= (rows - 1) * x_stride + l.inputs);
-    assert!(y.len() >= rows * l.padded && l.padded % COLUMN_PAD == 0);
+    assert!(y.len() >= rows * l.padded && l.padded.is_multiple_of(COLUMN_PAD));
     assert!(
         path.supported(),
         "kernel path {} not supported here",
@@ -310,7 +313,6 @@ const LOG2E: f32 = std::f32::consts::LOG2_E;
 const LN2_HI: f32 = 0.693_359_375;
 const LN2_LO: f32 = -2.121_944_4e-4;
 // Cephes' expf polynomial, highest power first.
-#[allow(clippy::excessive_precision)]
 const EXP_POLY: [f32; 6] = [
     1.987_569_1e-4,
     1.398_199_9e-3,
@@ -526,7 +528,7 @@ mod x86 {
         let mut a7_1 = b1;
         let mut a7_2 = b2;
         let x0 = x;
-        let x1 = x.add(1 * x_stride);
+        let x1 = x.add(x_stride);
         let x2 = x.add(2 * x_stride);
         let x3 = x.add(3 * x_stride);
         let x4 = x.add(4 * x_stride);
@@ -600,9 +602,9 @@ mod x86 {
         _mm512_storeu_ps(y.add(col), a0_0);
         _mm512_storeu_ps(y.add(col + 16), a0_1);
         _mm512_storeu_ps(y.add(col + 32), a0_2);
-        _mm512_storeu_ps(y.add(1 * l.padded + col), a1_0);
-        _mm512_storeu_ps(y.add(1 * l.padded + col + 16), a1_1);
-        _mm512_storeu_ps(y.add(1 * l.padded + col + 32), a1_2);
+        _mm512_storeu_ps(y.add(l.padded + col), a1_0);
+        _mm512_storeu_ps(y.add(l.padded + col + 16), a1_1);
+        _mm512_storeu_ps(y.add(l.padded + col + 32), a1_2);
         _mm512_storeu_ps(y.add(2 * l.padded + col), a2_0);
         _mm512_storeu_ps(y.add(2 * l.padded + col + 16), a2_1);
         _mm512_storeu_ps(y.add(2 * l.padded + col + 32), a2_2);
@@ -649,7 +651,7 @@ mod x86 {
         let mut a5_0 = b0;
         let mut a5_1 = b1;
         let x0 = x;
-        let x1 = x.add(1 * x_stride);
+        let x1 = x.add(x_stride);
         let x2 = x.add(2 * x_stride);
         let x3 = x.add(3 * x_stride);
         let x4 = x.add(4 * x_stride);
@@ -693,8 +695,8 @@ mod x86 {
         }
         _mm256_storeu_ps(y.add(col), a0_0);
         _mm256_storeu_ps(y.add(col + 8), a0_1);
-        _mm256_storeu_ps(y.add(1 * l.padded + col), a1_0);
-        _mm256_storeu_ps(y.add(1 * l.padded + col + 8), a1_1);
+        _mm256_storeu_ps(y.add(l.padded + col), a1_0);
+        _mm256_storeu_ps(y.add(l.padded + col + 8), a1_1);
         _mm256_storeu_ps(y.add(2 * l.padded + col), a2_0);
         _mm256_storeu_ps(y.add(2 * l.padded + col + 8), a2_1);
         _mm256_storeu_ps(y.add(3 * l.padded + col), a3_0);

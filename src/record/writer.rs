@@ -414,7 +414,7 @@ impl Recorder {
         )?;
         // Bodies follow their /tf frames, so their shapes are re-sent only once a second (and at
         // an episode's start); cables and goal change every step.
-        let full = self.steps_in_episode % 20 == 0;
+        let full = self.steps_in_episode.is_multiple_of(20);
 
         let g = &self.geometry;
         let color = |r: f32, gr: f32, b: f32| json!({ "r": r, "g": gr, "b": b, "a": 1.0 });
