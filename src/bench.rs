@@ -510,7 +510,7 @@ pub fn bench_planning(
         let mut mpc = MpcController::new(&s, model.clone(), cfg)?;
         mpc.set_threads(threads);
         mpc.plan(&start_state, goal);
-        let mut calls_ms: Vec<f64> = (0..plans.max(1))
+        let calls_ms: Vec<f64> = (0..plans.max(1))
             .map(|_| {
                 let t = Instant::now();
                 mpc.plan(&start_state, goal);
@@ -522,7 +522,6 @@ pub fn bench_planning(
         let median_ms = sorted[sorted.len() / 2];
         let gflop_per_plan = rows * evaluations * flops_per_row / 1e9;
         let gflops = gflop_per_plan / (median_ms / 1e3);
-        calls_ms.shrink_to_fit();
         Ok(PlanTiming {
             median_ms,
             calls_ms,

@@ -23,6 +23,32 @@ fn last_json_line(o: &Output) -> serde_json::Value {
     serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap()
 }
 
+/// `fly` MPC with the tiny model at tiny planner sizes (12 sequences, 3 particles, horizon 4,
+/// 3 elites), recorded to `file`, with `extra` flags.
+fn fly_tiny_mpc(model: &str, file: &str, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "fly",
+        "--no-zenoh",
+        "--controller",
+        "mpc",
+        "--model",
+        model,
+        "--sequences",
+        "12",
+        "--particles",
+        "3",
+        "--horizon",
+        "4",
+        "--cem-elites",
+        "3",
+        "--json",
+        "--record",
+        file,
+    ];
+    args.extend_from_slice(extra);
+    skyhaul(&args)
+}
+
 /// Collects a little PID data into `data` and trains a tiny ensemble on it into `model`.
 fn tiny_model(data: &str, model: &str) {
     let collect = skyhaul(&[
@@ -62,31 +88,18 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
     tiny_model(&p("d.skyds"), &p("m.json"));
     for optimizer in ["cem", "random"] {
         let file = p(&format!("mpc-{optimizer}.mcap"));
-        let fly = skyhaul(&[
-            "fly",
-            "--no-zenoh",
-            "--controller",
-            "mpc",
-            "--model",
+        let fly = fly_tiny_mpc(
             &p("m.json"),
-            "--optimizer",
-            optimizer,
-            "--sequences",
-            "12",
-            "--particles",
-            "3",
-            "--horizon",
-            "4",
-            "--cem-iterations",
-            "2",
-            "--cem-elites",
-            "3",
-            "--duration",
-            "1.5",
-            "--json",
-            "--record",
             &file,
-        ]);
+            &[
+                "--optimizer",
+                optimizer,
+                "--cem-iterations",
+                "2",
+                "--duration",
+                "1.5",
+            ],
+        );
         assert!(fly.status.success(), "{}", text(&fly));
         let summary = last_json_line(&fly);
         assert_eq!(summary["controller"], "mpc");
@@ -110,33 +123,20 @@ fn a_live_flight_cut_short_by_its_deadline_replans_bit_for_bit() {
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
     tiny_model(&p("d.skyds"), &p("m.json"));
     let file = p("live.mcap");
-    let fly = skyhaul(&[
-        "fly",
-        "--no-zenoh",
-        "--controller",
-        "mpc",
-        "--model",
+    let fly = fly_tiny_mpc(
         &p("m.json"),
-        "--sequences",
-        "12",
-        "--particles",
-        "3",
-        "--horizon",
-        "4",
-        "--cem-iterations",
-        "3",
-        "--cem-elites",
-        "3",
-        "--threads",
-        "2",
-        "--realtime",
-        "1000",
-        "--duration",
-        "1",
-        "--json",
-        "--record",
         &file,
-    ]);
+        &[
+            "--cem-iterations",
+            "3",
+            "--threads",
+            "2",
+            "--realtime",
+            "1000",
+            "--duration",
+            "1",
+        ],
+    );
     assert!(fly.status.success(), "{}", text(&fly));
     let rec = skyhaul::record::Recording::read(std::path::Path::new(&file)).unwrap();
     let diagnostics: Vec<skyhaul::record::messages::ControllerMsg> = rec

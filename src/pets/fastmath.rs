@@ -8,15 +8,27 @@
 // The coefficients are written as Cephes publishes them; each rounds to the f32 it names.
 #![allow(clippy::excessive_precision)]
 
-const LOG2E: f32 = std::f32::consts::LOG2_E;
+pub(crate) const LOG2E: f32 = std::f32::consts::LOG2_E;
 // ln 2 split in two, so that n·ln 2 is subtracted without rounding error.
-const LN2_HI: f32 = 0.693_359_375;
-const LN2_LO: f32 = -2.121_944_4e-4;
+pub(crate) const LN2_HI: f32 = 0.693_359_375;
+pub(crate) const LN2_LO: f32 = -2.121_944_4e-4;
+/// Cephes' expf polynomial, highest power first.
+pub(crate) const EXP_POLY: [f32; 6] = [
+    1.987_569_1e-4,
+    1.398_199_9e-3,
+    8.333_452e-3,
+    4.166_579_6e-2,
+    1.666_666_5e-1,
+    5.000_000_1e-1,
+];
 
-/// e^x, clamped to the normal range of f32 (x in [-87, 88]).
+/// e^x, x clamped to [-87, 88] (the normal range of f32) the way `max`/`min` instructions do it
+/// (a NaN becomes −87), so that the planner kernel's vector copies of it
+/// (`kernel::x86::silu16`/`silu8`) give the same bits.
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
-    let x = x.clamp(-87.0, 88.0);
+    let x = if x > -87.0 { x } else { -87.0 };
+    let x = if x < 88.0 { x } else { 88.0 };
     let y = x * LOG2E + 0.5;
     // floor(y) for |y| < 2²³ without calling floorf.
     let t = y as i32;
@@ -24,15 +36,18 @@ pub fn exp(x: f32) -> f32 {
     let nf = n as f32;
     let r = x - nf * LN2_HI - nf * LN2_LO;
     let z = r * r;
-    let p = (((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2)
-        * r
-        + 1.666_666_5e-1)
-        * r
-        + 5.000_000_1e-1)
-        * z
-        + r
-        + 1.0;
+    let mut p = EXP_POLY[0];
+    for c in &EXP_POLY[1..] {
+        p = p * r + c;
+    }
+    let p = p * z + r + 1.0;
     p * f32::from_bits(((n + 127) as u32) << 23)
+}
+
+/// SiLU, `z / (1 + e^−z)`, one IEEE division.
+#[inline(always)]
+pub fn silu(z: f32) -> f32 {
+    z / (1.0 + exp(-z))
 }
 
 /// ln x for finite normal x > 0.
@@ -89,13 +104,6 @@ pub fn spread_from_logvar(raw: &[f32], lo: &[f32], hi: &[f32], out: &mut [f32]) 
     }
 }
 
-/// x · sigmoid(x) in place.
-pub fn silu_in_place(v: &mut [f32]) {
-    for z in v.iter_mut() {
-        *z /= 1.0 + exp(-*z);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -139,10 +147,11 @@ mod tests {
                 got[i]
             );
         }
-        let mut v = raw.clone();
-        silu_in_place(&mut v);
-        for (x, s) in raw.iter().zip(&v) {
-            assert!(close(*s, x / (1.0 + libm::expf(-x)), 1e-12), "silu({x})");
+        for x in &raw {
+            assert!(
+                close(silu(*x), x / (1.0 + libm::expf(-x)), 1e-12),
+                "silu({x})"
+            );
         }
     }
 }

@@ -10,9 +10,7 @@
 //! Weights are packed once per model: `k × n_pad` row-major, the outputs padded with zero
 //! columns to a multiple of 16 so that both vector widths tile them without a remainder.
 
-// The constants are written as Cephes publishes them; each rounds to the f32 it names.
-#![allow(clippy::excessive_precision)]
-
+use super::fastmath::silu;
 use super::model::Member;
 use serde::{Deserialize, Serialize};
 
@@ -309,48 +307,13 @@ fn layer_scalar(l: &PackedLayer, x: &[f32], x_stride: usize, rows: usize, y: &mu
     }
 }
 
-const LOG2E: f32 = std::f32::consts::LOG2_E;
-const LN2_HI: f32 = 0.693_359_375;
-const LN2_LO: f32 = -2.121_944_4e-4;
-// Cephes' expf polynomial, highest power first.
-const EXP_POLY: [f32; 6] = [
-    1.987_569_1e-4,
-    1.398_199_9e-3,
-    8.333_452e-3,
-    4.166_579_6e-2,
-    1.666_666_5e-1,
-    5.000_000_1e-1,
-];
-
-/// SiLU, `z / (1 + e^−z)`, with the exact operation sequence of the vector paths: the clamp of
-/// `−z` to [−87, 88] as `max`/`min` instructions do it (a NaN becomes −87), Cephes' exp with
-/// separate multiplies and adds, one IEEE division. Equal to `fastmath::silu_in_place` for every
-/// non-NaN input.
-#[inline(always)]
-pub fn silu(z: f32) -> f32 {
-    let x = -z;
-    let x = if x > -87.0 { x } else { -87.0 };
-    let x = if x < 88.0 { x } else { 88.0 };
-    let y = x * LOG2E + 0.5;
-    let t = y as i32;
-    let n = if (t as f32) > y { t - 1 } else { t };
-    let nf = n as f32;
-    let r = x - nf * LN2_HI - nf * LN2_LO;
-    let zz = r * r;
-    let mut p = EXP_POLY[0];
-    for c in &EXP_POLY[1..] {
-        p = p * r + c;
-    }
-    let p = p * zz + r + 1.0;
-    let e = p * f32::from_bits(((n + 127) as u32) << 23);
-    z / (1.0 + e)
-}
-
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{PackedLayer, EXP_POLY, LN2_HI, LN2_LO, LOG2E};
+    use super::super::fastmath::{EXP_POLY, LN2_HI, LN2_LO, LOG2E};
+    use super::PackedLayer;
     use std::arch::x86_64::*;
 
+    /// `fastmath::silu` on 16 lanes, operation for operation.
     #[inline]
     #[target_feature(enable = "avx512f")]
     fn silu16(z: __m512) -> __m512 {
@@ -381,6 +344,7 @@ mod x86 {
         _mm512_div_ps(z, _mm512_add_ps(_mm512_set1_ps(1.0), e))
     }
 
+    /// `fastmath::silu` on 8 lanes, operation for operation.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn silu8(z: __m256) -> __m256 {
@@ -489,246 +453,22 @@ mod x86 {
         }
     }
 
-    /// 8 rows × 3 vectors of 16 outputs, written out so that the 24 accumulators stay in registers.
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn block512_8x3(
-        l: &PackedLayer,
-        x: *const f32,
-        x_stride: usize,
-        y: *mut f32,
-        col: usize,
-    ) {
-        let w = l.weights.as_slice().as_ptr().add(col);
-        let b0 = _mm512_loadu_ps(l.bias.as_slice().as_ptr().add(col));
-        let b1 = _mm512_loadu_ps(l.bias.as_slice().as_ptr().add(col + 16));
-        let b2 = _mm512_loadu_ps(l.bias.as_slice().as_ptr().add(col + 32));
-        let mut a0_0 = b0;
-        let mut a0_1 = b1;
-        let mut a0_2 = b2;
-        let mut a1_0 = b0;
-        let mut a1_1 = b1;
-        let mut a1_2 = b2;
-        let mut a2_0 = b0;
-        let mut a2_1 = b1;
-        let mut a2_2 = b2;
-        let mut a3_0 = b0;
-        let mut a3_1 = b1;
-        let mut a3_2 = b2;
-        let mut a4_0 = b0;
-        let mut a4_1 = b1;
-        let mut a4_2 = b2;
-        let mut a5_0 = b0;
-        let mut a5_1 = b1;
-        let mut a5_2 = b2;
-        let mut a6_0 = b0;
-        let mut a6_1 = b1;
-        let mut a6_2 = b2;
-        let mut a7_0 = b0;
-        let mut a7_1 = b1;
-        let mut a7_2 = b2;
-        let x0 = x;
-        let x1 = x.add(x_stride);
-        let x2 = x.add(2 * x_stride);
-        let x3 = x.add(3 * x_stride);
-        let x4 = x.add(4 * x_stride);
-        let x5 = x.add(5 * x_stride);
-        let x6 = x.add(6 * x_stride);
-        let x7 = x.add(7 * x_stride);
-        for k in 0..l.inputs {
-            let wk = w.add(k * l.padded);
-            let w0 = _mm512_loadu_ps(wk);
-            let w1 = _mm512_loadu_ps(wk.add(16));
-            let w2 = _mm512_loadu_ps(wk.add(32));
-            let v = _mm512_set1_ps(*x0.add(k));
-            a0_0 = _mm512_fmadd_ps(v, w0, a0_0);
-            a0_1 = _mm512_fmadd_ps(v, w1, a0_1);
-            a0_2 = _mm512_fmadd_ps(v, w2, a0_2);
-            let v = _mm512_set1_ps(*x1.add(k));
-            a1_0 = _mm512_fmadd_ps(v, w0, a1_0);
-            a1_1 = _mm512_fmadd_ps(v, w1, a1_1);
-            a1_2 = _mm512_fmadd_ps(v, w2, a1_2);
-            let v = _mm512_set1_ps(*x2.add(k));
-            a2_0 = _mm512_fmadd_ps(v, w0, a2_0);
-            a2_1 = _mm512_fmadd_ps(v, w1, a2_1);
-            a2_2 = _mm512_fmadd_ps(v, w2, a2_2);
-            let v = _mm512_set1_ps(*x3.add(k));
-            a3_0 = _mm512_fmadd_ps(v, w0, a3_0);
-            a3_1 = _mm512_fmadd_ps(v, w1, a3_1);
-            a3_2 = _mm512_fmadd_ps(v, w2, a3_2);
-            let v = _mm512_set1_ps(*x4.add(k));
-            a4_0 = _mm512_fmadd_ps(v, w0, a4_0);
-            a4_1 = _mm512_fmadd_ps(v, w1, a4_1);
-            a4_2 = _mm512_fmadd_ps(v, w2, a4_2);
-            let v = _mm512_set1_ps(*x5.add(k));
-            a5_0 = _mm512_fmadd_ps(v, w0, a5_0);
-            a5_1 = _mm512_fmadd_ps(v, w1, a5_1);
-            a5_2 = _mm512_fmadd_ps(v, w2, a5_2);
-            let v = _mm512_set1_ps(*x6.add(k));
-            a6_0 = _mm512_fmadd_ps(v, w0, a6_0);
-            a6_1 = _mm512_fmadd_ps(v, w1, a6_1);
-            a6_2 = _mm512_fmadd_ps(v, w2, a6_2);
-            let v = _mm512_set1_ps(*x7.add(k));
-            a7_0 = _mm512_fmadd_ps(v, w0, a7_0);
-            a7_1 = _mm512_fmadd_ps(v, w1, a7_1);
-            a7_2 = _mm512_fmadd_ps(v, w2, a7_2);
-        }
-        if l.silu {
-            a0_0 = silu16(a0_0);
-            a0_1 = silu16(a0_1);
-            a0_2 = silu16(a0_2);
-            a1_0 = silu16(a1_0);
-            a1_1 = silu16(a1_1);
-            a1_2 = silu16(a1_2);
-            a2_0 = silu16(a2_0);
-            a2_1 = silu16(a2_1);
-            a2_2 = silu16(a2_2);
-            a3_0 = silu16(a3_0);
-            a3_1 = silu16(a3_1);
-            a3_2 = silu16(a3_2);
-            a4_0 = silu16(a4_0);
-            a4_1 = silu16(a4_1);
-            a4_2 = silu16(a4_2);
-            a5_0 = silu16(a5_0);
-            a5_1 = silu16(a5_1);
-            a5_2 = silu16(a5_2);
-            a6_0 = silu16(a6_0);
-            a6_1 = silu16(a6_1);
-            a6_2 = silu16(a6_2);
-            a7_0 = silu16(a7_0);
-            a7_1 = silu16(a7_1);
-            a7_2 = silu16(a7_2);
-        }
-        _mm512_storeu_ps(y.add(col), a0_0);
-        _mm512_storeu_ps(y.add(col + 16), a0_1);
-        _mm512_storeu_ps(y.add(col + 32), a0_2);
-        _mm512_storeu_ps(y.add(l.padded + col), a1_0);
-        _mm512_storeu_ps(y.add(l.padded + col + 16), a1_1);
-        _mm512_storeu_ps(y.add(l.padded + col + 32), a1_2);
-        _mm512_storeu_ps(y.add(2 * l.padded + col), a2_0);
-        _mm512_storeu_ps(y.add(2 * l.padded + col + 16), a2_1);
-        _mm512_storeu_ps(y.add(2 * l.padded + col + 32), a2_2);
-        _mm512_storeu_ps(y.add(3 * l.padded + col), a3_0);
-        _mm512_storeu_ps(y.add(3 * l.padded + col + 16), a3_1);
-        _mm512_storeu_ps(y.add(3 * l.padded + col + 32), a3_2);
-        _mm512_storeu_ps(y.add(4 * l.padded + col), a4_0);
-        _mm512_storeu_ps(y.add(4 * l.padded + col + 16), a4_1);
-        _mm512_storeu_ps(y.add(4 * l.padded + col + 32), a4_2);
-        _mm512_storeu_ps(y.add(5 * l.padded + col), a5_0);
-        _mm512_storeu_ps(y.add(5 * l.padded + col + 16), a5_1);
-        _mm512_storeu_ps(y.add(5 * l.padded + col + 32), a5_2);
-        _mm512_storeu_ps(y.add(6 * l.padded + col), a6_0);
-        _mm512_storeu_ps(y.add(6 * l.padded + col + 16), a6_1);
-        _mm512_storeu_ps(y.add(6 * l.padded + col + 32), a6_2);
-        _mm512_storeu_ps(y.add(7 * l.padded + col), a7_0);
-        _mm512_storeu_ps(y.add(7 * l.padded + col + 16), a7_1);
-        _mm512_storeu_ps(y.add(7 * l.padded + col + 32), a7_2);
-    }
-
-    /// 6 rows × 2 vectors of 8 outputs, written out so that the 12 accumulators stay in registers.
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn block256_6x2(
-        l: &PackedLayer,
-        x: *const f32,
-        x_stride: usize,
-        y: *mut f32,
-        col: usize,
-    ) {
-        let w = l.weights.as_slice().as_ptr().add(col);
-        let b0 = _mm256_loadu_ps(l.bias.as_slice().as_ptr().add(col));
-        let b1 = _mm256_loadu_ps(l.bias.as_slice().as_ptr().add(col + 8));
-        let mut a0_0 = b0;
-        let mut a0_1 = b1;
-        let mut a1_0 = b0;
-        let mut a1_1 = b1;
-        let mut a2_0 = b0;
-        let mut a2_1 = b1;
-        let mut a3_0 = b0;
-        let mut a3_1 = b1;
-        let mut a4_0 = b0;
-        let mut a4_1 = b1;
-        let mut a5_0 = b0;
-        let mut a5_1 = b1;
-        let x0 = x;
-        let x1 = x.add(x_stride);
-        let x2 = x.add(2 * x_stride);
-        let x3 = x.add(3 * x_stride);
-        let x4 = x.add(4 * x_stride);
-        let x5 = x.add(5 * x_stride);
-        for k in 0..l.inputs {
-            let wk = w.add(k * l.padded);
-            let w0 = _mm256_loadu_ps(wk);
-            let w1 = _mm256_loadu_ps(wk.add(8));
-            let v = _mm256_set1_ps(*x0.add(k));
-            a0_0 = _mm256_fmadd_ps(v, w0, a0_0);
-            a0_1 = _mm256_fmadd_ps(v, w1, a0_1);
-            let v = _mm256_set1_ps(*x1.add(k));
-            a1_0 = _mm256_fmadd_ps(v, w0, a1_0);
-            a1_1 = _mm256_fmadd_ps(v, w1, a1_1);
-            let v = _mm256_set1_ps(*x2.add(k));
-            a2_0 = _mm256_fmadd_ps(v, w0, a2_0);
-            a2_1 = _mm256_fmadd_ps(v, w1, a2_1);
-            let v = _mm256_set1_ps(*x3.add(k));
-            a3_0 = _mm256_fmadd_ps(v, w0, a3_0);
-            a3_1 = _mm256_fmadd_ps(v, w1, a3_1);
-            let v = _mm256_set1_ps(*x4.add(k));
-            a4_0 = _mm256_fmadd_ps(v, w0, a4_0);
-            a4_1 = _mm256_fmadd_ps(v, w1, a4_1);
-            let v = _mm256_set1_ps(*x5.add(k));
-            a5_0 = _mm256_fmadd_ps(v, w0, a5_0);
-            a5_1 = _mm256_fmadd_ps(v, w1, a5_1);
-        }
-        if l.silu {
-            a0_0 = silu8(a0_0);
-            a0_1 = silu8(a0_1);
-            a1_0 = silu8(a1_0);
-            a1_1 = silu8(a1_1);
-            a2_0 = silu8(a2_0);
-            a2_1 = silu8(a2_1);
-            a3_0 = silu8(a3_0);
-            a3_1 = silu8(a3_1);
-            a4_0 = silu8(a4_0);
-            a4_1 = silu8(a4_1);
-            a5_0 = silu8(a5_0);
-            a5_1 = silu8(a5_1);
-        }
-        _mm256_storeu_ps(y.add(col), a0_0);
-        _mm256_storeu_ps(y.add(col + 8), a0_1);
-        _mm256_storeu_ps(y.add(l.padded + col), a1_0);
-        _mm256_storeu_ps(y.add(l.padded + col + 8), a1_1);
-        _mm256_storeu_ps(y.add(2 * l.padded + col), a2_0);
-        _mm256_storeu_ps(y.add(2 * l.padded + col + 8), a2_1);
-        _mm256_storeu_ps(y.add(3 * l.padded + col), a3_0);
-        _mm256_storeu_ps(y.add(3 * l.padded + col + 8), a3_1);
-        _mm256_storeu_ps(y.add(4 * l.padded + col), a4_0);
-        _mm256_storeu_ps(y.add(4 * l.padded + col + 8), a4_1);
-        _mm256_storeu_ps(y.add(5 * l.padded + col), a5_0);
-        _mm256_storeu_ps(y.add(5 * l.padded + col + 8), a5_1);
-    }
-
-    /// Rows in groups of `MR` with `$full` (the written-out block), the last group smaller with
-    /// `$block::<rest, NV>`.
-    macro_rules! row_groups {
-        ($block:ident, $full:path, $mr:literal, $nv:literal, $l:expr, $x:expr, $xs:expr, $rows:expr, $y:expr, $col:expr) => {{
-            let mut r = 0;
-            while r + $mr <= $rows {
-                $full($l, $x.add(r * $xs), $xs, $y.add(r * $l.padded), $col);
-                r += $mr;
+    /// `$block::<n, $nv>` for a group of `n` (1 to 8) rows: the row count is a constant of the
+    /// block, so that its accumulators stay in registers (checked in the assembly).
+    macro_rules! rows_block {
+        ($block:ident, $nv:literal, $n:expr, $l:expr, $x:expr, $xs:expr, $y:expr, $col:expr) => {
+            match $n {
+                1 => $block::<1, $nv>($l, $x, $xs, $y, $col),
+                2 => $block::<2, $nv>($l, $x, $xs, $y, $col),
+                3 => $block::<3, $nv>($l, $x, $xs, $y, $col),
+                4 => $block::<4, $nv>($l, $x, $xs, $y, $col),
+                5 => $block::<5, $nv>($l, $x, $xs, $y, $col),
+                6 => $block::<6, $nv>($l, $x, $xs, $y, $col),
+                7 => $block::<7, $nv>($l, $x, $xs, $y, $col),
+                8 => $block::<8, $nv>($l, $x, $xs, $y, $col),
+                _ => unreachable!("row groups hold 1 to 8 rows"),
             }
-            let (x, y) = ($x.add(r * $xs), $y.add(r * $l.padded));
-            match $rows - r {
-                0 => {}
-                1 => $block::<1, $nv>($l, x, $xs, y, $col),
-                2 => $block::<2, $nv>($l, x, $xs, y, $col),
-                3 => $block::<3, $nv>($l, x, $xs, y, $col),
-                4 => $block::<4, $nv>($l, x, $xs, y, $col),
-                5 => $block::<5, $nv>($l, x, $xs, y, $col),
-                6 => $block::<6, $nv>($l, x, $xs, y, $col),
-                7 => $block::<7, $nv>($l, x, $xs, y, $col),
-                _ => unreachable!(),
-            }
-        }};
+        };
     }
 
     /// The AVX-512 layer: rows in groups of 8, and for each group the columns in blocks of 48
@@ -743,45 +483,19 @@ mod x86 {
         rows: usize,
         y: &mut [f32],
     ) {
-        let mut r0 = 0;
-        while r0 < rows {
+        for r0 in (0..rows).step_by(8) {
             let n = 8.min(rows - r0);
             let (xp, yp) = (
                 x.as_ptr().add(r0 * x_stride),
                 y.as_mut_ptr().add(r0 * l.padded),
             );
-            let mut col = 0;
-            while col < l.padded {
+            for col in (0..l.padded).step_by(48) {
                 match (l.padded - col) / 16 {
-                    1 => row_groups!(
-                        block512,
-                        block512::<8, 1>,
-                        8,
-                        1,
-                        l,
-                        xp,
-                        x_stride,
-                        n,
-                        yp,
-                        col
-                    ),
-                    2 => row_groups!(
-                        block512,
-                        block512::<8, 2>,
-                        8,
-                        2,
-                        l,
-                        xp,
-                        x_stride,
-                        n,
-                        yp,
-                        col
-                    ),
-                    _ => row_groups!(block512, block512_8x3, 8, 3, l, xp, x_stride, n, yp, col),
+                    1 => rows_block!(block512, 1, n, l, xp, x_stride, yp, col),
+                    2 => rows_block!(block512, 2, n, l, xp, x_stride, yp, col),
+                    _ => rows_block!(block512, 3, n, l, xp, x_stride, yp, col),
                 }
-                col += 48.min(l.padded - col);
             }
-            r0 += n;
         }
     }
 
@@ -794,19 +508,15 @@ mod x86 {
         rows: usize,
         y: &mut [f32],
     ) {
-        let mut r0 = 0;
-        while r0 < rows {
+        for r0 in (0..rows).step_by(6) {
             let n = 6.min(rows - r0);
             let (xp, yp) = (
                 x.as_ptr().add(r0 * x_stride),
                 y.as_mut_ptr().add(r0 * l.padded),
             );
-            let mut col = 0;
-            while col < l.padded {
-                row_groups!(block256, block256_6x2, 6, 2, l, xp, x_stride, n, yp, col);
-                col += 16;
+            for col in (0..l.padded).step_by(16) {
+                rows_block!(block256, 2, n, l, xp, x_stride, yp, col);
             }
-            r0 += n;
         }
     }
 }
@@ -822,13 +532,7 @@ mod tests {
     }
 
     #[test]
-    fn silu_matches_fastmath_and_handles_extremes() {
-        let xs: Vec<f32> = (0..200_001).map(|i| -100.0 + i as f32 * 0.001).collect();
-        let mut reference = xs.clone();
-        crate::pets::fastmath::silu_in_place(&mut reference);
-        for (x, r) in xs.iter().zip(&reference) {
-            assert_eq!(silu(*x).to_bits(), r.to_bits(), "silu({x})");
-        }
+    fn silu_handles_extremes() {
         assert!(silu(f32::NAN).is_nan());
         assert_eq!(silu(f32::INFINITY), f32::INFINITY);
     }

@@ -161,6 +161,8 @@ pub struct MpcController {
     /// Threads the rollouts are split over; the plan is the same bits for any count.
     threads: usize,
     tiles: Vec<TileScratch>,
+    /// The state values that are angles (wrapped after each imagined step).
+    angle_indices: Vec<usize>,
     /// The leader's hover stick: where CEM's search starts.
     hover: [f32; 4],
     /// Heading the leader holds, rad, and the gain that holds it.
@@ -238,6 +240,9 @@ impl MpcController {
                 cfg.threads
             },
             tiles: Vec::new(),
+            angle_indices: (0..template.dim())
+                .filter(|j| is_angle(*j, s.team.drones))
+                .collect(),
             dynamics,
             cfg,
             plans: 0,
@@ -262,11 +267,6 @@ impl MpcController {
         );
         self.kernel = path;
         Ok(())
-    }
-
-    /// The kernel path and thread count in use.
-    pub fn engine(&self) -> (KernelPath, usize) {
-        (self.kernel, self.threads)
     }
 
     /// The expected return of the last plan's best sequence.
@@ -600,7 +600,6 @@ impl Rollouts<'_> {
             buffers,
         } = sc;
         let decoded = decoded.get_or_insert_with(|| mpc.template.clone());
-        let angles: Vec<usize> = (0..s_dim).filter(|j| is_angle(*j, drones)).collect();
         states.clear();
         for _ in 0..count {
             states.extend_from_slice(self.state);
@@ -666,7 +665,7 @@ impl Rollouts<'_> {
                         let z = mean[j] + spread[j] * noise[j];
                         st[j] += z * ds[j] + dm[j];
                     }
-                    for &j in angles.iter() {
+                    for &j in &mpc.angle_indices {
                         st[j] = crate::control::pid::wrap_angle(st[j]);
                     }
                 }
