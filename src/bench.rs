@@ -3,6 +3,7 @@
 
 use crate::control::team::TeamController;
 use crate::episode::{episode_seed, run_episode};
+use crate::pets::kernel::CpuInfo;
 use crate::scenario::Scenario;
 use serde::Serialize;
 use std::time::Instant;
@@ -314,41 +315,6 @@ pub fn bench_bus(
         realtime_factor_plain,
         realtime_factor_publishing,
     })
-}
-
-/// The CPU the figures were measured on.
-#[derive(Debug, Clone, Serialize)]
-pub struct CpuInfo {
-    /// `model name` of /proc/cpuinfo.
-    pub model: String,
-    /// Logical CPUs this process may use.
-    pub logical_cpus: usize,
-    /// Vector features that matter to the planner, as the CPU reports them.
-    pub features: Vec<String>,
-}
-
-impl CpuInfo {
-    /// Reads the CPU's model and features (at run time: the CPU changes between machines).
-    pub fn detect() -> CpuInfo {
-        let text = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-        let field = |name: &str| {
-            text.lines()
-                .find(|l| l.starts_with(name))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|v| v.trim().to_string())
-        };
-        let flags = field("flags").unwrap_or_default();
-        let wanted = ["fma", "avx2", "avx512f", "avx512_bf16", "amx_bf16"];
-        CpuInfo {
-            model: field("model name").unwrap_or_else(|| "unknown".into()),
-            logical_cpus: crate::pets::planner::default_threads(),
-            features: wanted
-                .iter()
-                .filter(|f| flags.split_whitespace().any(|x| x == **f))
-                .map(|f| f.to_string())
-                .collect(),
-        }
-    }
 }
 
 /// The f32 FMA peak, measured: `threads` threads each run 16 independent register-only FMA

@@ -1010,7 +1010,7 @@ fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
         let mut all: Option<crate::pets::dataset::Dataset> = None;
         for f in &args.from_recording {
             let rec = read_recording(f)?;
-            let d = crate::pets::dataset::dataset_from_recording(&rec, &f.display().to_string())?;
+            let d = crate::record::dataset_from_recording(&rec, &f.display().to_string())?;
             match all.as_mut() {
                 Some(a) => a.extend(&d)?,
                 None => all = Some(d),
@@ -1167,7 +1167,15 @@ fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
         require_terminal()?;
     }
     let stdout = std::io::stdout();
-    let code = crate::bus::attach::run_attach(&opts, &mut stdout.lock())?;
+    let dashboard = |session: &zenoh::Session, id: &str, endpoint: &str| {
+        crate::tui::attached::run_attached(
+            session,
+            id,
+            endpoint,
+            &std::sync::atomic::AtomicBool::new(false),
+        )
+    };
+    let code = crate::bus::attach::run_attach(&opts, &mut stdout.lock(), &dashboard)?;
     Ok(ExitCode::from(code))
 }
 

@@ -34,7 +34,7 @@ impl RewardModel {
             offsets_m: s.formation_offsets(),
             leader: s.team.leader,
             collision_radius_m: s.drone.collision_radius_m,
-            leader_from_payload_m: crate::sim::layout::hover_layout(s)
+            leader_from_payload_m: crate::scenario::layout::hover_layout(s)
                 .map(|l| l.leader_from_payload_m)
                 .unwrap_or(Vec3::ZERO),
         }

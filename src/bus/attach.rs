@@ -57,8 +57,17 @@ pub fn live_sessions(session: &Session) -> anyhow::Result<Vec<String>> {
     Ok(ids)
 }
 
-/// Runs `attach`; returns the process exit code.
-pub fn run_attach(opts: &AttachOptions, out: &mut dyn Write) -> anyhow::Result<u8> {
+/// What `attach --tui` runs once a session is chosen: the dashboard of a remote session, given
+/// the open Zenoh session, the chosen session's id and the endpoint (the terminal UI's, passed in
+/// so that the bus does not depend on the UI).
+pub type AttachedDashboard<'a> = &'a dyn Fn(&zenoh::Session, &str, &str) -> anyhow::Result<()>;
+
+/// Runs `attach`; returns the process exit code. `dashboard` runs for `--tui`.
+pub fn run_attach(
+    opts: &AttachOptions,
+    out: &mut dyn Write,
+    dashboard: AttachedDashboard,
+) -> anyhow::Result<u8> {
     let session = open_session(&opts.bus)?;
     let start = Instant::now();
     let chosen = loop {
@@ -129,12 +138,7 @@ pub fn run_attach(opts: &AttachOptions, out: &mut dyn Write) -> anyhow::Result<u
 
     if opts.tui {
         let endpoint = opts.bus.connect.join(",");
-        let result = crate::tui::attached::run_attached(
-            &session,
-            &chosen,
-            &endpoint,
-            &std::sync::atomic::AtomicBool::new(false),
-        );
+        let result = dashboard(&session, &chosen, &endpoint);
         let _ = session.close().wait();
         result?;
         return Ok(0);

@@ -7,8 +7,8 @@ use super::formation::FormationLaw;
 use super::pid::{PositionPid, Reference};
 use super::stick::{Stick, StickMapper};
 use super::Controller;
+use crate::scenario::layout::hover_layout;
 use crate::scenario::Scenario;
-use crate::sim::layout::hover_layout;
 use crate::sim::state::TeamState;
 use rapier3d::glamx::Vec3;
 

@@ -423,38 +423,6 @@ impl Normalizer {
     }
 }
 
-/// Builds a dataset from a recording's states and actions (teleop, PID or MPC sessions).
-pub fn dataset_from_recording(
-    rec: &crate::record::Recording,
-    name: &str,
-) -> anyhow::Result<Dataset> {
-    use crate::record::messages::{ActionMsg, StateMsg};
-    use crate::record::schema;
-    let session = rec.session(name)?;
-    let scenario = Scenario::from_recorded_toml(&session.scenario_toml, name)?;
-    let states: Vec<StateMsg> = rec.decode(schema::STATE.name).map_err(anyhow::Error::msg)?;
-    let actions: Vec<ActionMsg> = rec
-        .decode(schema::ACTION.name)
-        .map_err(anyhow::Error::msg)?;
-    let actions: std::collections::BTreeMap<(u64, u64), &ActionMsg> =
-        actions.iter().map(|a| ((a.episode, a.step), a)).collect();
-    let mut builder = DatasetBuilder::new(&scenario);
-    let mut previous: Option<&StateMsg> = None;
-    for s in &states {
-        match previous {
-            Some(p) if p.episode == s.episode && p.step + 1 == s.step => {
-                if let Some(a) = actions.get(&(s.episode, s.step)) {
-                    builder.push(&p.to_state(), &a.to_sticks(), &s.to_state());
-                }
-            }
-            Some(p) if p.episode != s.episode => builder.end_episode(),
-            _ => {}
-        }
-        previous = Some(s);
-    }
-    Ok(builder.finish())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

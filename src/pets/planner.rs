@@ -141,7 +141,7 @@ pub fn recording_attachment(model: &Ensemble, cfg: &PlannerConfig) -> serde_json
     let engine = serde_json::json!({
         "kernel": KernelPath::from_env().unwrap_or(KernelPath::Scalar).name(),
         "threads": threads,
-        "cpu": crate::bench::CpuInfo::detect().model,
+        "cpu": kernel::CpuInfo::detect().model,
     });
     serde_json::to_vec(&serde_json::json!({ "planner": cfg, "model": model, "engine": engine }))
 }

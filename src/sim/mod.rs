@@ -2,21 +2,21 @@
 //! (taut at its length, slack below it), seeded wind and sensor noise, a fixed time step and no
 //! wall clock. `Simulation` is one episode's world.
 
-pub mod layout;
 pub mod quadrotor;
 pub mod rng;
 pub mod state;
+pub mod stick;
 pub mod wind;
 
-use crate::control::Stick;
+use crate::scenario::layout::{self, hover_layout_with, HoverLayout};
 use crate::scenario::Scenario;
-use layout::{hover_layout_with, HoverLayout};
 use quadrotor::Quadrotor;
 use rand_chacha::ChaCha8Rng;
 use rapier3d::glamx::{Quat, Vec3};
 use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
 use state::{attitude_from_rotation, DroneState, PayloadState, TeamState};
+pub use stick::Stick;
 use wind::Wind;
 
 /// Why an episode ended. Every end has a reason; none is a panic.

@@ -3,7 +3,7 @@
 //! the physics world; this computes the force and torque applied to it each physics step.
 
 use super::state::attitude_from_rotation;
-use crate::control::Stick;
+use super::Stick;
 use crate::scenario::DroneConfig;
 use rapier3d::glamx::{Quat, Vec3};
 

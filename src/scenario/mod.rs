@@ -5,11 +5,13 @@
 //! `scenarios/default.toml`), so a file may set only what it changes — but an unknown field or an
 //! out-of-range value is an error that names the file, the field and the line.
 
+pub mod layout;
+
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// The default scenario, embedded in the binary so that `skyhaul` runs with no files at all.
-pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../scenarios/default.toml");
+pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../../scenarios/default.toml");
 
 /// The most drones a team may have.
 pub const MAX_DRONES: usize = 8;
@@ -1042,8 +1044,7 @@ impl Scenario {
 
         // The geometry must close: every cable must reach from its slot to the payload.
         if p.enabled {
-            crate::sim::layout::hover_layout(self)
-                .map_err(|m| ("team.formation_offsets_m".to_string(), m))?;
+            layout::hover_layout(self).map_err(|m| ("team.formation_offsets_m".to_string(), m))?;
         }
         Ok(())
     }

@@ -1,6 +1,6 @@
 //! Where everything starts: the team hovering in formation with the payload hanging still below.
 
-use crate::scenario::Scenario;
+use super::Scenario;
 use rapier3d::glamx::Vec3;
 
 /// The hover geometry of a scenario: slots, cable anchors and the start positions.
