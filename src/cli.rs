@@ -254,7 +254,7 @@ pub struct FlyArgs {
     /// Episode length in simulated seconds (overrides the scenario's `episode.duration_s`).
     #[arg(long)]
     pub duration: Option<f32>,
-    /// Operator inputs to apply at given steps (TOML `[[input]]` list; see README).
+    /// Operator inputs to apply at given steps (TOML `[[input]]` list; see docs/recordings.md).
     #[arg(long)]
     pub script: Option<PathBuf>,
     /// One JSON object per episode on stdout instead of a table.
