@@ -626,12 +626,21 @@ impl Rollouts<'_> {
                     }
                 };
                 super::dataset::model_features(st, drones, model.payload, model.leader, features);
-                let x = &mut inputs[i * in_dim..(i + 1) * in_dim];
-                for (j, v) in features.iter().enumerate() {
-                    x[j] = model.state_norm.apply(j, *v);
+                // `Normalizer::apply` written over the slices, so that it vectorizes.
+                let (xs, xa) = inputs[i * in_dim..(i + 1) * in_dim].split_at_mut(s_dim);
+                let sn = &model.state_norm;
+                for (((x, v), m), sd) in xs
+                    .iter_mut()
+                    .zip(features.iter())
+                    .zip(&sn.mean)
+                    .zip(&sn.std)
+                {
+                    *x = (v - m) / sd;
                 }
-                for (j, v) in sticks.iter().flat_map(|st| st.to_array()).enumerate() {
-                    x[s_dim + j] = model.action_norm.apply(j, v);
+                let an = &model.action_norm;
+                let actions = sticks.iter().flat_map(|st| st.to_array());
+                for (((x, v), m), sd) in xa.iter_mut().zip(actions).zip(&an.mean).zip(&an.std) {
+                    *x = (v - m) / sd;
                 }
             }
             for member in 0..members {
@@ -661,9 +670,11 @@ impl Rollouts<'_> {
                     // `Normalizer::invert` written over the slices, so that it vectorizes; the
                     // angles are wrapped after.
                     let (dm, ds) = (&model.delta_norm.mean, &model.delta_norm.std);
-                    for j in 0..s_dim {
-                        let z = mean[j] + spread[j] * noise[j];
-                        st[j] += z * ds[j] + dm[j];
+                    let terms = mean.iter().zip(spread.iter()).zip(noise.iter());
+                    for (((x, ((m, sp), n)), d_std), d_mean) in
+                        st.iter_mut().zip(terms).zip(ds).zip(dm)
+                    {
+                        *x += (m + sp * n) * d_std + d_mean;
                     }
                     for &j in &mpc.angle_indices {
                         st[j] = crate::control::pid::wrap_angle(st[j]);

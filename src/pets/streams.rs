@@ -50,14 +50,18 @@ impl RowStream {
         (((self.word(i) >> 32) * n as u64) >> 32) as usize
     }
 
-    /// Standard normals into `out`, two per word from word `first` on.
+    /// Standard normals into `out`, two per word from word `first` on: word j gives value j of
+    /// the first half and value j of the second (so that the loop vectorizes; an odd length
+    /// leaves the last word's second value unused).
     #[inline(always)]
     pub fn fill_normals(&self, first: u64, out: &mut [f32]) {
-        for (j, pair) in out.chunks_mut(2).enumerate() {
-            let (a, b) = normal_pair(self.word(first + j as u64));
-            pair[0] = a;
-            if let Some(second) = pair.get_mut(1) {
-                *second = b;
+        let (front, back) = out.split_at_mut(out.len().div_ceil(2));
+        for (j, (a, b)) in front.iter_mut().zip(back.iter_mut()).enumerate() {
+            (*a, *b) = normal_pair(self.word(first + j as u64));
+        }
+        if front.len() > back.len() {
+            if let Some(last) = front.last_mut() {
+                *last = normal_pair(self.word(first + back.len() as u64)).0;
             }
         }
     }
@@ -115,9 +119,11 @@ mod tests {
         let mean = xs.iter().map(|x| *x as f64).sum::<f64>() / n;
         let var = xs.iter().map(|x| (*x as f64 - mean).powi(2)).sum::<f64>() / n;
         let kurt = xs.iter().map(|x| (*x as f64 - mean).powi(4)).sum::<f64>() / n / var.powi(2);
-        let pair_corr = xs
-            .chunks(2)
-            .map(|p| (p[0] as f64 - mean) * (p[1] as f64 - mean))
+        let (front, back) = xs.split_at(xs.len() / 2);
+        let pair_corr = front
+            .iter()
+            .zip(back)
+            .map(|(a, b)| (*a as f64 - mean) * (*b as f64 - mean))
             .sum::<f64>()
             / (n / 2.0)
             / var;
@@ -126,6 +132,19 @@ mod tests {
         assert!((kurt - 3.0).abs() < 0.05, "kurtosis {kurt}");
         assert!(pair_corr.abs() < 0.01, "pair correlation {pair_corr}");
         assert!(xs.iter().all(|x| x.is_finite() && x.abs() < 6.0));
+    }
+
+    #[test]
+    fn an_odd_count_fills_every_value() {
+        let s = RowStream::new(key(&[4]), 2);
+        let mut odd = vec![f32::NAN; 45];
+        s.fill_normals(0, &mut odd);
+        assert!(odd.iter().all(|x| x.is_finite()));
+        let mut even = vec![0.0f32; 46];
+        s.fill_normals(0, &mut even);
+        // The same words: the odd fill is the even one without the last word's second value.
+        assert_eq!(&odd[..23], &even[..23]);
+        assert_eq!(&odd[23..], &even[23..45]);
     }
 
     #[test]
