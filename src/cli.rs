@@ -304,8 +304,12 @@ pub struct TrainOpts {
 }
 
 impl TrainOpts {
-    /// The training configuration.
-    pub fn config(&self, seed: u64) -> anyhow::Result<crate::pets::model::TrainConfig> {
+    /// The training configuration (`threads`: 0 for every core).
+    pub fn config(
+        &self,
+        seed: u64,
+        threads: usize,
+    ) -> anyhow::Result<crate::pets::model::TrainConfig> {
         let loss = match self.loss.as_str() {
             "nll" => crate::pets::model::Loss::Nll,
             "mse" => crate::pets::model::Loss::Mse,
@@ -321,6 +325,7 @@ impl TrainOpts {
             epochs: self.epochs,
             holdout_fraction: 0.1,
             seed,
+            threads,
         })
     }
 }
@@ -372,6 +377,10 @@ pub struct TrainArgs {
     /// Sizes.
     #[command(flatten)]
     pub train: TrainOpts,
+    /// Threads the members are trained on (default: every core; the model is the same bits
+    /// for any count).
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// The model file to write.
     #[arg(short, long)]
     pub output: PathBuf,
@@ -1060,7 +1069,7 @@ fn train_cmd(args: TrainArgs) -> anyhow::Result<ExitCode> {
     for f in &args.data[1..] {
         data.extend(&crate::pets::dataset::Dataset::load(f)?)?;
     }
-    let cfg = args.train.config(args.seed)?;
+    let cfg = args.train.config(args.seed, args.threads.unwrap_or(0))?;
     let b = bar(cfg.epochs as u64, "train");
     let (model, report) = crate::pets::model::train(&data, &scenario, &cfg, &mut |_, mse| {
         b.inc(1);
@@ -1080,6 +1089,13 @@ fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
     let mpc_episodes = (args.iteration_s / per_episode).floor().max(1.0) as u64;
     let steps = scenario.control_steps_per_episode();
     let none = InputScript::default();
+    // Wall time per phase, on stderr (stdout's iteration lines stay the same run to run).
+    let started = std::time::Instant::now();
+    let mut phase = std::time::Instant::now();
+    let mut lap = |what: &str| {
+        eprintln!("{what}: {:.1} s", phase.elapsed().as_secs_f64());
+        phase = std::time::Instant::now();
+    };
     let mut builder = crate::pets::dataset::DatasetBuilder::new(&scenario);
     let b = bar(initial_episodes * steps, "PID data");
     let mut pid = crate::control::Explore::new(
@@ -1097,12 +1113,17 @@ fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
         &b,
     )?;
     b.finish_and_clear();
+    lap("PID data");
     let mut data = builder.finish();
-    let cfg = args.train.config(args.seed)?;
+    // `--threads` serves the planner and the training alike.
+    let cfg = args
+        .train
+        .config(args.seed, args.planner.threads.unwrap_or(0))?;
     for k in 1..=args.iterations {
         let b = bar(cfg.epochs as u64, &format!("train {k}"));
         let (m, report) = crate::pets::model::train(&data, &scenario, &cfg, &mut |_, _| b.inc(1))?;
         b.finish_and_clear();
+        lap(&format!("iteration {k}: training"));
         let mut mpc = crate::pets::planner::MpcController::new(
             &scenario,
             m,
@@ -1120,6 +1141,7 @@ fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
             &b,
         )?;
         b.finish_and_clear();
+        lap(&format!("iteration {k}: MPC flight"));
         data.extend(&fresh.finish())?;
         let successes = summaries.iter().filter(|s| s.success).count();
         println!(
@@ -1140,8 +1162,13 @@ fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
     let b = bar(cfg.epochs as u64, "final train");
     let (m, _) = crate::pets::model::train(&data, &scenario, &cfg, &mut |_, _| b.inc(1))?;
     b.finish_and_clear();
+    lap("final training");
     m.save(&args.output)?;
-    eprintln!("model written to {}", args.output.display());
+    eprintln!(
+        "model written to {} ({:.1} s in all)",
+        args.output.display(),
+        started.elapsed().as_secs_f64()
+    );
     Ok(ExitCode::SUCCESS)
 }
 

@@ -1,6 +1,6 @@
 //! Learning smoke test (tiny sizes, for CI): data from a short PID flight, an ensemble trained on
 //! it; validation loss falls, and the model predicts held-out transitions better than predicting
-//! the mean delta. The fast forward matches dfdx's.
+//! the mean delta; training gives the same bits on any thread count.
 
 use skyhaul::control::modal::ModalController;
 use skyhaul::control::Mode;
@@ -80,4 +80,29 @@ fn dataset_files_round_trip_and_filter_out_of_bounds_rows() {
     }
     let filtered = builder.finish();
     assert_eq!(filtered.len(), 7);
+}
+
+/// Members train on their own threads; the ensemble is the same bits for 1, 2 and 3 threads
+/// (3 members: one thread holds two of them when there are two).
+#[test]
+fn training_gives_the_same_bits_on_any_thread_count() {
+    let mut s = Scenario::embedded_default();
+    s.episode.duration_s = 4.0;
+    let data = pid_data(&s, 1);
+    let model = |threads: usize| {
+        let cfg = TrainConfig {
+            ensemble: 3,
+            hidden_layers: 2,
+            hidden_units: 16,
+            epochs: 2,
+            batch_size: 32,
+            threads,
+            ..TrainConfig::default()
+        };
+        let (m, _) = train(&data, &s, &cfg, &mut |_, _| {}).unwrap();
+        serde_json::to_string(&m).unwrap()
+    };
+    let one = model(1);
+    assert_eq!(model(2), one);
+    assert_eq!(model(3), one);
 }

@@ -43,6 +43,10 @@ pub struct TrainConfig {
     pub holdout_fraction: f32,
     /// Seed of initialization, bootstraps and batches.
     pub seed: u64,
+    /// Threads the members are trained on (0: every core). Not saved: the model is the same
+    /// bits for any count.
+    #[serde(skip)]
+    pub threads: usize,
 }
 
 impl Default for TrainConfig {
@@ -57,6 +61,7 @@ impl Default for TrainConfig {
             epochs: 40,
             holdout_fraction: 0.1,
             seed: 1,
+            threads: 0,
         }
     }
 }
@@ -436,6 +441,82 @@ fn evaluate(
     (mse / b, nll / b)
 }
 
+/// What one member's gradient step reads (shared by the training threads).
+struct MemberStep<'a> {
+    dev: &'a Cpu,
+    data: &'a Dataset,
+    /// State, action and delta normalizers.
+    norms: [&'a Normalizer; 3],
+    max_lv: &'a [f32],
+    min_lv: &'a [f32],
+    cfg: &'a TrainConfig,
+    /// Adam's step count.
+    t: i32,
+}
+
+/// What a member's step gives back to the ensemble.
+struct MemberOutcome {
+    /// Gradients of the log-variance bounds (upper, lower), for the NLL.
+    bound_grads: Option<[Vec<f32>; 2]>,
+    /// Rows trained on.
+    rows: usize,
+}
+
+impl MemberStep<'_> {
+    /// One Adam step of member `p` on `rows`.
+    fn run(&self, p: &mut MemberParams, rows: &[usize]) -> MemberOutcome {
+        let (cfg, t, s) = (self.cfg, self.t, self.data.header.state_dim);
+        let [sn, an, dn] = self.norms;
+        let (x, y) = rows_to_tensors(self.dev, self.data, rows, sn, an, dn);
+        let lvt = |v: &[f32]| -> T1 { self.dev.tensor_from_vec(v.to_vec(), (s,)) };
+        let (hi, lo) = (lvt(self.max_lv), lvt(self.min_lv));
+        let (mean, lv) = forward_traced(p, &x, &hi, &lo, s);
+        let mut loss = batch_loss(mean, lv, &y, cfg.loss);
+        if cfg.loss == Loss::Nll {
+            // Keep the bounds tight (the PETS regularizer), on the same tape.
+            let (l, tape) = loss.split_tape();
+            let reg_hi = hi.clone().put_tape(tape).sum::<(), _>() * 0.01;
+            let (reg_hi, tape) = reg_hi.split_tape();
+            let reg_lo = lo.clone().put_tape(tape).sum::<(), _>() * -0.01;
+            let (reg_lo, tape) = reg_lo.split_tape();
+            loss = l.put_tape(tape) + reg_hi + reg_lo;
+        }
+        let grads = loss.backward();
+        for (i, w) in p.weights.iter_mut().enumerate() {
+            let g = grads.get(w).as_vec();
+            let mut values = w.as_vec();
+            adam_step(
+                &mut values,
+                &g,
+                &mut p.m[i],
+                &mut p.v[i],
+                cfg.learning_rate,
+                t,
+            );
+            w.copy_from(&values);
+        }
+        let nw = p.weights.len();
+        for (i, bias) in p.biases.iter_mut().enumerate() {
+            let g = grads.get(bias).as_vec();
+            let mut values = bias.as_vec();
+            adam_step(
+                &mut values,
+                &g,
+                &mut p.m[nw + i],
+                &mut p.v[nw + i],
+                cfg.learning_rate,
+                t,
+            );
+            bias.copy_from(&values);
+        }
+        MemberOutcome {
+            bound_grads: (cfg.loss == Loss::Nll)
+                .then(|| [grads.get(&hi).as_vec(), grads.get(&lo).as_vec()]),
+            rows: rows.len(),
+        }
+    }
+}
+
 /// Trains an ensemble on a dataset. `progress(epoch, validation_mse)` is called after each epoch.
 pub fn train(
     data: &Dataset,
@@ -495,6 +576,17 @@ pub fn train(
     // Constant baseline: predict the training mean delta (zero in normalized units).
     let baseline = vy.as_vec().iter().map(|v| v * v).sum::<f32>() / vy.as_vec().len().max(1) as f32;
 
+    let threads = match cfg.threads {
+        0 => super::planner::default_threads(),
+        n => n,
+    }
+    .clamp(1, cfg.ensemble);
+    // One single-worker rayon pool per training thread: dfdx's matrix products ask rayon for
+    // parallelism, and with the members already spread over the cores they only contend
+    // (members on 2 threads: 38.6k samples/s with one worker each, 27.8k with a shared pool).
+    let pools = (0..threads)
+        .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
+        .collect::<Result<Vec<_>, _>>()?;
     let batch = cfg.batch_size.min(train_rows.len()).max(1);
     let batches = (train_rows.len() / batch).max(1);
     let mut t = 0i32;
@@ -509,60 +601,55 @@ pub fn train(
         }
         for b in 0..batches {
             t += 1;
+            // Every member's step on its own (members split over the threads), then the
+            // log-variance bounds' gradients summed in member order: the same bits for any
+            // thread count.
+            let step = MemberStep {
+                dev: &dev,
+                data,
+                norms: [&state_norm, &action_norm, &delta_norm],
+                max_lv: &max_lv,
+                min_lv: &min_lv,
+                cfg,
+                t,
+            };
+            let rows_of = |k: usize| &perms[k][b * batch..((b + 1) * batch).min(perms[k].len())];
+            let chunk = members.len().div_ceil(threads);
+            let outcomes: Vec<MemberOutcome> = std::thread::scope(|scope| {
+                let step = &step;
+                let rows_of = &rows_of;
+                let handles: Vec<_> = members
+                    .chunks_mut(chunk)
+                    .zip(&pools)
+                    .enumerate()
+                    .map(|(c, (group, pool))| {
+                        scope.spawn(move || {
+                            pool.install(|| {
+                                group
+                                    .iter_mut()
+                                    .enumerate()
+                                    .map(|(j, p)| step.run(p, rows_of(c * chunk + j)))
+                                    .collect::<Vec<_>>()
+                            })
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .flat_map(|h| h.join().expect("a training thread panicked"))
+                    .collect()
+            });
             let mut lv_grads = [vec![0.0f32; s], vec![0.0f32; s]];
-            for (k, p) in members.iter_mut().enumerate() {
-                let rows = &perms[k][b * batch..((b + 1) * batch).min(perms[k].len())];
-                let (x, y) =
-                    rows_to_tensors(&dev, data, rows, &state_norm, &action_norm, &delta_norm);
-                let (hi, lo) = (lvt(&max_lv), lvt(&min_lv));
-                let (mean, lv) = forward_traced(p, &x, &hi, &lo, s);
-                let mut loss = batch_loss(mean, lv, &y, cfg.loss);
-                if cfg.loss == Loss::Nll {
-                    // Keep the bounds tight (the PETS regularizer), on the same tape.
-                    let (l, tape) = loss.split_tape();
-                    let reg_hi = hi.clone().put_tape(tape).sum::<(), _>() * 0.01;
-                    let (reg_hi, tape) = reg_hi.split_tape();
-                    let reg_lo = lo.clone().put_tape(tape).sum::<(), _>() * -0.01;
-                    let (reg_lo, tape) = reg_lo.split_tape();
-                    loss = l.put_tape(tape) + reg_hi + reg_lo;
-                }
-                let grads = loss.backward();
-                for (i, w) in p.weights.iter_mut().enumerate() {
-                    let g = grads.get(w).as_vec();
-                    let mut values = w.as_vec();
-                    adam_step(
-                        &mut values,
-                        &g,
-                        &mut p.m[i],
-                        &mut p.v[i],
-                        cfg.learning_rate,
-                        t,
-                    );
-                    w.copy_from(&values);
-                }
-                let nw = p.weights.len();
-                for (i, bias) in p.biases.iter_mut().enumerate() {
-                    let g = grads.get(bias).as_vec();
-                    let mut values = bias.as_vec();
-                    adam_step(
-                        &mut values,
-                        &g,
-                        &mut p.m[nw + i],
-                        &mut p.v[nw + i],
-                        cfg.learning_rate,
-                        t,
-                    );
-                    bias.copy_from(&values);
-                }
-                if cfg.loss == Loss::Nll {
-                    for (acc, g) in lv_grads[0].iter_mut().zip(grads.get(&hi).as_vec()) {
+            for outcome in &outcomes {
+                if let Some([hi, lo]) = &outcome.bound_grads {
+                    for (acc, g) in lv_grads[0].iter_mut().zip(hi) {
                         *acc += g;
                     }
-                    for (acc, g) in lv_grads[1].iter_mut().zip(grads.get(&lo).as_vec()) {
+                    for (acc, g) in lv_grads[1].iter_mut().zip(lo) {
                         *acc += g;
                     }
                 }
-                samples += rows.len();
+                samples += outcome.rows;
             }
             if cfg.loss == Loss::Nll {
                 adam_step(
