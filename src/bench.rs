@@ -600,6 +600,11 @@ pub struct LiveMpcBenchResult {
     pub step_ms_max: f64,
     /// Steps that took longer than the control period.
     pub steps_over_period: usize,
+    /// CEM iterations a plan ran on average (fewer than the settings' when the deadline
+    /// stopped it).
+    pub mean_iterations: f64,
+    /// Imagined row-steps per plan on average (sequences × particles × horizon × iterations).
+    pub mean_row_steps_per_plan: f64,
     /// Steps timed.
     pub steps: usize,
     /// Simulated time over wall time: ≥ 1 keeps up with real time.
@@ -627,6 +632,7 @@ pub fn bench_live_mpc(
     );
     let mut mpc = crate::pets::planner::MpcController::new(s, model, cfg.clone())?;
     let mut steps_ms = Vec::new();
+    let mut iterations = 0u64;
     let mut successes = 0;
     let started = Instant::now();
     let mut sim_s = 0.0;
@@ -637,6 +643,7 @@ pub fn bench_live_mpc(
             let t = Instant::now();
             let report = runner.step(&mut mpc, &[])?;
             steps_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            iterations += mpc.diagnostics()["iterations"].as_u64().unwrap_or(0);
             if report.termination.is_some() {
                 let summary = runner.summary();
                 successes += u64::from(summary.success);
@@ -650,6 +657,7 @@ pub fn bench_live_mpc(
     let quantile =
         |q: f64| steps_ms[((steps_ms.len() as f64 * q) as usize).min(steps_ms.len() - 1)];
     let period_ms = s.world.control_dt_s as f64 * 1e3;
+    let row_steps = (cfg.sequences * cfg.particles * cfg.horizon) as f64;
     Ok(LiveMpcBenchResult {
         planner: cfg,
         network,
@@ -659,6 +667,8 @@ pub fn bench_live_mpc(
         step_ms_p99: quantile(0.99),
         step_ms_max: steps_ms[steps_ms.len() - 1],
         steps_over_period: steps_ms.iter().filter(|t| **t > period_ms).count(),
+        mean_iterations: iterations as f64 / steps_ms.len() as f64,
+        mean_row_steps_per_plan: iterations as f64 / steps_ms.len() as f64 * row_steps,
         steps: steps_ms.len(),
         realtime_factor: sim_s / wall,
         episodes,

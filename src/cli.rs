@@ -580,9 +580,10 @@ pub struct BenchArgs {
     /// Only the planning, forward and training measurements.
     #[arg(long, conflicts_with = "mpc_only")]
     pub planning_only: bool,
-    /// Threads of the planner (default: every core).
-    #[arg(long)]
-    pub threads: Option<usize>,
+    /// Planner settings of the live-MPC measurement (and `--threads` for every planning one);
+    /// `--model` picks the model it flies.
+    #[command(flatten)]
+    pub planner: PlannerArgs,
     /// Timed planning steps per optimizer (after one warm-up); the median is reported.
     #[arg(long, default_value_t = 5)]
     pub plans: usize,
@@ -1415,15 +1416,18 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let base = Scenario::embedded_default();
     // The shipped model at the default planner settings: does live MPC keep up?
     let threads = args
+        .planner
         .threads
         .unwrap_or_else(crate::pets::planner::default_threads);
+    // Live flight: the planner works to the deadline of a paced session.
     let measure_live_mpc = |model| {
-        let mut cfg = PlannerArgs::default().config(1);
+        let mut cfg = args.planner.config(1);
         cfg.threads = threads;
+        cfg.deadline_s = Some(0.8 * base.world.control_dt_s);
         crate::bench::bench_live_mpc(&base, model, cfg, args.mpc_episodes)
     };
     if args.mpc_only {
-        let (model, _) = load_model(None, &base)?;
+        let (model, _) = load_model(args.planner.model.as_ref(), &base)?;
         println!(
             "{}",
             serde_json::to_string_pretty(&measure_live_mpc(model)?)?
