@@ -16,10 +16,11 @@ use rapier3d::glamx::Vec3;
 pub struct FormationLaw {
     /// The follower's slot relative to the leader, world frame, m.
     pub offset_m: Vec3,
-    cfg: FormationConfig,
-    yaw_setpoint_rad: f32,
-    yaw_kp: f32,
-    mapper: StickMapper,
+    // Read by the planner's lane copy of the law (`pets::imagined`).
+    pub(crate) cfg: FormationConfig,
+    pub(crate) yaw_setpoint_rad: f32,
+    pub(crate) yaw_kp: f32,
+    pub(crate) mapper: StickMapper,
 }
 
 impl FormationLaw {

@@ -34,13 +34,19 @@ pub fn model_features(
 ) {
     out.clear();
     out.extend_from_slice(state);
+    relative_to_leader(out, drones, payload, leader);
+}
+
+/// [`model_features`] in place: every body's position made relative to the leader's.
+#[inline(always)]
+pub fn relative_to_leader(state: &mut [f32], drones: usize, payload: bool, leader: usize) {
     let lead = DRONE_STATE_DIM * leader;
     let origin = [state[lead], state[lead + 1], state[lead + 2]];
     let bodies = drones + usize::from(payload);
     for b in 0..bodies {
         let base = DRONE_STATE_DIM * b;
         for k in 0..3 {
-            out[base + k] -= origin[k];
+            state[base + k] -= origin[k];
         }
     }
 }

@@ -1,9 +1,10 @@
-//! Branch-free `exp`, `ln` and softplus for f32 (Cephes' polynomials) over whole slices, so the
-//! loops vectorize: the soft bound of the log-variance (two softplus) and the particle's spread
-//! (an exp) per predicted value, and SiLU per hidden unit, were most of a planning step when
-//! they called the scalar maths library value by value. Pure IEEE f32 arithmetic, so the results
-//! are the same on every platform. Relative error below 1e-6 over the ranges used (tested
-//! against `libm`).
+//! Branch-free `exp`, `ln`, sine, cosine, `atan2` and `acos` for f32 (Cephes' polynomials),
+//! written so that loops over slices or lanes vectorize: SiLU per hidden unit, the particle's
+//! spread per predicted value, Box–Muller's normals, and the formation law and reward of the
+//! imagined team were most of a planning step when they called the scalar maths library value by
+//! value. Pure IEEE f32 arithmetic with selects for branches, so the results are the same bits on
+//! every platform and vector width. Errors below 1e-6 over the ranges used (tested against
+//! `libm`).
 
 // The coefficients are written as Cephes publishes them; each rounds to the f32 it names.
 #![allow(clippy::excessive_precision)]
@@ -80,28 +81,109 @@ pub fn ln(x: f32) -> f32 {
     m + y + LN2_HI * ef
 }
 
-/// ln(1 + e^x) (x itself above 20, where they agree in f32).
-#[inline(always)]
-pub fn softplus(x: f32) -> f32 {
-    let s = ln(1.0 + exp(x));
-    if x > 20.0 {
-        x
-    } else {
-        s
+/// The PETS soft bound of the log-variance, turned into the standard deviation of each
+/// predicted value: `lv = hi − softplus(hi − raw)`, then `lo + softplus(lv − lo)`, and
+/// `σ = exp(½ · lv)`. With `L = eˡᵒ` and `H = eʰⁱ` that is exactly
+/// `σ = √(L + 1 / (1/H + e^−raw))`: one exp per value instead of three exps and two logs
+/// (they were most of the work around the network in a planning step).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogVarBound {
+    /// `eˡᵒ` per value.
+    low: Vec<f32>,
+    /// `e^−hi` per value.
+    high_inv: Vec<f32>,
+}
+
+impl LogVarBound {
+    /// The bound of `lo` and `hi` (log-variances, per value).
+    pub fn new(lo: &[f32], hi: &[f32]) -> LogVarBound {
+        LogVarBound {
+            low: lo.iter().map(|l| libm::expf(*l)).collect(),
+            high_inv: hi.iter().map(|h| libm::expf(-h)).collect(),
+        }
+    }
+
+    /// σ of each value of `raw` into `out`. Inlined, so that it is compiled for the
+    /// instruction set of the caller.
+    #[inline(always)]
+    pub fn spread(&self, raw: &[f32], out: &mut [f32]) {
+        for (((o, r), l), hi) in out.iter_mut().zip(raw).zip(&self.low).zip(&self.high_inv) {
+            *o = (l + 1.0 / (hi + exp(-r))).sqrt();
+        }
     }
 }
 
-/// The standard deviation of each predicted value from its raw log-variance output:
-/// `exp(½ · lv)` with `lv` soft-bounded to [lo, hi] as in PETS
-/// (`lv = hi − softplus(hi − raw)`, then `lo + softplus(lv − lo)`). Inlined, so that it is
-/// compiled for the instruction set of the caller.
+/// 4/π and π/4 split in three (Cephes' DP1..3), for the reduction of sine and cosine.
+const FOUR_OVER_PI: f32 = 1.273_239_5;
+const PI4_A: f32 = 0.785_156_25;
+const PI4_B: f32 = 2.418_756_5e-4;
+const PI4_C: f32 = 3.774_895e-8;
+
+/// (sin x, cos x) for |x| below about 8,000 (Cephes' sinf/cosf, the quadrant chosen by selects
+/// instead of branches, so that a loop over lanes vectorizes).
 #[inline(always)]
-pub fn spread_from_logvar(raw: &[f32], lo: &[f32], hi: &[f32], out: &mut [f32]) {
-    for (((o, r), l), h) in out.iter_mut().zip(raw).zip(lo).zip(hi) {
-        let lv = h - softplus(h - r);
-        let lv = l + softplus(lv - l);
-        *o = exp(0.5 * lv);
+pub fn sin_cos(x: f32) -> (f32, f32) {
+    let ax = x.abs();
+    let j = (ax * FOUR_OVER_PI) as i32;
+    let j = j + (j & 1);
+    let y = j as f32;
+    let r = ((ax - y * PI4_A) - y * PI4_B) - y * PI4_C;
+    let z = r * r;
+    let ps = ((-1.951_529_6e-4 * z + 8.332_161e-3) * z - 1.666_665_5e-1) * z * r + r;
+    let pc = ((2.443_315_7e-5 * z - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - 0.5 * z + 1.0;
+    // j is even; j/2 mod 4 is the quadrant of |x|.
+    let swap = j & 2 != 0;
+    let (s, c) = if swap { (pc, ps) } else { (ps, pc) };
+    let s = if j & 4 != 0 { -s } else { s };
+    let c = if (j + 2) & 4 != 0 { -c } else { c };
+    (if x < 0.0 { -s } else { s }, c)
+}
+
+/// atan2(y, x) in [−π, π] (Cephes' atanf on [0, 1] after folding the octant; 0 for (0, 0)).
+#[inline(always)]
+pub fn atan2(y: f32, x: f32) -> f32 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let hi = if ax > ay { ax } else { ay };
+    let lo = if ax > ay { ay } else { ax };
+    let a = lo / if hi > 0.0 { hi } else { 1.0 };
+    let big = a > 0.414_213_57;
+    let t = if big { (a - 1.0) / (a + 1.0) } else { a };
+    let z = t * t;
+    let r =
+        (((8.053_744_5e-2 * z - 1.387_768_6e-1) * z + 1.997_771_1e-1) * z - 3.333_295e-1) * z * t
+            + t;
+    let r = if big {
+        r + std::f32::consts::FRAC_PI_4
+    } else {
+        r
+    };
+    let r = if ay > ax {
+        std::f32::consts::FRAC_PI_2 - r
+    } else {
+        r
+    };
+    let r = if x < 0.0 { std::f32::consts::PI - r } else { r };
+    if y < 0.0 {
+        -r
+    } else {
+        r
     }
+}
+
+/// acos x for x in [−1, 1], as atan2(√(1 − x²), x).
+#[inline(always)]
+pub fn acos(x: f32) -> f32 {
+    let s = (1.0 - x) * (1.0 + x);
+    atan2(if s > 0.0 { s } else { 0.0 }.sqrt(), x)
+}
+
+/// An angle wrapped to [−π, π] by the nearest whole turn (round half to even with the 1.5·2²³
+/// trick, valid for |a| below 2²² turns): no fmod, no branch.
+#[inline(always)]
+pub fn wrap_angle(a: f32) -> f32 {
+    const ROUND: f32 = 12_582_912.0;
+    let turns = (a * (1.0 / std::f32::consts::TAU) + ROUND) - ROUND;
+    a - turns * std::f32::consts::TAU
 }
 
 #[cfg(test)]
@@ -137,7 +219,7 @@ mod tests {
         let raw: Vec<f32> = grid(-30.0, 30.0, 100_001).collect();
         let (lo, hi) = (vec![-10.0f32; raw.len()], vec![0.5f32; raw.len()]);
         let mut got = vec![0.0; raw.len()];
-        spread_from_logvar(&raw, &lo, &hi, &mut got);
+        LogVarBound::new(&lo, &hi).spread(&raw, &mut got);
         for (i, r) in raw.iter().enumerate() {
             let lv = hi[i] - softplus_libm(hi[i] - r);
             let want = libm::expf(0.5 * (lo[i] + softplus_libm(lv - lo[i])));
@@ -151,6 +233,40 @@ mod tests {
             assert!(
                 close(silu(*x), x / (1.0 + libm::expf(-x)), 1e-12),
                 "silu({x})"
+            );
+        }
+    }
+
+    #[test]
+    fn trigonometry_matches_libm() {
+        for x in grid(-20.0, 20.0, 400_001) {
+            let (s, c) = sin_cos(x);
+            assert!((s - libm::sinf(x)).abs() < 2e-7, "sin({x}): {s}");
+            assert!((c - libm::cosf(x)).abs() < 2e-7, "cos({x}): {c}");
+            let w = wrap_angle(x);
+            assert!(w.abs() <= std::f32::consts::PI + 1e-6, "wrap({x}) = {w}");
+            assert!(
+                (libm::sinf(w) - libm::sinf(x)).abs() < 1e-5,
+                "wrap({x}) = {w}"
+            );
+        }
+        for y in grid(-3.0, 3.0, 301) {
+            for x in grid(-3.0, 3.0, 301) {
+                let got = atan2(y, x);
+                let want = libm::atan2f(y, x);
+                assert!(
+                    (got - want).abs() < 1e-6,
+                    "atan2({y}, {x}): {got} vs {want}"
+                );
+            }
+        }
+        assert_eq!(atan2(0.0, 0.0), 0.0);
+        for x in grid(-1.0, 1.0, 200_001) {
+            let (got, want) = (acos(x), libm::acosf(x));
+            // Near ±1 acos is steep; its input there carries rounding of its own.
+            assert!(
+                (got - want).abs() < 1e-3 * (1.0 - x.abs()).sqrt() + 3e-7,
+                "acos({x})"
             );
         }
     }

@@ -5,6 +5,7 @@
 
 pub mod dataset;
 pub mod fastmath;
+pub mod imagined;
 pub mod kernel;
 pub mod model;
 pub mod planner;

@@ -11,6 +11,7 @@
 //! not carry the payload even with perfect dynamics, and led to the leader-slot term.
 
 use super::dataset::is_angle;
+use super::imagined::{ImaginedTeam, Lane, LANES};
 use super::kernel::{self, KernelPath, PackedMember};
 use super::model::Ensemble;
 use super::{fastmath, streams};
@@ -152,6 +153,10 @@ pub struct MpcController {
     cfg: PlannerConfig,
     laws: Vec<Option<FormationLaw>>,
     rewards: RewardModel,
+    /// The laws and the reward in lanes, for the learned model's rollouts.
+    imagined: ImaginedTeam,
+    /// The model's log-variance bound (unused with the simulator).
+    bound: fastmath::LogVarBound,
     leader: usize,
     rng: ChaCha8Rng,
     mean: Vec<[f32; 4]>,
@@ -220,13 +225,30 @@ impl MpcController {
             body_rates_rad_s: Vec3::ZERO,
         };
         let hover = mapper.stick(Vec3::ZERO, 0.0, &level).to_array();
+        let laws = formation_laws(s);
+        let yaw_setpoint_rad = s.pid.yaw_setpoint_deg.to_radians();
+        let imagined = ImaginedTeam::new(
+            s.team.drones,
+            s.team.leader,
+            s.payload.enabled,
+            &laws,
+            yaw_setpoint_rad,
+            s.pid.yaw.kp,
+            rewards.clone(),
+        );
+        let bound = match &dynamics {
+            Dynamics::Learned(m) => fastmath::LogVarBound::new(&m.min_logvar, &m.max_logvar),
+            Dynamics::Simulator(_) => fastmath::LogVarBound::new(&[], &[]),
+        };
         Ok(MpcController {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            imagined,
+            bound,
             mean: vec![hover; cfg.horizon],
             hover,
-            yaw_setpoint_rad: s.pid.yaw_setpoint_deg.to_radians(),
+            yaw_setpoint_rad,
             yaw_kp: s.pid.yaw.kp,
-            laws: formation_laws(s),
+            laws,
             leader: s.team.leader,
             rewards,
             packed: std::sync::Arc::new(match &dynamics {
@@ -505,24 +527,29 @@ impl MpcController {
 }
 
 /// Rows per tile: a tile's states, inputs and activations stay in cache through all H steps.
-const TILE_ROWS: usize = 64;
+const TILE_ROWS: usize = LANES;
 /// The word of a row's stream that picks its TS1 member (the noise uses words 0, 1, …).
 const MEMBER_WORD: u64 = 1 << 32;
 
 /// One tile's working memory (one per thread, reused across plans).
 #[derive(Default)]
 struct TileScratch {
+    /// The rows' states, row after row (what the network reads and the update writes).
     states: Vec<f32>,
-    joint: Vec<Stick>,
+    /// The same states in lanes, value after value (what the law and the reward read).
+    lanes: Vec<Lane>,
+    /// The leader's planned roll, pitch and throttle of every row.
+    plan: Vec<Lane>,
+    /// Every drone's stick of every row, `4·drone + value`.
+    sticks: Vec<Lane>,
+    /// Every row's summed reward.
+    total: Vec<Lane>,
     members: Vec<usize>,
     inputs: Vec<f32>,
     gathered: Vec<f32>,
     index: Vec<usize>,
-    features: Vec<f32>,
     noise: Vec<f32>,
     spread: Vec<f32>,
-    sticks: Vec<Stick>,
-    decoded: Option<TeamState>,
     buffers: kernel::Buffers,
 }
 
@@ -572,6 +599,9 @@ impl Rollouts<'_> {
     }
 
     /// Rolls a tile of rows through the whole horizon; `out` gets each row's summed reward.
+    /// The states are kept twice: row after row for the network and its update, and in lanes
+    /// (one array of the tile's rows per state value) for the formation law and the reward,
+    /// which vectorize across rows. One transposition per step links them.
     #[inline(always)]
     fn tile_body(&self, rows: &[usize], out: &mut [f32], sc: &mut TileScratch) {
         let mpc = self.planner;
@@ -580,67 +610,67 @@ impl Rollouts<'_> {
         };
         let (s_dim, a_dim) = (model.state_dim, model.action_dim);
         let in_dim = s_dim + a_dim;
-        let per_row = a_dim / 4;
         let (h, p) = (mpc.cfg.horizon, mpc.cfg.particles);
         let members = model.members.len();
         let drones = model.drones;
         let count = rows.len();
+        debug_assert!(count <= LANES);
         let TileScratch {
             states,
-            joint,
+            lanes,
+            plan,
+            sticks,
+            total,
             members: member_of,
             inputs,
             gathered,
             index,
-            features,
             noise,
             spread,
-            sticks,
-            decoded,
             buffers,
         } = sc;
-        let decoded = decoded.get_or_insert_with(|| mpc.template.clone());
         states.clear();
         for _ in 0..count {
             states.extend_from_slice(self.state);
         }
-        joint.resize(count * per_row, Stick::default());
+        // Lanes past `count` keep the start state: computed, never read.
+        lanes.clear();
+        lanes.extend(self.state.iter().map(|v| [*v; LANES]));
+        plan.resize(3, [0.0; LANES]);
+        sticks.resize(a_dim, [0.0; LANES]);
+        total.clear();
+        total.push([0.0; LANES]);
         member_of.resize(count, 0);
         inputs.resize(count * in_dim, 0.0);
         noise.resize(s_dim, 0.0);
         spread.resize(s_dim, 0.0);
-        out.fill(0.0);
+        let plan: &mut [Lane; 3] = plan.as_mut_slice().try_into().expect("three plan lanes");
         for t in 0..h {
             let step_key = streams::key(&[self.key, t as u64]);
-            // Joint actions (the candidate's leader action, the formation law for followers),
-            // members and the network's normalized inputs.
+            // Joint actions: the candidate's leader action, the formation law for followers.
             for (i, &r) in rows.iter().enumerate() {
-                let st = &states[i * s_dim..(i + 1) * s_dim];
-                decoded.fill_from_vector(st);
-                mpc.joint_action(decoded, self.seqs[(r / p) * h + t], sticks);
-                joint[i * per_row..(i + 1) * per_row].copy_from_slice(sticks);
+                let a = self.seqs[(r / p) * h + t];
+                (plan[0][i], plan[1][i], plan[2][i]) = (a[0], a[1], a[3]);
+            }
+            mpc.imagined.joint_actions(lanes, plan, sticks);
+            // Members and the network's normalized inputs.
+            let (sn, an) = (&model.state_norm, &model.action_norm);
+            for (i, &r) in rows.iter().enumerate() {
                 member_of[i] = match mpc.cfg.propagation {
                     Propagation::TsInf => (r % p) % members,
                     Propagation::Ts1 => {
                         streams::RowStream::new(step_key, r as u64).index(MEMBER_WORD, members)
                     }
                 };
-                super::dataset::model_features(st, drones, model.payload, model.leader, features);
-                // `Normalizer::apply` written over the slices, so that it vectorizes.
                 let (xs, xa) = inputs[i * in_dim..(i + 1) * in_dim].split_at_mut(s_dim);
-                let sn = &model.state_norm;
-                for (((x, v), m), sd) in xs
-                    .iter_mut()
-                    .zip(features.iter())
-                    .zip(&sn.mean)
-                    .zip(&sn.std)
-                {
-                    *x = (v - m) / sd;
+                xs.copy_from_slice(&states[i * s_dim..(i + 1) * s_dim]);
+                super::dataset::relative_to_leader(xs, drones, model.payload, model.leader);
+                // `Normalizer::apply` written over the slices, so that it vectorizes.
+                for ((x, m), sd) in xs.iter_mut().zip(&sn.mean).zip(&sn.std) {
+                    *x = (*x - m) / sd;
                 }
-                let an = &model.action_norm;
-                let actions = sticks.iter().flat_map(|st| st.to_array());
-                for (((x, v), m), sd) in xa.iter_mut().zip(actions).zip(&an.mean).zip(&an.std) {
-                    *x = (v - m) / sd;
+                for (k, x) in xa.iter_mut().enumerate() {
+                    *x = (sticks[k][i] - an.mean[k]) / an.std[k];
                 }
             }
             for member in 0..members {
@@ -664,7 +694,7 @@ impl Rollouts<'_> {
                 for (k, &i) in index.iter().enumerate() {
                     let mean = &y[k * stride..k * stride + s_dim];
                     let raw = &y[k * stride + s_dim..k * stride + 2 * s_dim];
-                    fastmath::spread_from_logvar(raw, &model.min_logvar, &model.max_logvar, spread);
+                    mpc.bound.spread(raw, spread);
                     streams::RowStream::new(step_key, rows[i] as u64).fill_normals(0, noise);
                     let st = &mut states[i * s_dim..(i + 1) * s_dim];
                     // `Normalizer::invert` written over the slices, so that it vectorizes; the
@@ -677,18 +707,19 @@ impl Rollouts<'_> {
                         *x += (m + sp * n) * d_std + d_mean;
                     }
                     for &j in &mpc.angle_indices {
-                        st[j] = crate::control::pid::wrap_angle(st[j]);
+                        st[j] = fastmath::wrap_angle(st[j]);
                     }
                 }
             }
-            for i in 0..count {
-                decoded.fill_from_vector(&states[i * s_dim..(i + 1) * s_dim]);
-                let reward =
-                    mpc.rewards
-                        .reward(decoded, &joint[i * per_row..(i + 1) * per_row], self.goal);
-                out[i] += if reward.is_finite() { reward } else { -1e6 };
+            for (j, lane) in lanes.iter_mut().enumerate() {
+                for (i, v) in lane.iter_mut().take(count).enumerate() {
+                    *v = states[i * s_dim + j];
+                }
             }
+            mpc.imagined
+                .add_rewards(lanes, sticks, self.goal, &mut total[0]);
         }
+        out.copy_from_slice(&total[0][..count]);
     }
 }
 

@@ -1,0 +1,468 @@
+//! The imagined team of a planner tile, in lanes: the followers' formation law and the reward
+//! computed over all the tile's rows at once, one state value per array of [`LANES`] rows
+//! (structure of arrays). The same formulas as `control::formation` and `reward`, written with
+//! `fastmath`'s branch-free functions and selects, so that every loop over the lanes vectorizes
+//! and gives the same bits on every instruction set (pure IEEE arithmetic, no contraction).
+//! They agree with the scalar code to about 1e-6 (tested), not bit for bit: the real flight
+//! keeps the scalar code, whose bits old recordings replay with.
+
+// A lane loop reads several arrays at the same row: an index says it plainest.
+#![allow(clippy::needless_range_loop)]
+
+use super::fastmath::{acos, atan2, exp, sin_cos, wrap_angle};
+use crate::control::formation::FormationLaw;
+use crate::control::stick::StickMapper;
+use crate::reward::RewardModel;
+use crate::scenario::RewardKind;
+use crate::sim::state::DRONE_STATE_DIM;
+use rapier3d::glamx::Vec3;
+
+/// Rows in a tile, the width of every lane array.
+pub const LANES: usize = 64;
+
+/// One value of every row of a tile.
+pub type Lane = [f32; LANES];
+
+/// A position, velocity or attitude of every row: (x, y, z) lanes.
+#[derive(Clone, Copy)]
+struct Lanes3<'a>([&'a Lane; 3]);
+
+/// What the lane code needs of the scenario: the team's shape, the laws and the reward.
+#[derive(Debug, Clone)]
+pub struct ImaginedTeam {
+    drones: usize,
+    leader: usize,
+    payload: bool,
+    /// Follower index and its law.
+    followers: Vec<(usize, FormationLaw)>,
+    /// The leader's heading hold: set-point and gain.
+    yaw_setpoint_rad: f32,
+    yaw_kp: f32,
+    reward: RewardModel,
+}
+
+impl ImaginedTeam {
+    /// The team of a scenario's laws and reward.
+    pub fn new(
+        drones: usize,
+        leader: usize,
+        payload: bool,
+        laws: &[Option<FormationLaw>],
+        yaw_setpoint_rad: f32,
+        yaw_kp: f32,
+        reward: RewardModel,
+    ) -> ImaginedTeam {
+        ImaginedTeam {
+            drones,
+            leader,
+            payload,
+            followers: laws
+                .iter()
+                .enumerate()
+                .filter_map(|(i, l)| l.clone().map(|l| (i, l)))
+                .collect(),
+            yaw_setpoint_rad,
+            yaw_kp,
+            reward,
+        }
+    }
+
+    /// Lanes of the state values: `state[j]` is value j of every row.
+    fn body(state: &[Lane], base: usize) -> (Lanes3<'_>, Lanes3<'_>, Lanes3<'_>) {
+        let v = |k: usize| Lanes3([&state[base + k], &state[base + k + 1], &state[base + k + 2]]);
+        (v(0), v(3), v(6))
+    }
+
+    /// The joint action of every row: the leader's planned roll, pitch and throttle
+    /// (`plan[0..3]`) with its heading held, the followers' formation law. `sticks[4·d + k]` is
+    /// value k (roll, pitch, yaw rate, throttle) of drone d's stick.
+    #[inline(always)]
+    pub fn joint_actions(&self, state: &[Lane], plan: &[Lane; 3], sticks: &mut [Lane]) {
+        let (lead_pos, lead_vel, lead_att) = Self::body(state, DRONE_STATE_DIM * self.leader);
+        {
+            let out = &mut sticks[4 * self.leader..4 * self.leader + 4];
+            let (yaw_set, kp) = (self.yaw_setpoint_rad, self.yaw_kp);
+            for i in 0..LANES {
+                out[0][i] = plan[0][i].clamp(-1.0, 1.0);
+                out[1][i] = plan[1][i].clamp(-1.0, 1.0);
+                out[2][i] = (kp * wrap_angle(yaw_set - lead_att.0[2][i])).clamp(-1.0, 1.0);
+                out[3][i] = plan[2][i].clamp(-1.0, 1.0);
+            }
+        }
+        for (d, law) in &self.followers {
+            let (pos, vel, att) = Self::body(state, DRONE_STATE_DIM * d);
+            let out = &mut sticks[4 * d..4 * d + 4];
+            follower_sticks(law, pos, vel, att, lead_pos, lead_vel, out);
+        }
+    }
+
+    /// Adds every row's reward for being in `state` with `sticks` applied to `total` (a
+    /// non-finite reward counts −10⁶, as in the scalar planner).
+    #[inline(always)]
+    pub fn add_rewards(&self, state: &[Lane], sticks: &[Lane], goal: Vec3, total: &mut Lane) {
+        let r = &self.reward;
+        let c = &r.cfg;
+        let mut acc = [0.0f32; LANES];
+        let (lead_pos, lead_vel, _) = Self::body(state, DRONE_STATE_DIM * self.leader);
+        let payload_base = DRONE_STATE_DIM * self.drones;
+        let carried = if self.payload {
+            Self::body(state, payload_base).0
+        } else {
+            lead_pos
+        };
+        // Which terms the kind has: the team's (mean of every action and cable, formation,
+        // proximity), and the leader's slot and swing (all but navigation).
+        let (team, with_slot) = match c.kind {
+            RewardKind::Navigation => (false, false),
+            RewardKind::Payload => (false, true),
+            RewardKind::Team => (true, true),
+        };
+        let target = if matches!(c.kind, RewardKind::Navigation) {
+            lead_pos
+        } else {
+            carried
+        };
+        let speed = if team && self.payload {
+            Self::body(state, payload_base).1
+        } else {
+            lead_vel
+        };
+        let slot = goal + r.leader_from_payload_m;
+        let inv_scale = 1.0 / c.position_scale_m;
+        let inv_v = 1.0 / c.velocity_scale_m_s;
+        for i in 0..LANES {
+            let (ox, oy, oz) = (
+                target.0[0][i] - goal.x,
+                target.0[1][i] - goal.y,
+                target.0[2][i] - goal.z,
+            );
+            let d = (ox * ox + oy * oy + oz * oz).sqrt() / c.precision_radius_m;
+            let scaled = sq3(ox * inv_scale, oy * inv_scale, oz * inv_scale);
+            let mut v = -(c.distance_weight * scaled + c.precision_weight * (1.0 - exp(-d * d)));
+            if with_slot {
+                let (lx, ly, lz) = (
+                    lead_pos.0[0][i] - slot.x,
+                    lead_pos.0[1][i] - slot.y,
+                    lead_pos.0[2][i] - slot.z,
+                );
+                v -= c.leader_weight * sq3(lx * inv_scale, ly * inv_scale, lz * inv_scale);
+            }
+            let vel = sq3(
+                speed.0[0][i] * inv_v,
+                speed.0[1][i] * inv_v,
+                speed.0[2][i] * inv_v,
+            );
+            acc[i] = v - c.velocity_weight * vel;
+        }
+        // Actions: the leader's, or the team's mean.
+        let acting: Vec<usize> = if team {
+            (0..self.drones).collect()
+        } else {
+            vec![self.leader]
+        };
+        let action_w = c.action_weight / acting.len() as f32;
+        for &d in &acting {
+            let s = &sticks[4 * d..4 * d + 4];
+            for i in 0..LANES {
+                acc[i] -= action_w * sq4(s[0][i], s[1][i], s[2][i], s[3][i]);
+            }
+        }
+        if self.payload && with_slot && c.swing_weight != 0.0 {
+            let cables: Vec<usize> = if team {
+                (0..self.drones).collect()
+            } else {
+                vec![self.leader]
+            };
+            let w = c.swing_weight / cables.len() as f32;
+            let (ppos, _, patt) = Self::body(state, payload_base);
+            let drone_anchor = r.cables.drone_anchor_m;
+            for &d in &cables {
+                let (pos, _, att) = Self::body(state, DRONE_STATE_DIM * d);
+                let payload_anchor = r.cables.payload_anchors_m.get(d).copied();
+                let payload_anchor = payload_anchor.unwrap_or(Vec3::ZERO);
+                for i in 0..LANES {
+                    let a = rotate(att, i, drone_anchor);
+                    let b = rotate(patt, i, payload_anchor);
+                    let down = [
+                        ppos.0[0][i] + b[0] - (pos.0[0][i] + a[0]),
+                        ppos.0[1][i] + b[1] - (pos.0[1][i] + a[1]),
+                        ppos.0[2][i] + b[2] - (pos.0[2][i] + a[2]),
+                    ];
+                    let len = sq3(down[0], down[1], down[2]).sqrt();
+                    let cos = (-down[2] / len).clamp(-1.0, 1.0);
+                    let swing = if len < 1e-6 { 0.0 } else { acos(cos) };
+                    acc[i] -= w * swing;
+                }
+            }
+        }
+        if team && c.formation_weight != 0.0 {
+            let w = c.formation_weight / self.drones as f32;
+            for (d, offset) in r.offsets_m.iter().enumerate().take(self.drones) {
+                let (pos, _, _) = Self::body(state, DRONE_STATE_DIM * d);
+                for i in 0..LANES {
+                    let e = sq3(
+                        lead_pos.0[0][i] + offset[0] - pos.0[0][i],
+                        lead_pos.0[1][i] + offset[1] - pos.0[1][i],
+                        lead_pos.0[2][i] + offset[2] - pos.0[2][i],
+                    );
+                    acc[i] -= w * e;
+                }
+            }
+        }
+        if team && c.proximity_weight > 0.0 {
+            let near = 3.0 * r.collision_radius_m;
+            for a in 0..self.drones {
+                for b in a + 1..self.drones {
+                    let (pa, _, _) = Self::body(state, DRONE_STATE_DIM * a);
+                    let (pb, _, _) = Self::body(state, DRONE_STATE_DIM * b);
+                    for i in 0..LANES {
+                        let d = sq3(
+                            pa.0[0][i] - pb.0[0][i],
+                            pa.0[1][i] - pb.0[1][i],
+                            pa.0[2][i] - pb.0[2][i],
+                        )
+                        .sqrt();
+                        let x = 1.0 - d / near;
+                        acc[i] -= if d < near {
+                            c.proximity_weight * x * x
+                        } else {
+                            0.0
+                        };
+                    }
+                }
+            }
+        }
+        for (t, a) in total.iter_mut().zip(acc) {
+            *t += if a.is_finite() { a } else { -1e6 };
+        }
+    }
+}
+
+#[inline(always)]
+fn sq3(x: f32, y: f32, z: f32) -> f32 {
+    x * x + y * y + z * z
+}
+
+#[inline(always)]
+fn sq4(a: f32, b: f32, c: f32, d: f32) -> f32 {
+    a * a + b * b + c * c + d * d
+}
+
+/// `v` turned by the attitude (roll x, pitch y, yaw z; R = Rz·Ry·Rx) of row `i`.
+#[inline(always)]
+fn rotate(att: Lanes3, i: usize, v: Vec3) -> [f32; 3] {
+    let (sr, cr) = sin_cos(att.0[0][i]);
+    let (sp, cp) = sin_cos(att.0[1][i]);
+    let (sy, cy) = sin_cos(att.0[2][i]);
+    // Rx then Ry then Rz.
+    let (x1, y1, z1) = (v.x, cr * v.y - sr * v.z, sr * v.y + cr * v.z);
+    let (x2, y2, z2) = (cp * x1 + sp * z1, y1, -sp * x1 + cp * z1);
+    [cy * x2 - sy * y2, sy * x2 + cy * y2, z2]
+}
+
+/// A vector's lanes clipped to length `max` (glam's `clamp_length_max`).
+#[inline(always)]
+fn clamp_length(x: f32, y: f32, z: f32, max: f32) -> (f32, f32, f32) {
+    let l2 = sq3(x, y, z);
+    let len = l2.sqrt();
+    if l2 > max * max {
+        (max * (x / len), max * (y / len), max * (z / len))
+    } else {
+        (x, y, z)
+    }
+}
+
+/// `FormationLaw::stick` and `StickMapper::stick` over the lanes.
+#[inline(always)]
+fn follower_sticks(
+    law: &FormationLaw,
+    pos: Lanes3,
+    vel: Lanes3,
+    att: Lanes3,
+    lead_pos: Lanes3,
+    lead_vel: Lanes3,
+    out: &mut [Lane],
+) {
+    let cfg = &law.cfg;
+    let StickMapper {
+        carried_mass_kg,
+        gravity_m_s2,
+        max_tilt_rad,
+        max_thrust_n,
+    } = law.mapper;
+    let ff = if cfg.leader_velocity_feedforward {
+        1.0
+    } else {
+        0.0
+    };
+    let o = law.offset_m;
+    let [ro, po, yo, to] = out else {
+        unreachable!("a stick has four values")
+    };
+    for i in 0..LANES {
+        let u = |k: usize, off: f32| {
+            (lead_pos.0[k][i] + off - pos.0[k][i]) * cfg.kp + ff * lead_vel.0[k][i]
+        };
+        let (ux, uy, uz) = clamp_length(u(0, o.x), u(1, o.y), u(2, o.z), cfg.max_speed_m_s);
+        let (ax, ay, az) = clamp_length(
+            (ux - vel.0[0][i]) * cfg.velocity_gain,
+            (uy - vel.0[1][i]) * cfg.velocity_gain,
+            (uz - vel.0[2][i]) * cfg.velocity_gain,
+            cfg.max_accel_m_s2,
+        );
+        let yaw = att.0[2][i];
+        let yaw_stick = (law.yaw_kp * wrap_angle(law.yaw_setpoint_rad - yaw)).clamp(-1.0, 1.0);
+        let (sin_yaw, cos_yaw) = sin_cos(yaw);
+        let forward = cos_yaw * ax + sin_yaw * ay;
+        let left = -sin_yaw * ax + cos_yaw * ay;
+        let lift = (gravity_m_s2 + az).max(0.2 * gravity_m_s2);
+        let pitch = atan2(forward, lift);
+        let roll = atan2(-left * sin_cos(pitch).1, lift);
+        let tilt_cos = (sin_cos(att.0[0][i]).1 * sin_cos(att.0[1][i]).1).max(0.5);
+        let thrust_n = carried_mass_kg * lift / tilt_cos;
+        ro[i] = (roll / max_tilt_rad).clamp(-1.0, 1.0);
+        po[i] = (pitch / max_tilt_rad).clamp(-1.0, 1.0);
+        yo[i] = yaw_stick;
+        to[i] = (2.0 * thrust_n / max_thrust_n - 1.0).clamp(-1.0, 1.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::team::formation_laws;
+    use crate::scenario::Scenario;
+    use crate::sim::state::TeamState;
+    use crate::sim::{CableGeometry, Stick};
+
+    /// A team of the scenario with every row a different, plausible state.
+    fn rows(s: &Scenario) -> (ImaginedTeam, Vec<Vec<f32>>) {
+        let laws = formation_laws(s);
+        let reward = RewardModel::new(s, CableGeometry::nominal(s).unwrap());
+        let team = ImaginedTeam::new(
+            s.team.drones,
+            s.team.leader,
+            s.payload.enabled,
+            &laws,
+            s.pid.yaw_setpoint_deg.to_radians(),
+            s.pid.yaw.kp,
+            reward,
+        );
+        let start = crate::sim::Simulation::new(s, 5)
+            .unwrap()
+            .true_state()
+            .to_vector();
+        let states = (0..LANES)
+            .map(|i| {
+                start
+                    .iter()
+                    .enumerate()
+                    .map(|(j, v)| {
+                        // A deterministic spread: up to ±0.8 m, m/s, rad around the start.
+                        let w = ((i * 37 + j * 11) % 97) as f32 / 97.0 - 0.5;
+                        v + 1.6 * w * if i % 3 == 0 { 1.0 } else { 0.3 }
+                    })
+                    .collect::<Vec<f32>>()
+            })
+            .map(|mut st| {
+                // Some rows with two drones close enough for the proximity term.
+                if s.team.drones > 1 && st[0] > start[0] {
+                    for k in 0..3 {
+                        st[DRONE_STATE_DIM + k] = st[k] + 0.05 * (k as f32 + 1.0);
+                    }
+                }
+                st
+            })
+            .collect();
+        (team, states)
+    }
+
+    fn lanes_of(states: &[Vec<f32>]) -> Vec<Lane> {
+        (0..states[0].len())
+            .map(|j| std::array::from_fn(|i| states[i][j]))
+            .collect()
+    }
+
+    fn close(a: f32, b: f32) -> bool {
+        (a - b).abs() <= 2e-5 * (1.0 + b.abs())
+    }
+
+    #[test]
+    fn lanes_agree_with_the_scalar_law_and_reward() {
+        let base = Scenario::embedded_default();
+        let mut kinds = Vec::new();
+        for kind in [
+            RewardKind::Team,
+            RewardKind::Payload,
+            RewardKind::Navigation,
+        ] {
+            let mut s = base.clone();
+            s.reward.kind = kind;
+            s.reward.formation_weight = 0.7;
+            s.reward.proximity_weight = 2.0;
+            s.reward.precision_weight = 0.5;
+            kinds.push(s);
+        }
+        for file in ["single.toml", "single_payload.toml", "quad.toml"] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("scenarios")
+                .join(file);
+            kinds.push(Scenario::from_file(&path).unwrap());
+        }
+        for s in kinds {
+            let (team, states) = rows(&s);
+            let lanes = lanes_of(&states);
+            let plan: [Lane; 3] = std::array::from_fn(|k| {
+                std::array::from_fn(|i| ((i * 7 + k * 13) % 23) as f32 / 11.0 - 1.0)
+            });
+            let mut sticks = vec![[0.0f32; LANES]; 4 * s.team.drones];
+            team.joint_actions(&lanes, &plan, &mut sticks);
+            let mut total = [0.0f32; LANES];
+            team.add_rewards(&lanes, &sticks, Vec3::new(3.0, -2.0, 2.5), &mut total);
+            let laws = formation_laws(&s);
+            let mut decoded =
+                TeamState::from_vector(&states[0], s.team.drones, s.payload.enabled).unwrap();
+            for (i, st) in states.iter().enumerate() {
+                decoded.fill_from_vector(st);
+                let lead = &decoded.drones[s.team.leader];
+                for (d, law) in laws.iter().enumerate() {
+                    let want = match law {
+                        Some(law) => law.stick(&decoded.drones[d], lead).to_array(),
+                        None => {
+                            let yaw = crate::control::pid::wrap_angle(
+                                s.pid.yaw_setpoint_deg.to_radians() - lead.attitude_rad.z,
+                            );
+                            Stick {
+                                roll: plan[0][i],
+                                pitch: plan[1][i],
+                                yaw_rate: s.pid.yaw.kp * yaw,
+                                throttle: plan[2][i],
+                            }
+                            .clamped()
+                            .to_array()
+                        }
+                    };
+                    for k in 0..4 {
+                        let got = sticks[4 * d + k][i];
+                        assert!(
+                            close(got, want[k]),
+                            "row {i} drone {d} stick {k}: {got} vs {want:?}"
+                        );
+                    }
+                }
+                let actions: Vec<Stick> = (0..s.team.drones)
+                    .map(|d| Stick::from_array(std::array::from_fn(|k| sticks[4 * d + k][i])))
+                    .collect();
+                let want = team
+                    .reward
+                    .reward(&decoded, &actions, Vec3::new(3.0, -2.0, 2.5));
+                assert!(
+                    (total[i] - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                    "{:?} row {i}: reward {} vs {want}",
+                    s.reward.kind,
+                    total[i]
+                );
+            }
+        }
+    }
+}
