@@ -517,16 +517,22 @@ pub fn bench_planning(
     let random_shooting = time_plans(rs)?;
     let cem = time_plans(cem)?;
 
-    // The forward alone, one thread: 4,000 rows through each member.
+    // The forward alone, one thread: 4,000 rows through each member, in calls of 64 rows as
+    // the planner's tiles make them (a tile's activations stay in cache; 4,000 rows at once
+    // would measure the memory instead).
     let rows = 4_000;
+    let tile = 64;
     let x: Vec<f32> = (0..rows * 57).map(|i| ((i as f32) * 0.001).sin()).collect();
     let flops = flops_per_row * (rows * packed.len()) as f64;
     let mut buffers = Buffers::default();
     let mut time_forward = |path: KernelPath, rows: usize| {
-        forward(path, &packed[0], &x, 57, rows, &mut buffers);
+        forward(path, &packed[0], &x, 57, tile.min(rows), &mut buffers);
         let t = Instant::now();
         for member in &packed {
-            forward(path, member, &x, 57, rows, &mut buffers);
+            for r0 in (0..rows).step_by(tile) {
+                let n = tile.min(rows - r0);
+                forward(path, member, &x[r0 * 57..], 57, n, &mut buffers);
+            }
         }
         flops_per_row * (rows * packed.len()) as f64 / t.elapsed().as_secs_f64() / 1e9
     };
