@@ -87,8 +87,10 @@ pub struct PlannerConfig {
 
 /// Version of the planner's arithmetic and random streams. 1: single thread, gemm forward,
 /// one sequential ChaCha stream. 2: the fixed-order kernel and counter-based streams per row,
-/// the same bits on any thread count and kernel path.
-pub const PLANNER_VERSION: u32 = 2;
+/// the same bits on any thread count and kernel path. 3: the imagined team's formation law and
+/// reward in lanes (`pets::imagined`, polynomial trigonometry) and the log-variance bound with
+/// one exp.
+pub const PLANNER_VERSION: u32 = 3;
 
 fn first_version() -> u32 {
     1
