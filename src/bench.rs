@@ -619,6 +619,8 @@ pub struct LiveMpcBenchResult {
     pub episodes: u64,
     /// Successful episodes.
     pub successes: u64,
+    /// Episodes that ended with the payload within the success radius.
+    pub held_at_end: u64,
 }
 
 /// Flies `episodes` episodes (seeds from 7000) of `s` with `model` under `cfg`, timing each
@@ -640,6 +642,7 @@ pub fn bench_live_mpc(
     let mut steps_ms = Vec::new();
     let mut iterations = 0u64;
     let mut successes = 0;
+    let mut held_at_end = 0;
     let started = Instant::now();
     let mut sim_s = 0.0;
     for episode in 0..episodes {
@@ -653,6 +656,7 @@ pub fn bench_live_mpc(
             if report.termination.is_some() {
                 let summary = runner.summary();
                 successes += u64::from(summary.success);
+                held_at_end += u64::from(summary.held_at_end);
                 sim_s += summary.sim_time_s;
                 break;
             }
@@ -679,5 +683,6 @@ pub fn bench_live_mpc(
         realtime_factor: sim_s / wall,
         episodes,
         successes,
+        held_at_end,
     })
 }

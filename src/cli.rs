@@ -1145,6 +1145,7 @@ fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
         lap(&format!("iteration {k}: MPC flight"));
         data.extend(&fresh.finish())?;
         let successes = summaries.iter().filter(|s| s.success).count();
+        let held = summaries.iter().filter(|s| s.held_at_end).count();
         println!(
             "{}",
             serde_json::json!({
@@ -1156,6 +1157,7 @@ fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
                 "episode_returns": summaries.iter().map(|s| s.return_).collect::<Vec<_>>(),
                 "final_errors_m": summaries.iter().map(|s| s.final_payload_error_m).collect::<Vec<_>>(),
                 "success_rate": successes as f64 / summaries.len().max(1) as f64,
+                "held_at_end_rate": held as f64 / summaries.len().max(1) as f64,
             })
         );
     }
@@ -1210,6 +1212,7 @@ fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
 fn totals(summaries: &[EpisodeSummary]) -> String {
     let n = summaries.len() as f32;
     let ok = summaries.iter().filter(|s| s.success).count();
+    let held = summaries.iter().filter(|s| s.held_at_end).count();
     let mean_err = summaries
         .iter()
         .map(|s| s.final_payload_error_m)
@@ -1220,17 +1223,19 @@ fn totals(summaries: &[EpisodeSummary]) -> String {
         .map(|s| s.max_swing_deg)
         .fold(0.0, f32::max);
     format!(
-        "success {ok}/{} · mean final error {mean_err:.3} m · max swing {max_swing:.1}°",
-        summaries.len()
+        "success {ok}/{n} · held at end {held}/{n} · mean final error {mean_err:.3} m · max swing \
+         {max_swing:.1}°",
+        n = summaries.len()
     )
 }
 
 fn table_header() -> String {
     format!(
-        "{:>4} {:>6} {:>7} {:>10} {:>9} {:>11} {:>9} {:>6} {:>7}  {}",
+        "{:>4} {:>6} {:>7} {:>4} {:>10} {:>9} {:>11} {:>9} {:>6} {:>7}  {}",
         "ep",
         "seed",
         "success",
+        "held",
         "final_err",
         "max_swing",
         "formation",
@@ -1243,10 +1248,11 @@ fn table_header() -> String {
 
 fn table_row(s: &EpisodeSummary) -> String {
     format!(
-        "{:>4} {:>6} {:>7} {:>8.3} m {:>7.1} ° {:>9.3} m {:>9.2} {:>6} {:>7.2}  {}",
+        "{:>4} {:>6} {:>7} {:>4} {:>8.3} m {:>7.1} ° {:>9.3} m {:>9.2} {:>6} {:>7.2}  {}",
         s.episode,
         s.seed,
         if s.success { "yes" } else { "no" },
+        if s.held_at_end { "yes" } else { "no" },
         s.final_payload_error_m,
         s.max_swing_deg,
         s.mean_formation_error_m,
@@ -1349,11 +1355,12 @@ fn print_inspection(file: &Path, i: &Inspection) {
     for e in &i.episodes {
         match &e.summary {
             Some(s) => println!(
-                "  {:>3} seed {:<6} {:<12} success {:<5} final error {:.3} m, max swing {:.1}°, formation {:.3} m, return {:.2}, {} steps",
+                "  {:>3} seed {:<6} {:<12} success {:<5} held at end {:<5} final error {:.3} m, max swing {:.1}°, formation {:.3} m, return {:.2}, {} steps",
                 e.episode,
                 e.seed,
                 s.termination,
                 s.success,
+                s.held_at_end,
                 s.final_payload_error_m,
                 s.max_swing_deg,
                 s.mean_formation_error_m,
@@ -1497,7 +1504,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
             let r = measure_live_mpc(model)?;
             if !args.json {
                 println!(
-                    "live MPC (shipped model {}, default planner): {:.1} ms per control step (p50 {:.1}, p99 {:.1}, {} of {} over) of a {:.0} ms period, {:.2}× real time, {}/{} episodes succeeded",
+                    "live MPC (shipped model {}, default planner): {:.1} ms per control step (p50 {:.1}, p99 {:.1}, {} of {} over) of a {:.0} ms period, {:.2}× real time, {}/{} episodes succeeded, {} held at end",
                     r.network,
                     r.step_ms_mean,
                     r.step_ms_p50,
@@ -1507,7 +1514,8 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
                     r.control_period_ms,
                     r.realtime_factor,
                     r.successes,
-                    r.episodes
+                    r.episodes,
+                    r.held_at_end
                 );
             }
             Some(r)

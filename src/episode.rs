@@ -21,8 +21,13 @@ pub struct EpisodeSummary {
     pub seed: u64,
     /// The controller that flew it (at the end, for a session that switched modes).
     pub controller: String,
-    /// Held within the success radius for the hold time, and did not crash.
+    /// Held within the success radius for the hold time (at any point), and did not crash.
     pub success: bool,
+    /// The carried point within the success radius at the end of the episode, and no crash:
+    /// an episode that held the goal once and drifted away succeeded but did not hold at end.
+    /// (False in recordings made before the field existed.)
+    #[serde(default)]
+    pub held_at_end: bool,
     /// Distance of the carried point (payload, or leader) from the goal at the end, m.
     pub final_payload_error_m: f32,
     /// Largest swing of any cable during the episode, degrees.
@@ -330,6 +335,9 @@ impl EpisodeRunner {
             seed: self.seed,
             controller: self.controller_name.clone(),
             success: self.succeeded && !termination.is_failure(),
+            held_at_end: self.steps > 0
+                && !termination.is_failure()
+                && self.final_error_m < self.scenario.episode.success_radius_m,
             final_payload_error_m: self.final_error_m,
             max_swing_deg: self.max_swing_deg,
             mean_formation_error_m: if self.steps > 0 {

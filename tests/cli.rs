@@ -37,6 +37,7 @@ fn fly_json_prints_one_object_per_episode() {
             "episode",
             "seed",
             "success",
+            "held_at_end",
             "final_payload_error_m",
             "max_swing_deg",
             "mean_formation_error_m",

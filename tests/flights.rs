@@ -45,6 +45,7 @@ fn pid_team_reaches_ten_random_waypoints_in_a_row_in_wind() {
             s.max_swing_deg
         );
         assert_eq!(s.termination, "timeout");
+        assert!(s.held_at_end, "episode {}: {s:?}", s.episode);
     }
     // The goals really are different places.
     let goals: std::collections::BTreeSet<_> = summaries
@@ -64,6 +65,49 @@ fn pid_flies_every_shipped_scenario() {
     }
 }
 
+/// The team flies to the goal, holds it, then (after 15 s) flies 3 m away from it.
+struct HoldThenLeave {
+    team: TeamController,
+    steps: u64,
+}
+
+impl skyhaul::control::Controller for HoldThenLeave {
+    fn name(&self) -> &'static str {
+        "hold_then_leave"
+    }
+    fn reset(&mut self) {
+        self.team.reset();
+        self.steps = 0;
+    }
+    fn act(
+        &mut self,
+        state: &skyhaul::sim::state::TeamState,
+        goal_m: rapier3d::glamx::Vec3,
+        actions: &mut [skyhaul::control::Stick],
+    ) {
+        self.steps += 1;
+        let away = if self.steps > 300 {
+            rapier3d::glamx::Vec3::new(3.0, 0.0, 0.0)
+        } else {
+            rapier3d::glamx::Vec3::ZERO
+        };
+        self.team.act(state, goal_m + away, actions);
+    }
+}
+
+#[test]
+fn an_episode_that_held_the_goal_and_left_it_succeeded_but_did_not_hold_at_end() {
+    let s = shipped("default");
+    let mut controller = HoldThenLeave {
+        team: TeamController::new(&s),
+        steps: 0,
+    };
+    let summary = run_episode(&s, &mut controller, 0, episode_seed(1, 0), &mut |_| {}).unwrap();
+    assert!(summary.success, "{summary:?}");
+    assert!(!summary.held_at_end, "{summary:?}");
+    assert!(summary.final_payload_error_m > 2.0, "{summary:?}");
+}
+
 #[test]
 fn stop_on_success_ends_early_with_success() {
     let mut s = shipped("single");
@@ -71,6 +115,7 @@ fn stop_on_success_ends_early_with_success() {
     let mut controller = TeamController::new(&s);
     let summary = run_episode(&s, &mut controller, 0, 3, &mut |_| {}).unwrap();
     assert!(summary.success);
+    assert!(summary.held_at_end);
     assert_eq!(summary.termination, "success");
     assert!(summary.sim_time_s < s.episode.duration_s as f64);
 }

@@ -85,9 +85,15 @@ pub fn run_attached(
                         if v["event"] == "start" {
                             d.seed = v["seed"].as_u64().unwrap_or(0);
                         } else if v["event"] == "end" {
+                            let s = &v["summary"];
                             d.message = format!(
-                                "episode {} ended: {}",
-                                v["episode"], v["summary"]["termination"]
+                                "episode {} ended: {} · success {} · held at end {} · final \
+                                 error {:.2} m",
+                                v["episode"],
+                                s["termination"].as_str().unwrap_or("?"),
+                                s["success"],
+                                s["held_at_end"],
+                                s["final_payload_error_m"].as_f64().unwrap_or(f64::NAN)
                             );
                         }
                     }

@@ -326,10 +326,11 @@ pub fn simulation_loop(
             }
             if message != "episode reset" {
                 message = format!(
-                    "episode {} ended: {} · success {} · final error {:.2} m",
+                    "episode {} ended: {} · success {} · held at end {} · final error {:.2} m",
                     summary.episode,
                     summary.termination,
                     summary.success,
+                    summary.held_at_end,
                     summary.final_payload_error_m
                 );
             }
