@@ -137,6 +137,13 @@ pub struct PlannerArgs {
     /// same bits for any count.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Score plans against a reference that moves from the payload toward the goal at this
+    /// speed, m/s (with `--reference-accel`), instead of the goal itself.
+    #[arg(long)]
+    pub reference_speed: Option<f32>,
+    /// The reference's acceleration limit, m/s².
+    #[arg(long, default_value_t = 0.4, requires = "reference_speed")]
+    pub reference_accel: f32,
 }
 
 impl Default for PlannerArgs {
@@ -153,6 +160,8 @@ impl Default for PlannerArgs {
             elites: 5,
             iterations: 2,
             threads: None,
+            reference_speed: None,
+            reference_accel: 0.4,
         }
     }
 }
@@ -173,6 +182,12 @@ impl PlannerArgs {
             threads: self.threads.unwrap_or(0),
             deadline_s: None,
             version: crate::pets::planner::PLANNER_VERSION,
+            reference: self.reference_speed.map(|speed_m_s| {
+                crate::pets::planner::ReferenceLimits {
+                    speed_m_s,
+                    accel_m_s2: self.reference_accel,
+                }
+            }),
         }
     }
 }

@@ -83,6 +83,22 @@ pub struct PlannerConfig {
     /// before the field existed reads as version 1.
     #[serde(default = "first_version")]
     pub version: u32,
+    /// Score the imagined carried point against a moving reference instead of the goal: a point
+    /// that starts at the carried point when the controller starts and moves toward the goal at
+    /// ≤ `speed` m/s and ≤ `accel` m/s² (the PID leader's kind of reference,
+    /// `control::pid::Reference`), advanced once per control step; each step of the horizon is
+    /// scored against its continuation, and the leader's slot follows it. `None`: the goal.
+    #[serde(default)]
+    pub reference: Option<ReferenceLimits>,
+}
+
+/// Speed and acceleration limits of [`PlannerConfig::reference`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReferenceLimits {
+    /// m/s.
+    pub speed_m_s: f32,
+    /// m/s².
+    pub accel_m_s2: f32,
 }
 
 /// Version of the planner's arithmetic and random streams. 1: single thread, gemm forward,
@@ -111,6 +127,7 @@ impl Default for PlannerConfig {
             threads: 0,
             deadline_s: None,
             version: PLANNER_VERSION,
+            reference: None,
         }
     }
 }
@@ -175,6 +192,10 @@ pub struct MpcController {
     /// Heading the leader holds, rad, and the gain that holds it.
     yaw_setpoint_rad: f32,
     yaw_kp: f32,
+    /// The control period, s (the reference's step).
+    dt_s: f32,
+    /// The moving reference the plans are scored against, if the config asks for one.
+    reference: Option<crate::control::pid::Reference>,
     plans: u64,
     last_best_return: f32,
     /// CEM iterations the last plan ran.
@@ -212,6 +233,14 @@ impl MpcController {
             cfg.version,
             PLANNER_VERSION
         );
+        if let Some(r) = cfg.reference {
+            anyhow::ensure!(
+                r.speed_m_s > 0.0 && r.accel_m_s2 > 0.0 && r.speed_m_s.is_finite() && r.accel_m_s2.is_finite(),
+                "the planner's reference needs a positive, finite speed and acceleration (got {} m/s, {} m/s²)",
+                r.speed_m_s,
+                r.accel_m_s2
+            );
+        }
         let rewards = RewardModel::new(s, CableGeometry::nominal(s).map_err(anyhow::Error::msg)?);
         let template = TeamState::from_vector(
             &vec![0.0; crate::sim::state::state_dim(s.team.drones, s.payload.enabled)],
@@ -269,6 +298,8 @@ impl MpcController {
                 .collect(),
             dynamics,
             cfg,
+            dt_s: s.world.control_dt_s,
+            reference: None,
             plans: 0,
             last_best_return: 0.0,
             last_iterations: 0,
@@ -320,21 +351,47 @@ impl MpcController {
     /// The expected return of each of `n` leader sequences (`n × H`), from `state`.
     /// `iteration` numbers the evaluations of one plan (CEM's iterations): with the plan count
     /// and the seed it keys the rollouts' random streams.
+    /// `targets` holds the point the carried body is scored against at each step of the
+    /// horizon (the goal, or a reference moving toward it).
     pub fn evaluate(
         &mut self,
         state: &[f32],
-        goal: Vec3,
+        targets: &[Vec3],
         seqs: &[[f32; 4]],
         n: usize,
         iteration: u64,
     ) -> Vec<f32> {
         match &self.dynamics {
-            Dynamics::Learned(_) => self.evaluate_learned(state, goal, seqs, n, iteration),
+            Dynamics::Learned(_) => self.evaluate_learned(state, targets, seqs, n, iteration),
             Dynamics::Simulator(s) => {
                 let s = std::sync::Arc::clone(s);
-                self.evaluate_simulated(&s, state, goal, seqs, n)
+                self.evaluate_simulated(&s, state, targets, seqs, n)
             }
         }
+    }
+
+    /// The scoring target of each step of the horizon toward `goal`: the goal, or the
+    /// reference's continuation (the reference starts at the carried point of the first state
+    /// it sees).
+    fn targets(&mut self, state: &TeamState, goal: Vec3) -> Vec<Vec3> {
+        let h = self.cfg.horizon;
+        let Some(limits) = self.cfg.reference else {
+            return vec![goal; h];
+        };
+        let carried = state.carried_position_m(self.leader);
+        let dt = self.dt_s;
+        let reference = self
+            .reference
+            .get_or_insert_with(|| crate::control::pid::Reference::at(carried));
+        let mut ahead = *reference;
+        let targets = (0..h)
+            .map(|_| {
+                ahead.advance(goal, limits.speed_m_s, limits.accel_m_s2, dt);
+                ahead.position_m
+            })
+            .collect();
+        reference.advance(goal, limits.speed_m_s, limits.accel_m_s2, dt);
+        targets
     }
 
     /// Returns with the simulator as the model: every row a fresh world set to `state`.
@@ -342,7 +399,7 @@ impl MpcController {
         &self,
         s: &Scenario,
         state: &[f32],
-        goal: Vec3,
+        targets: &[Vec3],
         seqs: &[[f32; 4]],
         n: usize,
     ) -> Vec<f32> {
@@ -364,7 +421,7 @@ impl MpcController {
                         self.joint_action(&now, seqs[c * h + t], &mut sticks);
                         match sim.step_control(&sticks) {
                             Ok(None) => {
-                                let r = self.rewards.reward(&sim.true_state(), &sticks, goal);
+                                let r = self.rewards.reward(&sim.true_state(), &sticks, targets[t]);
                                 total += if r.is_finite() { r } else { -1e6 };
                             }
                             // A crash costs as much as the worst imaginable rest of the horizon.
@@ -383,7 +440,7 @@ impl MpcController {
     fn evaluate_learned(
         &mut self,
         state: &[f32],
-        goal: Vec3,
+        targets: &[Vec3],
         seqs: &[[f32; 4]],
         n: usize,
         iteration: u64,
@@ -415,7 +472,7 @@ impl MpcController {
         let job = Rollouts {
             planner: self,
             state,
-            goal,
+            targets,
             seqs,
             key,
         };
@@ -449,13 +506,14 @@ impl MpcController {
         self.plans += 1;
         let h = self.cfg.horizon;
         let current = state.to_vector();
+        let targets = self.targets(state, goal);
         match self.cfg.optimizer {
             Optimizer::Random => {
                 let n = self.cfg.sequences;
                 let seqs: Vec<[f32; 4]> = (0..n * h)
                     .map(|_| [0; 4].map(|_| self.rng.random_range(-1.0f32..=1.0)))
                     .collect();
-                let returns = self.evaluate(&current, goal, &seqs, n, 0);
+                let returns = self.evaluate(&current, &targets, &seqs, n, 0);
                 self.last_iterations = 1;
                 let best = (0..n)
                     .max_by(|a, b| returns[*a].total_cmp(&returns[*b]))
@@ -502,7 +560,7 @@ impl MpcController {
                             a
                         })
                         .collect();
-                    let returns = self.evaluate(&current, goal, &seqs, n, iteration as u64);
+                    let returns = self.evaluate(&current, &targets, &seqs, n, iteration as u64);
                     let mut order: Vec<usize> = (0..n).collect();
                     order.sort_by(|a, b| returns[*b].total_cmp(&returns[*a]));
                     self.last_best_return = returns[order[0]];
@@ -559,7 +617,8 @@ struct TileScratch {
 struct Rollouts<'a> {
     planner: &'a MpcController,
     state: &'a [f32],
-    goal: Vec3,
+    /// The scoring target of each step.
+    targets: &'a [Vec3],
     seqs: &'a [[f32; 4]],
     /// Key of this plan and iteration's random streams.
     key: u64,
@@ -719,7 +778,7 @@ impl Rollouts<'_> {
                 }
             }
             mpc.imagined
-                .add_rewards(lanes, sticks, self.goal, &mut total[0]);
+                .add_rewards(lanes, sticks, self.targets[t], &mut total[0]);
         }
         out.copy_from_slice(&total[0][..count]);
     }
@@ -734,6 +793,7 @@ impl Controller for MpcController {
         self.rng = ChaCha8Rng::seed_from_u64(self.cfg.seed);
         self.mean = vec![self.hover; self.cfg.horizon];
         self.plans = 0;
+        self.reference = None;
         // A recorded iteration count is kept: a replayed switch into MPC resets the planner
         // after the count for that very step was given.
     }
@@ -784,6 +844,64 @@ mod tests {
             out.push(mpc.last_best_return().to_bits());
         }
         out
+    }
+
+    #[test]
+    fn a_reference_leads_from_the_payload_to_the_goal_within_its_limits() {
+        let s = Scenario::embedded_default();
+        let model = Ensemble::random(45, 12, 3, true, &[16], 2, 1);
+        let cfg = PlannerConfig {
+            horizon: 40,
+            reference: Some(ReferenceLimits {
+                speed_m_s: 1.0,
+                accel_m_s2: 0.4,
+            }),
+            ..PlannerConfig::default()
+        };
+        let mut mpc = MpcController::new(&s, model.clone(), cfg.clone()).unwrap();
+        let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+        let start = state.payload.unwrap().position_m;
+        let goal = start + Vec3::new(4.0, 0.0, 0.0);
+        let targets = mpc.targets(&state, goal);
+        // The next plan continues the same reference one step on, wherever the team is.
+        let next = mpc.targets(
+            &crate::sim::Simulation::new(&s, 4).unwrap().true_state(),
+            goal,
+        );
+        assert_eq!(next[0], targets[1]);
+        mpc.reset();
+        assert_eq!(mpc.targets(&state, goal), targets);
+        assert_eq!(targets.len(), 40);
+        let dt = s.world.control_dt_s;
+        let mut previous = start;
+        for t in &targets {
+            let step = t.distance(previous);
+            assert!(step <= 1.0 * dt + 1e-4, "{step}");
+            assert!(t.distance(goal) < previous.distance(goal) + 1e-4);
+            previous = *t;
+        }
+        // 2 s at 0.4 m/s² from rest: 0.8 m along.
+        assert!(
+            (targets[39].x - start.x - 0.8).abs() < 0.1,
+            "{:?}",
+            targets[39]
+        );
+        // Without a reference every step scores against the goal.
+        let mut plain = MpcController::new(&s, model.clone(), PlannerConfig::default()).unwrap();
+        assert!(plain.targets(&state, goal).iter().all(|t| *t == goal));
+        // Limits that are not positive are refused with a reason.
+        let bad = PlannerConfig {
+            reference: Some(ReferenceLimits {
+                speed_m_s: 0.0,
+                accel_m_s2: 0.4,
+            }),
+            ..cfg
+        };
+        let err = MpcController::new(&s, model, bad)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("reference"), "{err}");
     }
 
     #[test]
