@@ -446,6 +446,45 @@ pub struct PlanningBenchResult {
     pub fused_speedup: f64,
     /// Training samples per second (B = 5, batch 256, Gaussian NLL + Adam).
     pub training_samples_per_s: f64,
+    /// The same planning steps with `--precision bf16` (AMX), where the CPU has it.
+    pub bf16: Option<Bf16PlanningResult>,
+}
+
+/// Planning figures in bf16 on AMX.
+#[derive(Debug, Clone, Serialize)]
+pub struct Bf16PlanningResult {
+    /// Measured bf16 tile-product peak of one thread, GFLOP/s.
+    pub amx_peak_gflops_one_thread: f64,
+    /// Of `threads` threads together, GFLOP/s.
+    pub amx_peak_gflops: f64,
+    /// Random shooting N = 1000 (percent of the bf16 peak of the threads used).
+    pub random_shooting: PlanTiming,
+    /// CEM 400 × 5.
+    pub cem: PlanTiming,
+    /// The bf16 forward on one thread, in calls of 64 rows, GFLOP/s.
+    pub forward_gflops: f64,
+}
+
+/// The measured bf16 AMX peak of `threads` threads running at once, GFLOP/s.
+pub fn measure_amx_peak(threads: usize, seconds: f64) -> f64 {
+    let per_thread = |_| {
+        let mut iters = 1u64 << 12;
+        loop {
+            let t = Instant::now();
+            let flops = crate::pets::amx::peak_loop(iters);
+            let wall = t.elapsed().as_secs_f64();
+            if wall >= seconds || iters >= 1 << 40 {
+                return flops / wall / 1e9;
+            }
+            iters *= 2;
+        }
+    };
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads.max(1))
+            .map(|i| scope.spawn(move || per_thread(i)))
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or(0.0)).sum()
+    })
 }
 
 /// Measures planning (`plans` timed calls per optimizer after a warm-up, on `threads`
@@ -467,7 +506,7 @@ pub fn bench_planning(
     let kernel = KernelPath::from_env().map_err(anyhow::Error::msg)?;
     let fma_peak_gflops_one_thread = measure_fma_peak(1, 0.3);
     let fma_peak_gflops = measure_fma_peak(threads, 0.3);
-    let time_plans = |cfg: PlannerConfig| -> anyhow::Result<PlanTiming> {
+    let time_plans = |cfg: PlannerConfig, peak_gflops: f64| -> anyhow::Result<PlanTiming> {
         let rows = (cfg.sequences * cfg.particles * cfg.horizon) as f64;
         let evaluations = match cfg.optimizer {
             Optimizer::Random => 1.0,
@@ -493,7 +532,7 @@ pub fn bench_planning(
             calls_ms,
             gflop_per_plan,
             gflops,
-            percent_of_peak: 100.0 * gflops / fma_peak_gflops,
+            percent_of_peak: 100.0 * gflops / peak_gflops,
         })
     };
     let rs = PlannerConfig {
@@ -514,8 +553,42 @@ pub fn bench_planning(
         propagation: Propagation::TsInf,
         ..PlannerConfig::default()
     };
-    let random_shooting = time_plans(rs)?;
-    let cem = time_plans(cem)?;
+    let random_shooting = time_plans(rs.clone(), fma_peak_gflops)?;
+    let cem_timing = time_plans(cem.clone(), fma_peak_gflops)?;
+    let bf16 = if crate::pets::amx::available() {
+        use crate::pets::planner::Precision;
+        let amx_peak_gflops = measure_amx_peak(threads, 0.3);
+        let in_bf16 = |c: &PlannerConfig| PlannerConfig {
+            precision: Precision::Bf16,
+            ..c.clone()
+        };
+        let random_shooting = time_plans(in_bf16(&rs), amx_peak_gflops)?;
+        let cem = time_plans(in_bf16(&cem), amx_peak_gflops)?;
+        let member = crate::pets::amx::Bf16Member::pack(&model.members[0]);
+        let rows = 4_000;
+        let x: Vec<f32> = (0..rows * 57).map(|i| ((i as f32) * 0.001).sin()).collect();
+        let mut buffers = crate::pets::amx::Bf16Buffers::default();
+        crate::pets::amx::forward(&member, &x, 57, 64, &mut buffers);
+        let t = Instant::now();
+        for _ in 0..model.members.len() {
+            for r0 in (0..rows).step_by(64) {
+                let n = 64.min(rows - r0);
+                crate::pets::amx::forward(&member, &x[r0 * 57..], 57, n, &mut buffers);
+            }
+        }
+        let forward_gflops =
+            flops_per_row * (rows * model.members.len()) as f64 / t.elapsed().as_secs_f64() / 1e9;
+        Some(Bf16PlanningResult {
+            amx_peak_gflops_one_thread: measure_amx_peak(1, 0.3),
+            amx_peak_gflops,
+            random_shooting,
+            cem,
+            forward_gflops,
+        })
+    } else {
+        None
+    };
+    let cem = cem_timing;
 
     // The forward alone, one thread: 4,000 rows through each member, in calls of 64 rows as
     // the planner's tiles make them (a tile's activations stay in cache; 4,000 rows at once
@@ -584,6 +657,7 @@ pub fn bench_planning(
         dfdx_forward_gflops,
         fused_speedup: forward_gflops / dfdx_forward_gflops,
         training_samples_per_s: report.samples_per_s,
+        bf16,
     })
 }
 

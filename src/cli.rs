@@ -144,6 +144,10 @@ pub struct PlannerArgs {
     /// The reference's acceleration limit, m/s².
     #[arg(long, default_value_t = 0.4, requires = "reference_speed")]
     pub reference_accel: f32,
+    /// The network's arithmetic in the rollouts: f32 (the same bits on every x86-64 CPU) or
+    /// bf16 on AMX (faster; needs a CPU with AMX to make or re-make the plans).
+    #[arg(long, value_enum, default_value = "f32")]
+    pub precision: crate::pets::planner::Precision,
 }
 
 impl Default for PlannerArgs {
@@ -162,6 +166,7 @@ impl Default for PlannerArgs {
             threads: None,
             reference_speed: None,
             reference_accel: 0.4,
+            precision: crate::pets::planner::Precision::F32,
         }
     }
 }
@@ -188,6 +193,7 @@ impl PlannerArgs {
                     accel_m_s2: self.reference_accel,
                 }
             }),
+            precision: self.precision,
         }
     }
 }

@@ -160,6 +160,34 @@ fn a_live_flight_cut_short_by_its_deadline_replans_bit_for_bit() {
     );
 }
 
+/// A bf16 flight (AMX) records its precision and replans bit for bit on this CPU; without AMX
+/// the flight is refused with the reason.
+#[test]
+fn a_bf16_flight_replans_bit_for_bit_where_amx_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
+    tiny_model(&p("d.skyds"), &p("m.json"));
+    let file = p("bf16.mcap");
+    let fly = fly_tiny_mpc(
+        &p("m.json"),
+        &file,
+        &["--precision", "bf16", "--threads", "2", "--duration", "1.5"],
+    );
+    if !skyhaul::pets::amx::available() {
+        assert!(!fly.status.success());
+        assert!(text(&fly).contains("AMX"), "{}", text(&fly));
+        return;
+    }
+    assert!(fly.status.success(), "{}", text(&fly));
+    let replan = skyhaul(&["replay", &file, "--replan"]);
+    assert!(replan.status.success(), "{}", text(&replan));
+    assert!(
+        text(&replan).contains("physics and controllers"),
+        "{}",
+        text(&replan)
+    );
+}
+
 #[test]
 fn mpc_without_a_fitting_model_says_why() {
     let out = skyhaul(&[

@@ -3,6 +3,7 @@
 //! x86-64 path), counter-based random streams for the rollouts, and the MPC that plans the
 //! leader's actions with trajectory sampling while the followers hold formation.
 
+pub mod amx;
 pub mod dataset;
 pub mod fastmath;
 pub mod imagined;

@@ -10,6 +10,7 @@
 //! reward can be checked apart from learning: that check showed the original team reward could
 //! not carry the payload even with perfect dynamics, and led to the leader-slot term.
 
+use super::amx;
 use super::dataset::is_angle;
 use super::imagined::{ImaginedTeam, Lane, LANES};
 use super::kernel::{self, KernelPath, PackedMember};
@@ -90,6 +91,21 @@ pub struct PlannerConfig {
     /// scored against its continuation, and the leader's slot follows it. `None`: the goal.
     #[serde(default)]
     pub reference: Option<ReferenceLimits>,
+    /// The network's arithmetic (recordings made before the field existed are f32).
+    #[serde(default)]
+    pub precision: Precision,
+}
+
+/// The arithmetic of the network in the rollouts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    /// f32 on the fixed-order kernel: the same bits on every x86-64 path.
+    #[default]
+    F32,
+    /// bf16 weights and activations, f32 sums, on AMX (`pets::amx`): re-made bit for bit only
+    /// on a CPU with AMX.
+    Bf16,
 }
 
 /// Speed and acceleration limits of [`PlannerConfig::reference`].
@@ -128,6 +144,7 @@ impl Default for PlannerConfig {
             deadline_s: None,
             version: PLANNER_VERSION,
             reference: None,
+            precision: Precision::F32,
         }
     }
 }
@@ -158,8 +175,12 @@ pub fn recording_attachment(model: &Ensemble, cfg: &PlannerConfig) -> serde_json
     } else {
         cfg.threads
     };
+    let kernel = match cfg.precision {
+        Precision::F32 => KernelPath::from_env().unwrap_or(KernelPath::Scalar).name(),
+        Precision::Bf16 => "amx_bf16",
+    };
     let engine = serde_json::json!({
-        "kernel": KernelPath::from_env().unwrap_or(KernelPath::Scalar).name(),
+        "kernel": kernel,
         "threads": threads,
         "cpu": kernel::CpuInfo::detect().model,
     });
@@ -181,6 +202,8 @@ pub struct MpcController {
     mean: Vec<[f32; 4]>,
     /// The members packed for the kernel (empty for the simulator).
     packed: std::sync::Arc<Vec<PackedMember>>,
+    /// The members packed for AMX (empty unless the precision is bf16).
+    bf16: std::sync::Arc<Vec<amx::Bf16Member>>,
     kernel: KernelPath,
     /// Threads the rollouts are split over; the plan is the same bits for any count.
     threads: usize,
@@ -233,6 +256,18 @@ impl MpcController {
             cfg.version,
             PLANNER_VERSION
         );
+        if cfg.precision == Precision::Bf16 {
+            anyhow::ensure!(
+                matches!(dynamics, Dynamics::Learned(_)),
+                "bf16 is the learned model's precision; the oracle plans with the simulator"
+            );
+            anyhow::ensure!(
+                amx::available(),
+                "bf16 plans are computed on AMX (AMX-TILE and AMX-BF16 with the OS's permission), \
+                 which this CPU or OS does not offer, so they cannot be made or re-made here; \
+                 plan in f32 (--precision f32)"
+            );
+        }
         if let Some(r) = cfg.reference {
             anyhow::ensure!(
                 r.speed_m_s > 0.0 && r.accel_m_s2 > 0.0 && r.speed_m_s.is_finite() && r.accel_m_s2.is_finite(),
@@ -285,6 +320,12 @@ impl MpcController {
             packed: std::sync::Arc::new(match &dynamics {
                 Dynamics::Learned(m) => m.members.iter().map(PackedMember::pack).collect(),
                 Dynamics::Simulator(_) => Vec::new(),
+            }),
+            bf16: std::sync::Arc::new(match (&dynamics, cfg.precision) {
+                (Dynamics::Learned(m), Precision::Bf16) => {
+                    m.members.iter().map(amx::Bf16Member::pack).collect()
+                }
+                _ => Vec::new(),
             }),
             kernel: KernelPath::from_env().map_err(anyhow::Error::msg)?,
             threads: if cfg.threads == 0 {
@@ -611,6 +652,7 @@ struct TileScratch {
     noise: Vec<f32>,
     spread: Vec<f32>,
     buffers: kernel::Buffers,
+    amx: amx::Bf16Buffers,
 }
 
 /// One evaluation's rollouts: what every thread reads.
@@ -689,6 +731,7 @@ impl Rollouts<'_> {
             noise,
             spread,
             buffers,
+            amx: amx_buffers,
         } = sc;
         states.clear();
         for _ in 0..count {
@@ -749,9 +792,19 @@ impl Rollouts<'_> {
                     }
                     gathered
                 };
-                let packed = &mpc.packed[member];
-                let stride = packed.output_stride();
-                let y = kernel::forward(mpc.kernel, packed, x, in_dim, index.len(), buffers);
+                let (y, stride) = match mpc.cfg.precision {
+                    Precision::F32 => {
+                        let packed = &mpc.packed[member];
+                        let y =
+                            kernel::forward(mpc.kernel, packed, x, in_dim, index.len(), buffers);
+                        (y, packed.output_stride())
+                    }
+                    Precision::Bf16 => {
+                        let packed = &mpc.bf16[member];
+                        let y = amx::forward(packed, x, in_dim, index.len(), amx_buffers);
+                        (y, packed.output_stride())
+                    }
+                };
                 for (k, &i) in index.iter().enumerate() {
                     let mean = &y[k * stride..k * stride + s_dim];
                     let raw = &y[k * stride + s_dim..k * stride + 2 * s_dim];
@@ -935,6 +988,48 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// bf16 plans on AMX: the same bits for 1, 2 and 4 threads, near the f32 plans; where the
+    /// CPU has no AMX the planner is refused, naming it.
+    #[test]
+    fn bf16_plans_are_the_same_bits_on_every_thread_count_where_amx_runs() {
+        let model = Ensemble::random(45, 12, 3, true, &[40, 24], 3, 11);
+        let cfg = PlannerConfig {
+            horizon: 4,
+            sequences: 37,
+            particles: 5,
+            elites: 6,
+            iterations: 2,
+            precision: Precision::Bf16,
+            ..PlannerConfig::default()
+        };
+        let s = Scenario::embedded_default();
+        if !amx::available() {
+            let err = MpcController::new(&s, model, cfg)
+                .err()
+                .unwrap()
+                .to_string();
+            assert!(err.contains("AMX"), "{err}");
+            return;
+        }
+        let reference = plan_bits(&model, &cfg, KernelPath::widest(), 1);
+        for threads in [2, 4] {
+            assert_eq!(
+                plan_bits(&model, &cfg, KernelPath::widest(), threads),
+                reference
+            );
+        }
+        let f32_plan = plan_bits(
+            &model,
+            &PlannerConfig {
+                precision: Precision::F32,
+                ..cfg.clone()
+            },
+            KernelPath::widest(),
+            1,
+        );
+        assert_ne!(f32_plan, reference, "bf16 computed in f32?");
     }
 
     #[test]
