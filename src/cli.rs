@@ -138,12 +138,14 @@ pub struct PlannerArgs {
     #[arg(long)]
     pub threads: Option<usize>,
     /// Score plans against a reference that moves from the payload toward the goal at this
-    /// speed, m/s (with `--reference-accel`), instead of the goal itself.
+    /// speed, m/s, as the PID leader follows one (default: the scenario's
+    /// `pid.reference_speed_m_s`); 0 scores against the goal itself.
     #[arg(long)]
     pub reference_speed: Option<f32>,
-    /// The reference's acceleration limit, m/s².
-    #[arg(long, default_value_t = 0.4, requires = "reference_speed")]
-    pub reference_accel: f32,
+    /// The reference's acceleration limit, m/s² (default: the scenario's
+    /// `pid.reference_accel_m_s2`).
+    #[arg(long)]
+    pub reference_accel: Option<f32>,
     /// The network's arithmetic in the rollouts: f32 (the same bits on every x86-64 CPU) or
     /// bf16 on AMX (faster; needs a CPU with AMX to make or re-make the plans).
     #[arg(long, value_enum, default_value = "f32")]
@@ -165,15 +167,16 @@ impl Default for PlannerArgs {
             iterations: 2,
             threads: None,
             reference_speed: None,
-            reference_accel: 0.4,
+            reference_accel: None,
             precision: crate::pets::planner::Precision::F32,
         }
     }
 }
 
 impl PlannerArgs {
-    /// The planner configuration.
-    pub fn config(&self, seed: u64) -> crate::pets::planner::PlannerConfig {
+    /// The planner configuration for `scenario` (whose PID reference the planner's reference
+    /// follows unless the flags say otherwise).
+    pub fn config(&self, scenario: &Scenario, seed: u64) -> crate::pets::planner::PlannerConfig {
         crate::pets::planner::PlannerConfig {
             optimizer: self.optimizer,
             horizon: self.horizon,
@@ -187,12 +190,15 @@ impl PlannerArgs {
             threads: self.threads.unwrap_or(0),
             deadline_s: None,
             version: crate::pets::planner::PLANNER_VERSION,
-            reference: self.reference_speed.map(|speed_m_s| {
-                crate::pets::planner::ReferenceLimits {
-                    speed_m_s,
-                    accel_m_s2: self.reference_accel,
-                }
-            }),
+            reference: match self.reference_speed {
+                Some(v) if v <= 0.0 => None,
+                speed => Some(crate::pets::planner::ReferenceLimits {
+                    speed_m_s: speed.unwrap_or(scenario.pid.reference_speed_m_s),
+                    accel_m_s2: self
+                        .reference_accel
+                        .unwrap_or(scenario.pid.reference_accel_m_s2),
+                }),
+            },
             precision: self.precision,
         }
     }
@@ -210,7 +216,7 @@ pub fn mpc_planner(
     seed: u64,
     deadline_s: Option<f32>,
 ) -> anyhow::Result<PlannerWithAttachment> {
-    let mut cfg = args.config(seed);
+    let mut cfg = args.config(scenario, seed);
     cfg.deadline_s = deadline_s;
     if args.oracle {
         let mpc = crate::pets::planner::MpcController::with_simulator(scenario, cfg)?;
@@ -745,7 +751,7 @@ fn tui(args: TuiArgs) -> anyhow::Result<ExitCode> {
                     .map(|f| f.to_string_lossy().into_owned())
                     .unwrap_or_default(),
                 model,
-                planner: args.planner.config(seed),
+                planner: args.planner.config(&scenario, seed),
             })
             .map_err(|e| e.to_string())
     };
@@ -1149,7 +1155,7 @@ fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
         let mut mpc = crate::pets::planner::MpcController::new(
             &scenario,
             m,
-            args.planner.config(args.seed + k as u64),
+            args.planner.config(&scenario, args.seed + k as u64),
         )?;
         let mut fresh = crate::pets::dataset::DatasetBuilder::new(&scenario);
         let b = bar(mpc_episodes * steps, &format!("MPC {k}"));
@@ -1449,7 +1455,7 @@ fn bench(args: BenchArgs) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(crate::pets::planner::default_threads);
     // Live flight: the planner works to the deadline of a paced session.
     let measure_live_mpc = |model| {
-        let mut cfg = args.planner.config(1);
+        let mut cfg = args.planner.config(&base, 1);
         cfg.threads = threads;
         cfg.deadline_s = Some(0.8 * base.world.control_dt_s);
         crate::bench::bench_live_mpc(&base, model, cfg, args.mpc_episodes)
