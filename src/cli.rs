@@ -146,6 +146,11 @@ pub struct PlannerArgs {
     /// `pid.reference_accel_m_s2`).
     #[arg(long)]
     pub reference_accel: Option<f32>,
+    /// Integral action on the payload's error near the goal, 1/s, like the PID team's (clipped
+    /// at the scenario's `pid.payload_correction_limit_m`); default none (measured: 0.15 took
+    /// the mean final error from 0.213 to 0.195 m, 0.4 made the team unstable).
+    #[arg(long)]
+    pub payload_ki: Option<f32>,
     /// The network's arithmetic in the rollouts: f32 (the same bits on every x86-64 CPU) or
     /// bf16 on AMX (faster; needs a CPU with AMX to make or re-make the plans).
     #[arg(long, value_enum, default_value = "f32")]
@@ -168,6 +173,7 @@ impl Default for PlannerArgs {
             threads: None,
             reference_speed: None,
             reference_accel: None,
+            payload_ki: None,
             precision: crate::pets::planner::Precision::F32,
         }
     }
@@ -198,6 +204,15 @@ impl PlannerArgs {
                         .reference_accel
                         .unwrap_or(scenario.pid.reference_accel_m_s2),
                 }),
+            },
+            integral: match self.payload_ki.unwrap_or(0.0) {
+                ki if ki > 0.0 && scenario.pid.payload_correction_limit_m > 0.0 => {
+                    Some(crate::pets::planner::IntegralGain {
+                        ki,
+                        limit_m: scenario.pid.payload_correction_limit_m,
+                    })
+                }
+                _ => None,
             },
             precision: self.precision,
         }

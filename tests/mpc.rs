@@ -86,8 +86,8 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
     let dir = tempfile::tempdir().unwrap();
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
     tiny_model(&p("d.skyds"), &p("m.json"));
-    // The third flight scores its plans against a moving reference (controller state that
-    // replay must rebuild).
+    // The third flight scores its plans against a moving reference with integral action
+    // (controller state that replay must rebuild).
     for (optimizer, reference) in [("cem", None), ("random", None), ("cem", Some("1.0"))] {
         let file = p(&format!("mpc-{optimizer}-{}.mcap", reference.is_some()));
         let mut extra = vec![
@@ -99,7 +99,7 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
             "1.5",
         ];
         if let Some(speed) = reference {
-            extra.extend(["--reference-speed", speed]);
+            extra.extend(["--reference-speed", speed, "--payload-ki", "0.3"]);
         }
         let fly = fly_tiny_mpc(&p("m.json"), &file, &extra);
         assert!(fly.status.success(), "{}", text(&fly));

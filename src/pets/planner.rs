@@ -94,6 +94,21 @@ pub struct PlannerConfig {
     /// The network's arithmetic (recordings made before the field existed are f32).
     #[serde(default)]
     pub precision: Precision,
+    /// Integral action on the carried point, as the PID team has: near the goal (within
+    /// 1.5 m) the observed error is integrated once per control step and the point the plans
+    /// aim at moves by it, so a bias of the model or a steady disturbance is taken out.
+    /// `None`: none.
+    #[serde(default)]
+    pub integral: Option<IntegralGain>,
+}
+
+/// Gain and limit of [`PlannerConfig::integral`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct IntegralGain {
+    /// Correction per second per metre of error, 1/s.
+    pub ki: f32,
+    /// The correction is clipped to this length, m.
+    pub limit_m: f32,
 }
 
 /// The arithmetic of the network in the rollouts.
@@ -145,6 +160,7 @@ impl Default for PlannerConfig {
             version: PLANNER_VERSION,
             reference: None,
             precision: Precision::F32,
+            integral: None,
         }
     }
 }
@@ -219,6 +235,8 @@ pub struct MpcController {
     dt_s: f32,
     /// The moving reference the plans are scored against, if the config asks for one.
     reference: Option<crate::control::pid::Reference>,
+    /// The integral correction of the aim point, m (zero without integral action).
+    correction_m: Vec3,
     plans: u64,
     last_best_return: f32,
     /// CEM iterations the last plan ran.
@@ -341,6 +359,7 @@ impl MpcController {
             cfg,
             dt_s: s.world.control_dt_s,
             reference: None,
+            correction_m: Vec3::ZERO,
             plans: 0,
             last_best_return: 0.0,
             last_iterations: 0,
@@ -416,10 +435,19 @@ impl MpcController {
     /// it sees).
     fn targets(&mut self, state: &TeamState, goal: Vec3) -> Vec<Vec3> {
         let h = self.cfg.horizon;
+        let carried = state.carried_position_m(self.leader);
+        if let Some(gain) = self.cfg.integral {
+            let error = goal - carried;
+            // Integrate only near the goal: in transit the error is the route, not a bias.
+            if error.length() < 1.5 {
+                self.correction_m = (self.correction_m + error * gain.ki * self.dt_s)
+                    .clamp_length_max(gain.limit_m);
+            }
+        }
+        let goal = goal + self.correction_m;
         let Some(limits) = self.cfg.reference else {
             return vec![goal; h];
         };
-        let carried = state.carried_position_m(self.leader);
         let dt = self.dt_s;
         let reference = self
             .reference
@@ -847,6 +875,7 @@ impl Controller for MpcController {
         self.mean = vec![self.hover; self.cfg.horizon];
         self.plans = 0;
         self.reference = None;
+        self.correction_m = Vec3::ZERO;
         // A recorded iteration count is kept: a replayed switch into MPC resets the planner
         // after the count for that very step was given.
     }
@@ -863,6 +892,7 @@ impl Controller for MpcController {
             "plans": self.plans,
             "best_expected_return": self.last_best_return,
             "iterations": self.last_iterations,
+            "payload_correction_m": self.correction_m.to_array(),
         })
     }
 
@@ -955,6 +985,41 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(err.contains("reference"), "{err}");
+    }
+
+    #[test]
+    fn the_integral_moves_the_aim_only_near_the_goal_and_within_its_limit() {
+        let s = Scenario::embedded_default();
+        let model = Ensemble::random(45, 12, 3, true, &[16], 2, 1);
+        let cfg = PlannerConfig {
+            horizon: 3,
+            integral: Some(IntegralGain {
+                ki: 0.5,
+                limit_m: 0.3,
+            }),
+            ..PlannerConfig::default()
+        };
+        let mut mpc = MpcController::new(&s, model, cfg).unwrap();
+        let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+        let at = state.payload.unwrap().position_m;
+        // Far from the goal: no correction, the aim is the goal.
+        let far = at + Vec3::new(4.0, 0.0, 0.0);
+        assert!(mpc.targets(&state, far).iter().all(|t| *t == far));
+        // Near it: the aim moves past the goal, away from the payload, up to the limit.
+        let near = at + Vec3::new(0.5, 0.0, 0.0);
+        for _ in 0..200 {
+            mpc.targets(&state, near);
+        }
+        let aim = mpc.targets(&state, near)[0];
+        assert!(
+            (aim - near - Vec3::new(0.3, 0.0, 0.0)).length() < 1e-5,
+            "{aim:?}"
+        );
+        mpc.reset();
+        assert_eq!(
+            mpc.targets(&state, near)[0].x,
+            near.x + 0.5 * 0.5 * s.world.control_dt_s
+        );
     }
 
     #[test]
