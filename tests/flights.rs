@@ -139,3 +139,26 @@ fn waypoint_lists_are_flown_in_turn() {
         [1.0, 1.0, 2.0]
     );
 }
+
+/// The disturbance fixtures of issue 11 (`tests/fixtures/`): valid scenarios the default model
+/// fits, which the PID team holds (the MPC's figures on them are in docs/experiments.md).
+#[test]
+fn the_pid_team_holds_the_disturbance_fixtures() {
+    let model = skyhaul::pets::model::Ensemble::load(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/default.json"),
+    )
+    .unwrap();
+    for name in ["windy", "heavy"] {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures")
+            .join(format!("{name}.toml"));
+        let s = skyhaul::scenario::Scenario::from_file(&path).unwrap_or_else(|e| panic!("{e}"));
+        model.check_fits(&s).unwrap();
+        let mut controller = TeamController::new(&s);
+        for e in 0..3 {
+            let summary =
+                run_episode(&s, &mut controller, e, episode_seed(9001, e), &mut |_| {}).unwrap();
+            assert!(summary.held_at_end, "{name}: {summary:?}");
+        }
+    }
+}
