@@ -97,9 +97,9 @@ pub struct RecordingBenchResult {
 /// Flies the default scenario with and without recording, then verifies the recording.
 pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<RecordingBenchResult> {
     use crate::control::modal::ModalController;
-    use crate::control::{Controller, Mode};
-    use crate::episode::EpisodeRunner;
+    use crate::control::Mode;
     use crate::record::{replay, Recorder, Recording, SessionInfo};
+    use crate::session::{Session, SessionParts};
     let s = base.clone();
     let episodes = (sim_seconds / s.episode.duration_s as f64).ceil().max(1.0) as u64;
     let info = SessionInfo {
@@ -113,35 +113,33 @@ pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<Reco
     let dir = std::env::temp_dir().join(format!("skyhaul-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let path = dir.join("bench.mcap");
+    // Both runs fly through the same session loop as `fly`; only the recorder differs.
     let run = |record: bool| -> anyhow::Result<(f64, f64)> {
-        let mut recorder = if record {
+        let recorder = if record {
             Some(Recorder::create(&path, &s, &info)?)
         } else {
             None
         };
-        let mut controller = ModalController::new(&s, Mode::Pid);
         let mut sim_time = 0.0;
         let start = Instant::now();
+        let mut session = Session::start(SessionParts {
+            scenario: s.clone(),
+            base_seed: 1,
+            controller: ModalController::new(&s, Mode::Pid),
+            recorder,
+            bus: None,
+            hold_mode: false,
+        })?;
         for episode in 0..episodes {
-            let mut runner = EpisodeRunner::new(&s, episode, episode_seed(1, episode))?;
-            controller.reset();
-            if let Some(r) = recorder.as_mut() {
-                r.episode_start(&runner, controller.name())?;
+            if episode > 0 {
+                session.next_episode()?;
             }
-            while !runner.is_done() {
-                let report = runner.step(&mut controller, &[])?;
-                if let Some(r) = recorder.as_mut() {
-                    r.step(episode, &report, &[])?;
-                }
+            while !session.episode_done() {
+                session.step(&[])?;
             }
-            if let Some(r) = recorder.as_mut() {
-                r.episode_end(&runner.summary())?;
-            }
-            sim_time += runner.summary().sim_time_s;
+            sim_time += session.end_episode()?.sim_time_s;
         }
-        if let Some(r) = recorder {
-            r.finish()?;
-        }
+        session.finish("the bench ended")?;
         Ok((sim_time, start.elapsed().as_secs_f64()))
     };
     let (sim_time, plain_wall) = run(false)?;

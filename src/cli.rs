@@ -4,28 +4,36 @@ use crate::bench::bench_simulation;
 use crate::bus::{default_session_id, Bus, BusOptions, RemoteCommand};
 use crate::control::modal::ModalController;
 use crate::control::{Controller, Mode, OperatorInput};
-use crate::episode::{episode_seed, EpisodeRunner, EpisodeSummary};
+use crate::episode::EpisodeSummary;
 use crate::record::reader::Inspection;
 use crate::record::{
     default_recording_path, inspect, recover, replay, Recorder, Recording, SessionInfo,
 };
 use crate::scenario::Scenario;
+use crate::session::{Pacer, Session, SessionParts};
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use serde::Deserialize;
 use std::io::Write;
-use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// skyhaul: a team of quadrotors carries a cable-suspended payload.
 #[derive(Debug, Parser)]
-#[command(name = "skyhaul", version, about)]
+#[command(
+    name = "skyhaul",
+    version,
+    about,
+    args_conflicts_with_subcommands = true
+)]
 pub struct Cli {
-    /// What to do; without one, a headless PID flight of the embedded default scenario.
+    /// What to do; without one, the live dashboard (`skyhaul [FLAGS]` is `skyhaul tui [FLAGS]`).
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// The dashboard's flags, when no subcommand is given.
+    #[command(flatten)]
+    pub tui: TuiArgs,
 }
 
 /// The subcommands.
@@ -243,39 +251,79 @@ pub fn mpc_planner(
     Ok((Box::new(mpc), Some(bytes)))
 }
 
-/// The model for a scenario: the given file, or the shipped one, or a clear error.
+/// The model for a scenario and a label for it: the given file; else the model embedded in the
+/// binary for the scenario's name; else `models/<name>.json` beside the binary, then in the
+/// user's data directory (`$XDG_DATA_HOME/skyhaul/models`, `~/.local/share/skyhaul/models`);
+/// else a clear error saying where it looked.
 pub fn load_model(
     path: Option<&PathBuf>,
     scenario: &Scenario,
-) -> anyhow::Result<(crate::pets::model::Ensemble, PathBuf)> {
-    let path = match path {
-        Some(p) => p.clone(),
-        None => {
-            let shipped = Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("assets/models")
-                .join(format!("{}.json", scenario.name));
-            anyhow::ensure!(
-                shipped.exists(),
-                "no shipped model fits scenario `{}` (looked for {}); train one with `skyhaul learn` and pass --model",
-                scenario.name,
-                shipped.display()
-            );
-            eprintln!("using the shipped model {}", shipped.display());
-            shipped
-        }
+) -> anyhow::Result<(crate::pets::model::Ensemble, String)> {
+    use crate::pets::model::Ensemble;
+    let file_name = format!("{}.json", scenario.name);
+    let (model, label) = match path {
+        Some(p) => (Ensemble::load(p)?, p.display().to_string()),
+        None => match Ensemble::shipped(&scenario.name) {
+            Some(model) => {
+                eprintln!(
+                    "using the shipped model `{}` (inside the binary)",
+                    scenario.name
+                );
+                (model?, format!("shipped {file_name}"))
+            }
+            None => {
+                let places = model_dirs();
+                let found = places
+                    .iter()
+                    .map(|d| d.join(&file_name))
+                    .find(|p| p.exists());
+                let Some(found) = found else {
+                    anyhow::bail!(
+                        "no model fits scenario `{}`: none is shipped for it, and none is in {}; \
+                         learn one with `skyhaul learn` and pass --model",
+                        scenario.name,
+                        places
+                            .iter()
+                            .map(|d| d.join(&file_name).display().to_string())
+                            .collect::<Vec<_>>()
+                            .join(" or ")
+                    );
+                };
+                eprintln!("using the model {}", found.display());
+                (Ensemble::load(&found)?, found.display().to_string())
+            }
+        },
     };
-    let model = crate::pets::model::Ensemble::load(&path)?;
     model
         .check_fits(scenario)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        .map_err(|e| anyhow::anyhow!("{label}: {e}"))?;
     if !model.same_scenario(scenario) {
         eprintln!(
-            "note: {} was trained on a different version of scenario `{}`",
-            path.display(),
+            "note: {label} was trained on a different version of scenario `{}`",
             model.scenario
         );
     }
-    Ok((model, path))
+    Ok((model, label))
+}
+
+/// Where models that are not shipped are looked for: beside the binary, then the user's data
+/// directory.
+fn model_dirs() -> Vec<PathBuf> {
+    let mut dirs = Vec::new();
+    if let Some(bin) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        dirs.push(bin.join("models"));
+    }
+    let data = std::env::var_os("XDG_DATA_HOME")
+        .map(PathBuf::from)
+        .filter(|p| p.is_absolute())
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share")));
+    if let Some(d) = data {
+        dirs.push(d.join("skyhaul/models"));
+    }
+    dirs
 }
 
 /// Arguments of `skyhaul fly`.
@@ -654,7 +702,7 @@ pub fn main() -> ExitCode {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        None => tui(TuiArgs::default()),
+        None => tui(cli.tui),
         Some(Command::Tui(args)) => tui(args),
         Some(Command::Fly(args)) => fly(args),
         Some(Command::Replay(args)) => replay_cmd(args),
@@ -760,11 +808,8 @@ fn tui(args: TuiArgs) -> anyhow::Result<ExitCode> {
         Err("the dashboard flies learned models only (--oracle is for `fly`)".to_string())
     } else {
         load_model(args.planner.model.as_ref(), &scenario)
-            .map(|(model, path)| crate::tui::live::MpcSetup {
-                label: path
-                    .file_name()
-                    .map(|f| f.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
+            .map(|(model, label)| crate::tui::live::MpcSetup {
+                label,
                 model,
                 planner: args.planner.config(&scenario, seed),
             })
@@ -829,12 +874,9 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
     };
     let base_seed = args.seed.unwrap_or(scenario.seeds.base);
     let mut attachment: Option<Vec<u8>> = None;
-    let (mut controller, mode_name): (Box<dyn Controller>, &str) = match args.controller {
-        ControllerKind::Pid => (Box::new(ModalController::new(&scenario, Mode::Pid)), "pid"),
-        ControllerKind::Teleop => (
-            Box::new(ModalController::new(&scenario, Mode::Teleop)),
-            "teleop",
-        ),
+    let (controller, mode_name) = match args.controller {
+        ControllerKind::Pid => (ModalController::new(&scenario, Mode::Pid), "pid"),
+        ControllerKind::Teleop => (ModalController::new(&scenario, Mode::Teleop), "teleop"),
         ControllerKind::Mpc => {
             // Paced flight plans within the control period (80 % of it, the rest for physics,
             // recording and publishing); flat-out flight keeps the fixed budget.
@@ -844,11 +886,7 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
             let (planner, bytes) = mpc_planner(&args.planner, &scenario, base_seed, deadline)?;
             attachment = bytes;
             (
-                Box::new(ModalController::with_planner(
-                    &scenario,
-                    Mode::Mpc,
-                    Some(planner),
-                )),
+                ModalController::with_planner(&scenario, Mode::Mpc, Some(planner)),
                 "mpc",
             )
         }
@@ -862,7 +900,7 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         command_line: command_line(),
     };
     let bus = open_bus(&args.zenoh, &scenario)?;
-    let mut recorder = if args.no_record {
+    let recorder = if args.no_record {
         None
     } else {
         let path = args.record.clone().unwrap_or_else(|| {
@@ -890,92 +928,49 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
         )?;
         writeln!(out, "{}", table_header())?;
     }
-    // Pacing to the wall clock, outside the simulation (which only counts steps).
-    let step_wall = args
-        .realtime
-        .map(|f| std::time::Duration::from_secs_f64(scenario.world.control_dt_s as f64 / f));
-    let mut deadline = std::time::Instant::now();
+    let mut pacer = Pacer::new(scenario.world.control_dt_s);
+    let mut session = Session::start(SessionParts {
+        scenario,
+        base_seed,
+        controller,
+        recorder,
+        bus: bus.map(std::sync::Arc::new),
+        hold_mode: false,
+    })?;
     let mut summaries = Vec::new();
     let mut interrupted = false;
     for episode in 0..args.episodes {
-        let seed = episode_seed(base_seed, episode);
-        let mut runner = EpisodeRunner::new(&scenario, episode, seed)
-            .with_context(|| format!("episode {episode}"))?;
-        controller.reset();
-        if let Some(r) = recorder.as_mut() {
-            r.episode_start(&runner, controller.name())?;
+        if episode > 0 {
+            session.next_episode()?;
         }
-        if let Some(b) = &bus {
-            b.publish_event(&episode_event("start", &runner, controller.name(), None));
-        }
-        // A panic inside the loop still ends the episode in the recording, then propagates.
-        let flown = std::panic::catch_unwind(AssertUnwindSafe(|| -> anyhow::Result<()> {
-            while !runner.is_done() {
-                if INTERRUPTED.load(Ordering::SeqCst) {
-                    runner.interrupt("interrupted by signal (Ctrl-C or SIGTERM)");
-                    break;
-                }
-                if let Some(d) = step_wall {
-                    let now = std::time::Instant::now();
-                    if deadline > now {
-                        std::thread::sleep(deadline - now);
+        while !session.episode_done() {
+            if INTERRUPTED.load(Ordering::SeqCst) {
+                session.interrupt("interrupted by signal (Ctrl-C or SIGTERM)");
+                break;
+            }
+            if let Some(f) = args.realtime {
+                pacer.wait(f);
+            }
+            let step = session.runner().steps();
+            let mut inputs: Vec<(OperatorInput, &'static str)> = script
+                .at(episode, step)
+                .into_iter()
+                .map(|i| (i, "script"))
+                .collect();
+            for command in session.bus().map(|b| b.poll_commands()).unwrap_or_default() {
+                match command {
+                    RemoteCommand::Accepted(input) => {
+                        eprintln!(
+                            "remote command accepted at episode {episode} step {step}: {input:?}"
+                        );
+                        inputs.push((input, "remote"));
                     }
-                    deadline = deadline.max(now - d) + d;
-                }
-                let mut inputs = script.at(episode, runner.steps());
-                let mut sources = vec!["script"; inputs.len()];
-                if let Some(b) = &bus {
-                    for command in b.poll_commands() {
-                        match command {
-                            RemoteCommand::Accepted(input) => {
-                                eprintln!("remote command accepted at episode {episode} step {}: {input:?}", runner.steps());
-                                inputs.push(input);
-                                sources.push("remote");
-                            }
-                            RemoteCommand::Rejected(why) => {
-                                eprintln!("remote command rejected: {why}")
-                            }
-                        }
-                    }
-                }
-                let report = runner.step(controller.as_mut(), &inputs)?;
-                if let Some(r) = recorder.as_mut() {
-                    r.step(episode, &report, &sources)?;
-                }
-                if let Some(b) = &bus {
-                    b.publish_step(episode, &report);
+                    RemoteCommand::Rejected(why) => eprintln!("remote command rejected: {why}"),
                 }
             }
-            Ok(())
-        }));
-        match flown {
-            Ok(result) => result.with_context(|| format!("episode {episode}"))?,
-            Err(panic) => {
-                let why = panic
-                    .downcast_ref::<&str>()
-                    .map(|s| s.to_string())
-                    .or_else(|| panic.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "panic".into());
-                runner.interrupt(&format!("panic: {why}"));
-                if let Some(r) = recorder.as_mut() {
-                    let _ = r.episode_end(&runner.summary());
-                }
-                drop(recorder);
-                std::panic::resume_unwind(panic);
-            }
+            session.step(&inputs)?;
         }
-        let summary = runner.summary();
-        if let Some(r) = recorder.as_mut() {
-            r.episode_end(&summary)?;
-        }
-        if let Some(b) = &bus {
-            b.publish_event(&episode_event(
-                "end",
-                &runner,
-                &summary.controller,
-                Some(summary.clone()),
-            ));
-        }
+        let summary = session.end_episode()?;
         if args.json {
             writeln!(out, "{}", serde_json::to_string(&summary)?)?;
         } else {
@@ -991,38 +986,14 @@ fn fly(args: FlyArgs) -> anyhow::Result<ExitCode> {
     if !args.json && !summaries.is_empty() {
         writeln!(out, "{}", totals(&summaries))?;
     }
-    if let Some(r) = recorder {
-        let path = r.finish()?;
+    if let Some(path) = session.finish("the session ended")? {
         eprintln!("recorded to {}", path.display());
-    }
-    if let Some(b) = bus {
-        b.close();
     }
     Ok(if interrupted {
         ExitCode::from(130)
     } else {
         ExitCode::SUCCESS
     })
-}
-
-/// An episode event for the bus.
-fn episode_event(
-    event: &str,
-    runner: &EpisodeRunner,
-    controller: &str,
-    summary: Option<EpisodeSummary>,
-) -> crate::record::messages::EpisodeEventMsg {
-    use crate::record::messages::F32;
-    crate::record::messages::EpisodeEventMsg {
-        event: event.into(),
-        episode: runner.episode(),
-        seed: runner.seed(),
-        time_s: runner.sim().time_s(),
-        goal_m: runner.goal_m().to_array().map(F32),
-        controller: controller.to_string(),
-        params: (event == "start").then(|| runner.sim().params().clone()),
-        summary,
-    }
 }
 
 /// Flies `episodes` episodes of `s` with `controller` and adds their transitions to `builder`;
@@ -1240,12 +1211,7 @@ fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
     }
     let stdout = std::io::stdout();
     let dashboard = |session: &zenoh::Session, id: &str, endpoint: &str| {
-        crate::tui::attached::run_attached(
-            session,
-            id,
-            endpoint,
-            &std::sync::atomic::AtomicBool::new(false),
-        )
+        crate::tui::attached::run_attached(session, id, endpoint, &AtomicBool::new(false))
     };
     let code = crate::bus::attach::run_attach(&opts, &mut stdout.lock(), &dashboard)?;
     Ok(ExitCode::from(code))

@@ -13,6 +13,7 @@ pub mod pets;
 pub mod record;
 pub mod reward;
 pub mod scenario;
+pub mod session;
 pub mod sim;
 pub mod tui;
 

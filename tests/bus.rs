@@ -187,6 +187,15 @@ fn queryables_answer_the_scenario_and_the_latest_state() {
     assert!(scenario.contains("name = \"default\""), "{scenario}");
     let latest: serde_json::Value = serde_json::from_str(&get("skyhaul/asked/latest")).unwrap();
     assert_eq!(latest["drones"].as_array().unwrap().len(), 3);
+    // A late attacher learns the current episode's seed and goal from the session itself.
+    let episode: serde_json::Value = serde_json::from_str(&get("skyhaul/asked/episode")).unwrap();
+    assert_eq!(episode["event"], "start");
+    let base = skyhaul::scenario::Scenario::embedded_default().seeds.base;
+    assert_eq!(
+        episode["seed"].as_u64(),
+        Some(skyhaul::episode::episode_seed(base, 0))
+    );
+    assert_eq!(episode["goal_m"].as_array().map(|g| g.len()), Some(3));
     let _ = session.close().wait();
     let _ = fly.kill();
     let _ = fly.wait();

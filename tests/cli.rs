@@ -123,6 +123,85 @@ fn no_arguments_without_a_terminal_points_to_headless_commands() {
 }
 
 #[test]
+fn dashboard_flags_work_without_the_tui_subcommand() {
+    // `skyhaul --scenario F` is `skyhaul tui --scenario F`: it gets as far as needing a terminal
+    // (a refused flag would be a usage error, exit 2 from clap, naming the flag).
+    let root = env!("CARGO_MANIFEST_DIR");
+    let out = skyhaul()
+        .args([
+            "--scenario",
+            &format!("{root}/scenarios/quad.toml"),
+            "--seed",
+            "3",
+        ])
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(!out.status.success());
+    assert!(err.contains("needs a terminal"), "{err}");
+    // A top-level flag with a subcommand is refused, saying so.
+    let out = skyhaul()
+        .args(["--seed", "3", "fly", "--episodes", "1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("cannot be used with"), "{err}");
+}
+
+#[test]
+fn the_shipped_model_flies_from_any_directory() {
+    // The model is inside the binary: no assets/ folder beside the working directory.
+    let dir = tempfile::tempdir().unwrap();
+    let out = skyhaul()
+        .current_dir(dir.path())
+        .args([
+            "fly",
+            "--controller",
+            "mpc",
+            "--episodes",
+            "1",
+            "--duration",
+            "1",
+            "--no-record",
+            "--no-zenoh",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_slice(out.stdout.split(|b| *b == b'\n').next().unwrap()).unwrap();
+    assert_eq!(summary["controller"], "mpc", "{summary}");
+    // A scenario with no shipped model is a clear error that says where it looked.
+    let single = format!("{}/scenarios/single.toml", env!("CARGO_MANIFEST_DIR"));
+    let out = skyhaul()
+        .current_dir(dir.path())
+        .args([
+            "fly",
+            "--controller",
+            "mpc",
+            "--episodes",
+            "1",
+            "--no-record",
+            "--no-zenoh",
+            "--scenario",
+            &single,
+        ])
+        .env("XDG_DATA_HOME", dir.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("none is shipped") && err.contains("skyhaul/models/single.json"),
+        "{err}"
+    );
+}
+
+#[test]
 fn fly_records_by_default_to_recordings_utc_scenario_seed() {
     let dir = tempfile::tempdir().unwrap();
     let out = skyhaul()

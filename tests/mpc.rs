@@ -201,7 +201,7 @@ fn mpc_without_a_fitting_model_says_why() {
     ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(
-        text(&out).contains("no shipped model fits scenario `quad`"),
+        text(&out).contains("no model fits scenario `quad`: none is shipped for it"),
         "{}",
         text(&out)
     );

@@ -1,10 +1,24 @@
 //! The real terminal UI in tmux: start `skyhaul`, take the sticks, fly forward, quit, and check
 //! that the mode changed, the leader moved and the recording is finished. Skipped (with a
-//! message) where tmux is missing; `.ci/run` installs it.
+//! message) where tmux is missing outside CI; under `CI=true` a missing tmux fails them.
 
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
+
+/// Whether tmux runs here. Outside CI a missing tmux skips the test, saying so; under `CI=true`
+/// it fails it, because CI must run the real terminal (`.ci/run` installs tmux).
+fn tmux_available() -> bool {
+    if Command::new("tmux").arg("-V").output().is_ok() {
+        return true;
+    }
+    assert!(
+        std::env::var("CI").map_or(true, |v| v != "true"),
+        "tmux is not installed, and CI=true: the terminal UI test must run in CI"
+    );
+    eprintln!("SKIPPED: tmux is not installed (.ci/run installs it)");
+    false
+}
 
 struct Tmux {
     socket: String,
@@ -143,8 +157,7 @@ fn the_recording_replans(dir: &Path) -> std::path::PathBuf {
 
 #[test]
 fn teleop_in_tmux_changes_mode_moves_the_leader_and_finishes_the_recording() {
-    if Command::new("tmux").arg("-V").output().is_err() {
-        eprintln!("SKIPPED: tmux is not installed (.ci/run installs it)");
+    if !tmux_available() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -202,8 +215,7 @@ fn teleop_in_tmux_changes_mode_moves_the_leader_and_finishes_the_recording() {
 /// re-run bit for bit.
 #[test]
 fn mpc_mode_in_tmux_flies_the_shipped_model_and_replans() {
-    if Command::new("tmux").arg("-V").output().is_err() {
-        eprintln!("SKIPPED: tmux is not installed (.ci/run installs it)");
+    if !tmux_available() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -222,8 +234,7 @@ fn mpc_mode_in_tmux_flies_the_shipped_model_and_replans() {
 
 #[test]
 fn attach_tui_shows_a_remote_session_read_only() {
-    if Command::new("tmux").arg("-V").output().is_err() {
-        eprintln!("SKIPPED: tmux is not installed (.ci/run installs it)");
+    if !tmux_available() {
         return;
     }
     let bin = env!("CARGO_BIN_EXE_skyhaul");

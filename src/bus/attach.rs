@@ -57,10 +57,23 @@ pub fn live_sessions(session: &Session) -> anyhow::Result<Vec<String>> {
     Ok(ids)
 }
 
+/// The start event of session `id`'s current episode (its seed, goal, controller), asked of the
+/// session itself so that an attacher that missed the event knows it; None if it did not answer.
+pub fn current_episode(session: &Session, id: &str) -> Option<Value> {
+    let replies = session
+        .get(format!("{PREFIX}/{id}/episode"))
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .ok()?;
+    let reply = replies.recv().ok()?;
+    let sample = reply.result().ok()?;
+    serde_json::from_slice(&sample.payload().to_bytes()).ok()
+}
+
 /// What `attach --tui` runs once a session is chosen: the dashboard of a remote session, given
 /// the open Zenoh session, the chosen session's id and the endpoint (the terminal UI's, passed in
 /// so that the bus does not depend on the UI).
-pub type AttachedDashboard<'a> = &'a dyn Fn(&zenoh::Session, &str, &str) -> anyhow::Result<()>;
+pub type AttachedDashboard<'a> = &'a dyn Fn(&Session, &str, &str) -> anyhow::Result<()>;
 
 /// Runs `attach`; returns the process exit code. `dashboard` runs for `--tui`.
 pub fn run_attach(
@@ -154,6 +167,19 @@ pub fn run_attach(
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     if !opts.json {
         writeln!(out, "attached to {chosen}")?;
+    }
+    // The current episode first: its start event went out before we subscribed.
+    if let Some(start) = current_episode(&session, &chosen) {
+        let key = format!("{PREFIX}/{chosen}/episode");
+        if opts.json {
+            writeln!(
+                out,
+                "{}",
+                serde_json::json!({ "key": key, "topic": "episode", "message": start })
+            )?;
+        } else {
+            writeln!(out, "{}", readable("event", &start))?;
+        }
     }
     let mut states = 0u64;
     loop {

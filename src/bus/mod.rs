@@ -205,6 +205,8 @@ pub struct Bus {
     _scenario: Queryable<()>,
     _latest_query: Queryable<()>,
     latest: Arc<Mutex<Option<Vec<u8>>>>,
+    _episode_query: Queryable<()>,
+    episode: Arc<Mutex<Option<Vec<u8>>>>,
     commands: Subscriber<FifoChannelHandler<Sample>>,
     accept_remote_commands: bool,
     publish_every: u64,
@@ -257,26 +259,32 @@ impl Bus {
             })
             .wait()
             .map_err(d)?;
-        let latest: Arc<Mutex<Option<Vec<u8>>>> = Arc::new(Mutex::new(None));
-        let latest_for_query = latest.clone();
-        let latest_query = session
-            .declare_queryable(format!("{PREFIX}/{id}/latest"))
-            .callback(move |query| {
-                let latest = latest_for_query.lock().map(|l| l.clone()).unwrap_or(None);
-                match latest {
-                    Some(bytes) => {
-                        let _ = query
-                            .reply(query.key_expr().clone(), bytes)
-                            .encoding(Encoding::APPLICATION_JSON)
-                            .wait();
+        // Late attachers ask for the latest state and the current episode's start event.
+        let latest_queryable = |topic: &str, what: &'static str| {
+            let store: Arc<Mutex<Option<Vec<u8>>>> = Arc::new(Mutex::new(None));
+            let answer = store.clone();
+            session
+                .declare_queryable(format!("{PREFIX}/{id}/{topic}"))
+                .callback(move |query| {
+                    let latest = answer.lock().map(|l| l.clone()).unwrap_or(None);
+                    match latest {
+                        Some(bytes) => {
+                            let _ = query
+                                .reply(query.key_expr().clone(), bytes)
+                                .encoding(Encoding::APPLICATION_JSON)
+                                .wait();
+                        }
+                        None => {
+                            let _ = query.reply_err(what).wait();
+                        }
                     }
-                    None => {
-                        let _ = query.reply_err("no state yet").wait();
-                    }
-                }
-            })
-            .wait()
-            .map_err(d)?;
+                })
+                .wait()
+                .map_err(d)
+                .map(|q| (q, store))
+        };
+        let (latest_query, latest) = latest_queryable("latest", "no state yet")?;
+        let (episode_query, episode) = latest_queryable("episode", "no episode yet")?;
         let commands = session
             .declare_subscriber(format!("{PREFIX}/{id}/cmd/*"))
             .wait()
@@ -298,6 +306,8 @@ impl Bus {
             _scenario: scenario_queryable,
             _latest_query: latest_query,
             latest,
+            _episode_query: episode_query,
+            episode,
             commands,
             accept_remote_commands: opts.accept_remote_commands,
             publish_every: opts.publish_every.max(1),
@@ -343,9 +353,14 @@ impl Bus {
         Self::put(&self.metrics, &MetricsMsg::new(episode, r));
     }
 
-    /// Publishes an episode event (start or end).
+    /// Publishes an episode event (start or end); a start is also kept for `episode` queries.
     pub fn publish_event(&self, event: &EpisodeEventMsg) {
-        Self::put(&self.event, event);
+        let bytes = Self::put(&self.event, event);
+        if event.event == "start" {
+            if let Ok(mut e) = self.episode.lock() {
+                *e = Some(bytes);
+            }
+        }
     }
 
     /// Publishes a free-form event (a rejected command, a note).

@@ -12,6 +12,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The models embedded in the binary, by scenario name.
+const SHIPPED: &[(&str, &[u8])] = &[(
+    "default",
+    include_bytes!("../../assets/models/default.json"),
+)];
+
 /// The training loss.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -205,15 +211,28 @@ impl Ensemble {
     /// Loads a model.
     pub fn load(path: &Path) -> anyhow::Result<Ensemble> {
         let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let model: Ensemble = serde_json::from_slice(&bytes)
-            .map_err(|e| anyhow::anyhow!("{}: not a skyhaul model ({e})", path.display()))?;
+        Self::from_json(&bytes, &path.display().to_string())
+    }
+
+    /// Reads a model from its JSON; `origin` names it in errors.
+    pub fn from_json(bytes: &[u8], origin: &str) -> anyhow::Result<Ensemble> {
+        let model: Ensemble = serde_json::from_slice(bytes)
+            .map_err(|e| anyhow::anyhow!("{origin}: not a skyhaul model ({e})"))?;
         anyhow::ensure!(
             model.format == "skyhaul-ensemble-2",
-            "{}: unknown model format {}",
-            path.display(),
+            "{origin}: unknown model format {}",
             model.format
         );
         Ok(model)
+    }
+
+    /// The model shipped inside the binary for the scenario named `scenario`, if there is one
+    /// (`assets/models/<name>.json`, embedded at build time so an installed binary has it).
+    pub fn shipped(scenario: &str) -> Option<anyhow::Result<Ensemble>> {
+        SHIPPED
+            .iter()
+            .find(|(name, _)| *name == scenario)
+            .map(|(name, bytes)| Self::from_json(bytes, &format!("the shipped model `{name}`")))
     }
 
     /// Checks that the model fits a scenario (same state layout; warns via the error text when the

@@ -11,4 +11,4 @@ pub mod writer;
 pub use dataset::dataset_from_recording;
 pub use reader::{inspect, recover, Recording};
 pub use replay::{replay, ReplayOutcome};
-pub use writer::{default_recording_path, Recorder, SessionInfo};
+pub use writer::{default_recording_path, RecordError, Recorder, SessionInfo};

@@ -42,10 +42,25 @@ pub fn run_attached(
     let scenario = Scenario::from_toml_str(&text, &format!("skyhaul/{id}/scenario"))?;
     let cables = CableGeometry::nominal(&scenario).map_err(anyhow::Error::msg)?;
     let start = crate::sim::Simulation::new(&scenario, scenario.seeds.base)?.true_state();
-    let mut d = Dashboard::new(&scenario, start, Vec3::ZERO);
+    // The current episode's start event, asked for: it went out before we attached.
+    let current = crate::bus::attach::current_episode(session, id);
+    let goal = current
+        .as_ref()
+        .and_then(|e| serde_json::from_value::<[f32; 3]>(e["goal_m"].clone()).ok())
+        .map(Vec3::from_array)
+        .unwrap_or(Vec3::ZERO);
+    let mut d = Dashboard::new(&scenario, start, goal);
     d.zenoh = format!("{endpoint} skyhaul/{id}");
     d.recording = "(remote)".into();
-    d.mode = "ATTACHED".into();
+    d.mode = current
+        .as_ref()
+        .and_then(|e| e["controller"].as_str())
+        .map(|c| c.to_uppercase())
+        .unwrap_or_else(|| "ATTACHED".into());
+    d.seed = current
+        .as_ref()
+        .and_then(|e| e["seed"].as_u64())
+        .unwrap_or(0);
     let data = session
         .declare_subscriber(format!("skyhaul/{id}/*"))
         .wait()
@@ -63,6 +78,8 @@ pub fn run_attached(
         let mut episode = u64::MAX;
         let mut last_draw = Instant::now() - Duration::from_secs(1);
         let mut drawn = u64::MAX;
+        // The session's real-time factor: simulated over wall time of the states received.
+        let mut rate_window: Option<(Instant, f64)> = None;
         loop {
             if interrupted.load(Ordering::SeqCst) {
                 return Ok(());
@@ -77,7 +94,22 @@ pub fn run_attached(
                 let key = sample.key_expr().as_str().to_string();
                 let bytes = sample.payload().to_bytes();
                 match key.rsplit('/').next().unwrap_or("") {
-                    "state" => latest_state = serde_json::from_slice(&bytes).ok(),
+                    "state" => {
+                        latest_state = serde_json::from_slice(&bytes).ok();
+                        if let Some(t) = latest_state.as_ref().map(|s| s.time_s) {
+                            match rate_window {
+                                Some((since, t0)) if t >= t0 => {
+                                    let wall = since.elapsed().as_secs_f64();
+                                    if wall >= 0.5 {
+                                        d.realtime_factor = (t - t0) / wall;
+                                        rate_window = Some((Instant::now(), t));
+                                    }
+                                }
+                                // First state, or a new episode started from t = 0.
+                                _ => rate_window = Some((Instant::now(), t)),
+                            }
+                        }
+                    }
                     "reward" => latest_reward = serde_json::from_slice(&bytes).ok(),
                     "event" => {
                         let v: serde_json::Value =

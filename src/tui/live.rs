@@ -11,6 +11,7 @@ use crate::control::{Controller, Mode, OperatorInput};
 use crate::episode::{episode_seed, EpisodeRunner};
 use crate::record::{Recorder, SessionInfo};
 use crate::scenario::Scenario;
+use crate::session::{Pacer, Session, SessionParts};
 use crate::sim::rng::uniform;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -47,7 +48,7 @@ pub struct LiveOptions {
     /// Start at this speed index of [`SPEEDS`].
     pub speed: usize,
     /// The session's bus, if Zenoh is on.
-    pub bus: Option<std::sync::Arc<crate::bus::Bus>>,
+    pub bus: Option<Arc<crate::bus::Bus>>,
     /// The model and planner settings of the MPC mode, or why there is no MPC.
     pub mpc: Result<MpcSetup, String>,
 }
@@ -84,8 +85,8 @@ pub fn speed_label(i: usize) -> String {
     }
 }
 
-fn mode_label(c: &ModalController) -> String {
-    c.name().to_uppercase()
+fn mode_label(mode: Mode) -> String {
+    mode.name().to_uppercase()
 }
 
 /// The simulation thread: flies, records, fills the dashboard. Returns the recording's path.
@@ -108,7 +109,7 @@ pub fn simulation_loop(
         }
         Err(_) => None,
     };
-    let mut controller = ModalController::with_planner(s, opts.mode, planner);
+    let controller = ModalController::with_planner(s, opts.mode, planner);
     let info = SessionInfo {
         scenario_toml: s.to_toml_string(),
         scenario_name: s.name.clone(),
@@ -117,7 +118,7 @@ pub fn simulation_loop(
         controller: opts.mode.name().to_string(),
         command_line: opts.command_line.clone(),
     };
-    let mut recorder = match &opts.record {
+    let recorder = match &opts.record {
         Some(p) => {
             let mut r = Recorder::create(p, s, &info)?;
             // The MPC's model and settings, so that replay can re-run a switch to MPC.
@@ -139,14 +140,14 @@ pub fn simulation_loop(
         .map(|p| p.display().to_string())
         .unwrap_or_else(|| "off".into());
     let mut waypoint_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ca1_ab1e);
-    let control_dt = Duration::from_secs_f64(s.world.control_dt_s as f64);
-
-    let mut episode = 0u64;
-    let mut runner = EpisodeRunner::new(s, episode, episode_seed(opts.seed, episode))?;
-    controller.reset();
-    if let Some(r) = recorder.as_mut() {
-        r.episode_start(&runner, controller.name())?;
-    }
+    let mut session = Session::start(SessionParts {
+        scenario: s.clone(),
+        base_seed: opts.seed,
+        controller,
+        recorder,
+        bus: opts.bus.clone(),
+        hold_mode: true,
+    })?;
     let reset_dashboard = |d: &mut Dashboard, runner: &EpisodeRunner| {
         d.start_episode(
             runner.episode(),
@@ -158,14 +159,14 @@ pub fn simulation_loop(
     };
     {
         let mut d = dashboard.lock().expect("dashboard lock");
-        reset_dashboard(&mut d, &runner);
+        reset_dashboard(&mut d, session.runner());
         d.recording = recording_label.clone();
         d.zenoh = opts
             .bus
             .as_ref()
             .map(|b| format!("{} skyhaul/{}", b.endpoint(), b.id()))
             .unwrap_or_else(|| "off".into());
-        d.mode = mode_label(&controller);
+        d.mode = mode_label(session.mode());
         d.learning = match &opts.mpc {
             Ok(m) => format!("model {} (m: MPC)", m.label),
             Err(_) => "no model".into(),
@@ -178,7 +179,7 @@ pub fn simulation_loop(
     let mut paused = false;
     let mut step_once = false;
     let mut message = String::new();
-    let mut next_deadline = Instant::now();
+    let mut pacer = Pacer::new(s.world.control_dt_s);
     let mut rtf_window = (Instant::now(), 0.0f64);
     let mut realtime_factor = 0.0;
     let mut sim_elapsed = 0.0f64;
@@ -199,11 +200,11 @@ pub fn simulation_loop(
                 SimCommand::ReleasesReported(r) => axes.releases_reported = r,
                 SimCommand::Key(action) => match action {
                     KeyAction::Axis(i, dir) => {
-                        if controller.mode() != Mode::Teleop {
+                        if session.mode() != Mode::Teleop {
                             pending.push((OperatorInput::Mode { mode: Mode::Teleop }, "keyboard"));
                             message = "took the sticks: TELEOP".into();
                         }
-                        axes.press(i, dir, runner.steps());
+                        axes.press(i, dir, session.runner().steps());
                     }
                     KeyAction::Release(i) => axes.release(i),
                     KeyAction::Hover => {
@@ -246,7 +247,7 @@ pub fn simulation_loop(
                     KeyAction::Faster => speed = (speed + 1).min(SPEEDS.len() - 1),
                     KeyAction::Slower => speed = speed.saturating_sub(1),
                     KeyAction::Reset => {
-                        runner.interrupt("reset by the operator");
+                        session.interrupt("reset by the operator");
                         message = "episode reset".into();
                     }
                     KeyAction::Quit => quit = true,
@@ -274,36 +275,22 @@ pub fn simulation_loop(
             }
         }
         let runnable = !paused || step_once;
-        if runnable && !runner.is_done() {
+        if runnable && !session.episode_done() {
             // Pacing to the wall clock (outside the simulation, which only counts steps).
-            let rate = SPEEDS[speed];
-            if rate.is_finite() && !step_once {
-                let now = Instant::now();
-                if now < next_deadline {
-                    std::thread::sleep((next_deadline - now).min(Duration::from_millis(5)));
+            if !step_once {
+                if let Err(wait) = pacer.due(SPEEDS[speed]) {
+                    std::thread::sleep(wait.min(Duration::from_millis(5)));
                     continue;
                 }
-                next_deadline += control_dt.div_f64(rate);
-                if next_deadline + Duration::from_millis(250) < now {
-                    next_deadline = now; // fell behind: do not try to catch up
-                }
             }
-            if let Some(sticks) = axes.tick(runner.steps()) {
+            if let Some(sticks) = axes.tick(session.runner().steps()) {
                 pending.push((sticks, "keyboard"));
             }
             let started = Instant::now();
-            let inputs: Vec<OperatorInput> = pending.iter().map(|p| p.0.clone()).collect();
-            let sources: Vec<&str> = pending.iter().map(|p| p.1).collect();
-            let report = runner.step(&mut controller, &inputs)?;
+            let report = session.step(&pending)?;
             let planning_ms = started.elapsed().as_secs_f64() * 1e3;
             pending.clear();
             step_once = false;
-            if let Some(r) = recorder.as_mut() {
-                r.step(runner.episode(), &report, &sources)?;
-            }
-            if let Some(b) = &opts.bus {
-                b.publish_step(runner.episode(), &report);
-            }
             sim_elapsed += s.world.control_dt_s as f64;
             let window = rtf_window.0.elapsed().as_secs_f64();
             if window >= 0.5 {
@@ -311,19 +298,17 @@ pub fn simulation_loop(
                 rtf_window = (Instant::now(), sim_elapsed);
             }
             let mut d = dashboard.lock().expect("dashboard lock");
-            d.push_report(&report, runner.sim().cable_geometry());
+            d.push_report(&report, session.runner().sim().cable_geometry());
             d.planning_ms = planning_ms;
-            d.mode = mode_label(&controller);
+            d.mode = mode_label(session.mode());
         } else if !runnable {
             std::thread::sleep(Duration::from_millis(10));
             rtf_window = (Instant::now(), sim_elapsed);
             realtime_factor = 0.0;
+            pacer.restart();
         }
-        if runner.is_done() {
-            let summary = runner.summary();
-            if let Some(r) = recorder.as_mut() {
-                r.episode_end(&summary)?;
-            }
+        if session.episode_done() {
+            let summary = session.end_episode()?;
             if message != "episode reset" {
                 message = format!(
                     "episode {} ended: {} · success {} · held at end {} · final error {:.2} m",
@@ -334,16 +319,11 @@ pub fn simulation_loop(
                     summary.final_payload_error_m
                 );
             }
-            episode += 1;
-            runner = EpisodeRunner::new(s, episode, episode_seed(opts.seed, episode))?;
-            controller.reset();
+            session.next_episode()?;
             axes.centre();
             pending.clear();
-            if let Some(r) = recorder.as_mut() {
-                r.episode_start(&runner, controller.name())?;
-            }
             let mut d = dashboard.lock().expect("dashboard lock");
-            reset_dashboard(&mut d, &runner);
+            reset_dashboard(&mut d, session.runner());
         }
         let mut d = dashboard.lock().expect("dashboard lock");
         let changed = d.paused != paused
@@ -355,17 +335,12 @@ pub fn simulation_loop(
         d.message = message.clone();
         d.teleop_axes = axes.values();
         d.realtime_factor = realtime_factor;
-        d.mode = mode_label(&controller);
+        d.mode = mode_label(session.mode());
         if changed {
             d.version += 1;
         }
     }
-    runner.interrupt("the operator quit");
-    if let Some(mut r) = recorder {
-        r.episode_end(&runner.summary())?;
-        return Ok(Some(r.finish()?));
-    }
-    Ok(None)
+    Ok(session.finish("the operator quit")?)
 }
 
 /// Stops the simulation thread and waits for it (also during a panic's unwinding), so that the
@@ -416,7 +391,7 @@ pub fn run_live(opts: LiveOptions, interrupted: &AtomicBool) -> anyhow::Result<O
 
     let mut terminal = ratatui::try_init()?;
     let kitty = matches!(
-        ratatui::crossterm::terminal::supports_keyboard_enhancement(),
+        crossterm::terminal::supports_keyboard_enhancement(),
         Ok(true)
     );
     if kitty {

@@ -1,0 +1,304 @@
+//! A flight session: the one loop that flies episodes and hands every step to the recorder and
+//! the bus. `fly`, the dashboard and the bench's recording figure all fly through it, so a
+//! session records, publishes and ends episodes the same way wherever it runs.
+//!
+//! What a session does not own: where inputs come from (an input script, the keyboard, remote
+//! commands) and pacing policy; the caller passes inputs to [`Session::step`] and paces with a
+//! [`Pacer`]. The wall clock appears only in the pacer, never in the simulation or controllers.
+
+use crate::bus::Bus;
+use crate::control::modal::ModalController;
+use crate::control::{Controller, Mode, OperatorInput};
+use crate::episode::{episode_seed, EpisodeRunner, EpisodeSummary, StepReport};
+use crate::record::messages::{EpisodeEventMsg, F32};
+use crate::record::{RecordError, Recorder};
+use crate::scenario::Scenario;
+use crate::sim::SimError;
+use std::panic::AssertUnwindSafe;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// What can end a session early.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// The simulation could not start or step an episode.
+    #[error("episode {episode}: {source}")]
+    Sim {
+        /// The episode.
+        episode: u64,
+        /// What went wrong.
+        source: SimError,
+    },
+    /// The recording could not be written.
+    #[error("recording: {0}")]
+    Record(#[from] RecordError),
+}
+
+/// A session's parts.
+pub struct SessionParts {
+    /// The scenario flown.
+    pub scenario: Scenario,
+    /// The session's base seed (episode `k` flies [`episode_seed`]`(base, k)`).
+    pub base_seed: u64,
+    /// The controller, with its start mode.
+    pub controller: ModalController,
+    /// Where the session is recorded, if anywhere.
+    pub recorder: Option<Recorder>,
+    /// The session's bus, if Zenoh is on.
+    pub bus: Option<Arc<Bus>>,
+    /// Whether a mode the operator switched to holds into the next episode (the dashboard) or
+    /// every episode starts in the controller's start mode (`fly`, whose inputs are per episode).
+    pub hold_mode: bool,
+}
+
+/// A running session: the current episode and everything its steps go to.
+pub struct Session {
+    scenario: Scenario,
+    base_seed: u64,
+    controller: ModalController,
+    recorder: Option<Recorder>,
+    bus: Option<Arc<Bus>>,
+    hold_mode: bool,
+    runner: EpisodeRunner,
+    /// Whether the current episode's end was recorded and published.
+    ended: bool,
+    /// Inputs the session itself adds to the next step (the held mode), with their source.
+    carried: Vec<(OperatorInput, &'static str)>,
+}
+
+impl Session {
+    /// Starts the session's first episode.
+    pub fn start(parts: SessionParts) -> Result<Session, SessionError> {
+        let runner = new_runner(&parts.scenario, parts.base_seed, 0)?;
+        let mut session = Session {
+            scenario: parts.scenario,
+            base_seed: parts.base_seed,
+            controller: parts.controller,
+            recorder: parts.recorder,
+            bus: parts.bus,
+            hold_mode: parts.hold_mode,
+            runner,
+            ended: false,
+            carried: Vec::new(),
+        };
+        session.begin_episode()?;
+        Ok(session)
+    }
+
+    /// The current episode.
+    pub fn runner(&self) -> &EpisodeRunner {
+        &self.runner
+    }
+
+    /// The controller.
+    pub fn controller(&self) -> &ModalController {
+        &self.controller
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// The bus, if Zenoh is on.
+    pub fn bus(&self) -> Option<&Bus> {
+        self.bus.as_deref()
+    }
+
+    /// Where the session records, if it does.
+    pub fn recording_path(&self) -> Option<PathBuf> {
+        self.recorder.as_ref().map(|r| r.path().to_path_buf())
+    }
+
+    /// Whether the current episode has ended (call [`Session::end_episode`]).
+    pub fn episode_done(&self) -> bool {
+        self.runner.is_done()
+    }
+
+    /// Ends the current episode from outside (Ctrl-C, a reset); the next step does not fly.
+    pub fn interrupt(&mut self, why: &str) {
+        self.runner.interrupt(why);
+    }
+
+    /// Flies one control step with `inputs` (each with its source: `keyboard`, `script`,
+    /// `remote`), records and publishes it. A panic in the controller or the physics ends the
+    /// episode in the recording (`interrupted`, with the panic's message) and then propagates.
+    pub fn step(
+        &mut self,
+        inputs: &[(OperatorInput, &'static str)],
+    ) -> Result<StepReport, SessionError> {
+        let mut all: Vec<(OperatorInput, &'static str)> = std::mem::take(&mut self.carried);
+        all.extend(inputs.iter().cloned());
+        let (inputs, sources): (Vec<OperatorInput>, Vec<&str>) = all.into_iter().unzip();
+        let episode = self.runner.episode();
+        let runner = &mut self.runner;
+        let controller = &mut self.controller;
+        let stepped =
+            std::panic::catch_unwind(AssertUnwindSafe(|| runner.step(controller, &inputs)));
+        let report = match stepped {
+            Ok(r) => r.map_err(|source| SessionError::Sim { episode, source })?,
+            Err(panic) => {
+                let why = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "panic".into());
+                self.runner.interrupt(&format!("panic: {why}"));
+                let _ = self.end_episode();
+                if let Some(r) = self.recorder.take() {
+                    let _ = r.finish();
+                }
+                std::panic::resume_unwind(panic);
+            }
+        };
+        if let Some(r) = self.recorder.as_mut() {
+            r.step(episode, &report, &sources)?;
+        }
+        if let Some(b) = &self.bus {
+            b.publish_step(episode, &report);
+        }
+        Ok(report)
+    }
+
+    /// Ends the current episode (it must be done, or is interrupted): records and publishes its
+    /// end and returns its summary. Calling it twice returns the same summary.
+    pub fn end_episode(&mut self) -> Result<EpisodeSummary, SessionError> {
+        self.runner.interrupt("the session ended");
+        let summary = self.runner.summary();
+        if !self.ended {
+            self.ended = true;
+            if let Some(r) = self.recorder.as_mut() {
+                r.episode_end(&summary)?;
+            }
+            if let Some(b) = &self.bus {
+                b.publish_event(&self.event("end", Some(summary.clone())));
+            }
+        }
+        Ok(summary)
+    }
+
+    /// Ends the current episode if it has not ended and starts the next one.
+    pub fn next_episode(&mut self) -> Result<(), SessionError> {
+        self.end_episode()?;
+        let held = self.controller.mode();
+        self.runner = new_runner(&self.scenario, self.base_seed, self.runner.episode() + 1)?;
+        self.ended = false;
+        self.begin_episode()?;
+        // The reset went back to the start mode; the operator's choice is an input of the new
+        // episode's first step, so the recording (and its replay) holds it too.
+        if self.hold_mode && held != self.controller.mode() {
+            self.carried
+                .push((OperatorInput::Mode { mode: held }, "session"));
+        }
+        Ok(())
+    }
+
+    /// The mode the next step flies in (the held mode where one is carried over).
+    pub fn mode(&self) -> Mode {
+        self.carried
+            .iter()
+            .rev()
+            .find_map(|(i, _)| match i {
+                OperatorInput::Mode { mode } => Some(*mode),
+                _ => None,
+            })
+            .unwrap_or_else(|| self.controller.mode())
+    }
+
+    /// Ends the current episode (interrupted if it was still flying), finishes the recording
+    /// and closes the bus. Returns the recording's path.
+    pub fn finish(mut self, why: &str) -> Result<Option<PathBuf>, SessionError> {
+        self.runner.interrupt(why);
+        self.end_episode()?;
+        let path = match self.recorder.take() {
+            Some(r) => Some(r.finish()?),
+            None => None,
+        };
+        if let Some(b) = self.bus.take().and_then(|b| Arc::try_unwrap(b).ok()) {
+            b.close();
+        }
+        Ok(path)
+    }
+
+    fn begin_episode(&mut self) -> Result<(), SessionError> {
+        self.controller.reset();
+        if let Some(r) = self.recorder.as_mut() {
+            r.episode_start(&self.runner, self.controller.name())?;
+        }
+        if let Some(b) = &self.bus {
+            b.publish_event(&self.event("start", None));
+        }
+        Ok(())
+    }
+
+    /// The episode event for the bus (the bus also answers queries for the latest `start`).
+    fn event(&self, event: &str, summary: Option<EpisodeSummary>) -> EpisodeEventMsg {
+        let r = &self.runner;
+        EpisodeEventMsg {
+            event: event.into(),
+            episode: r.episode(),
+            seed: r.seed(),
+            time_s: r.sim().time_s(),
+            goal_m: r.goal_m().to_array().map(F32),
+            controller: summary
+                .as_ref()
+                .map(|s| s.controller.clone())
+                .unwrap_or_else(|| self.controller.name().to_string()),
+            params: (event == "start").then(|| r.sim().params().clone()),
+            summary,
+        }
+    }
+}
+
+fn new_runner(s: &Scenario, base_seed: u64, episode: u64) -> Result<EpisodeRunner, SessionError> {
+    EpisodeRunner::new(s, episode, episode_seed(base_seed, episode))
+        .map_err(|source| SessionError::Sim { episode, source })
+}
+
+/// Paces control steps to the wall clock at a (changeable) multiple of real time. A pacer that
+/// fell more than a quarter second behind does not try to catch up.
+#[derive(Debug, Clone)]
+pub struct Pacer {
+    period: Duration,
+    next: Instant,
+}
+
+impl Pacer {
+    /// A pacer for control steps of `control_dt_s` simulated seconds.
+    pub fn new(control_dt_s: f32) -> Pacer {
+        Pacer {
+            period: Duration::from_secs_f64(control_dt_s as f64),
+            next: Instant::now(),
+        }
+    }
+
+    /// At `rate` × real time: `Ok` when the next step is due (and counts it), or how long to
+    /// wait for it. An infinite rate is always due.
+    pub fn due(&mut self, rate: f64) -> Result<(), Duration> {
+        if !rate.is_finite() {
+            return Ok(());
+        }
+        let now = Instant::now();
+        if now < self.next {
+            return Err(self.next - now);
+        }
+        self.next += self.period.div_f64(rate);
+        if self.next + Duration::from_millis(250) < now {
+            self.next = now;
+        }
+        Ok(())
+    }
+
+    /// Blocks until the next step at `rate` × real time is due.
+    pub fn wait(&mut self, rate: f64) {
+        while let Err(d) = self.due(rate) {
+            std::thread::sleep(d);
+        }
+    }
+
+    /// Starts counting from now (after a pause).
+    pub fn restart(&mut self) {
+        self.next = Instant::now();
+    }
+}
