@@ -5,6 +5,7 @@ use crate::bus::{default_session_id, Bus, BusOptions, RemoteCommand};
 use crate::control::modal::ModalController;
 use crate::control::{Controller, Mode, OperatorInput};
 use crate::episode::EpisodeSummary;
+use crate::pets::planner::PlannerConfig;
 use crate::record::reader::Inspection;
 use crate::record::{
     default_recording_path, inspect, recover, replay, Recorder, Recording, SessionInfo,
@@ -121,25 +122,25 @@ pub struct PlannerArgs {
     #[arg(long, conflicts_with = "model")]
     pub oracle: bool,
     /// Optimizer.
-    #[arg(long, value_enum, default_value = "cem")]
+    #[arg(long, value_enum, default_value_t = DEFAULT_PLANNER.optimizer)]
     pub optimizer: crate::pets::planner::Optimizer,
     /// Horizon H, control steps.
-    #[arg(long, default_value_t = 15)]
+    #[arg(long, default_value_t = DEFAULT_PLANNER.horizon)]
     pub horizon: usize,
     /// Sequences N (random shooting) or population (CEM).
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = DEFAULT_PLANNER.sequences)]
     pub sequences: usize,
     /// Particles P.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = DEFAULT_PLANNER.particles)]
     pub particles: usize,
     /// Trajectory sampling.
-    #[arg(long, value_enum, default_value = "ts-inf")]
+    #[arg(long, value_enum, default_value_t = DEFAULT_PLANNER.propagation)]
     pub propagation: crate::pets::planner::Propagation,
     /// CEM elites.
-    #[arg(id = "cem_elites", long = "cem-elites", default_value_t = 5)]
+    #[arg(id = "cem_elites", long = "cem-elites", default_value_t = DEFAULT_PLANNER.elites)]
     pub elites: usize,
     /// CEM iterations.
-    #[arg(id = "cem_iterations", long = "cem-iterations", default_value_t = 2)]
+    #[arg(id = "cem_iterations", long = "cem-iterations", default_value_t = DEFAULT_PLANNER.iterations)]
     pub iterations: usize,
     /// Threads the planner's rollouts are split over (default: every core). The plans are the
     /// same bits for any count.
@@ -161,37 +162,33 @@ pub struct PlannerArgs {
     pub payload_ki: Option<f32>,
     /// The network's arithmetic in the rollouts: f32 (the same bits on every x86-64 CPU) or
     /// bf16 on AMX (faster; needs a CPU with AMX to make or re-make the plans).
-    #[arg(long, value_enum, default_value = "f32")]
+    #[arg(long, value_enum, default_value_t = DEFAULT_PLANNER.precision)]
     pub precision: crate::pets::planner::Precision,
 }
 
+/// Arguments as the flags' defaults give them (so a `Default` cannot drift from the flags).
+fn flag_defaults<T: clap::Args + clap::FromArgMatches>() -> T {
+    let matches = T::augment_args(clap::Command::new("defaults")).get_matches_from(["defaults"]);
+    T::from_arg_matches(&matches).expect("the flags' defaults parse")
+}
+
+/// The library's planner defaults, which the flags' defaults are.
+static DEFAULT_PLANNER: std::sync::LazyLock<PlannerConfig> =
+    std::sync::LazyLock::new(PlannerConfig::default);
+
 impl Default for PlannerArgs {
-    /// The same values as the flags' defaults.
+    /// The flags' defaults (the library's [`PlannerConfig`] defaults).
     fn default() -> Self {
-        PlannerArgs {
-            model: None,
-            oracle: false,
-            optimizer: crate::pets::planner::Optimizer::Cem,
-            horizon: 15,
-            sequences: 40,
-            particles: 5,
-            propagation: crate::pets::planner::Propagation::TsInf,
-            elites: 5,
-            iterations: 2,
-            threads: None,
-            reference_speed: None,
-            reference_accel: None,
-            payload_ki: None,
-            precision: crate::pets::planner::Precision::F32,
-        }
+        flag_defaults()
     }
 }
 
 impl PlannerArgs {
-    /// The planner configuration for `scenario` (whose PID reference the planner's reference
-    /// follows unless the flags say otherwise).
-    pub fn config(&self, scenario: &Scenario, seed: u64) -> crate::pets::planner::PlannerConfig {
-        crate::pets::planner::PlannerConfig {
+    /// The planner configuration for `scenario`: the library's default for it
+    /// ([`PlannerConfig::for_scenario`]) with the flags applied.
+    pub fn config(&self, scenario: &Scenario, seed: u64) -> PlannerConfig {
+        let base = PlannerConfig::for_scenario(scenario, seed);
+        PlannerConfig {
             optimizer: self.optimizer,
             horizon: self.horizon,
             sequences: self.sequences,
@@ -199,19 +196,14 @@ impl PlannerArgs {
             propagation: self.propagation,
             elites: self.elites,
             iterations: self.iterations,
-            alpha: 0.1,
-            seed,
             threads: self.threads.unwrap_or(0),
-            deadline_s: None,
-            version: crate::pets::planner::PLANNER_VERSION,
-            reference: match self.reference_speed {
-                Some(v) if v <= 0.0 => None,
-                speed => Some(crate::pets::planner::ReferenceLimits {
-                    speed_m_s: speed.unwrap_or(scenario.pid.reference_speed_m_s),
-                    accel_m_s2: self
-                        .reference_accel
-                        .unwrap_or(scenario.pid.reference_accel_m_s2),
+            reference: match (self.reference_speed, base.reference) {
+                (Some(v), _) if v <= 0.0 => None,
+                (speed, Some(r)) => Some(crate::pets::planner::ReferenceLimits {
+                    speed_m_s: speed.unwrap_or(r.speed_m_s),
+                    accel_m_s2: self.reference_accel.unwrap_or(r.accel_m_s2),
                 }),
+                (_, None) => None,
             },
             integral: match self.payload_ki.unwrap_or(0.0) {
                 ki if ki > 0.0 && scenario.pid.payload_correction_limit_m > 0.0 => {
@@ -223,6 +215,7 @@ impl PlannerArgs {
                 _ => None,
             },
             precision: self.precision,
+            ..base
         }
     }
 }
@@ -617,19 +610,9 @@ pub struct TuiArgs {
 }
 
 impl Default for TuiArgs {
+    /// The flags' defaults.
     fn default() -> Self {
-        TuiArgs {
-            scenario: None,
-            seed: None,
-            controller: ControllerKind::Pid,
-            record: None,
-            no_record: false,
-            zenoh: ZenohArgs {
-                publish_every: 1,
-                ..ZenohArgs::default()
-            },
-            planner: PlannerArgs::default(),
-        }
+        flag_defaults()
     }
 }
 

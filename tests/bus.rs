@@ -2,15 +2,13 @@
 //! liveliness token comes and goes with the session; remote waypoints move the goal only when
 //! accepted, and such a flight still replays bit for bit; a taken port is a clear error.
 
+mod common;
+use common::{skyhaul, text};
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Output, Stdio};
 use std::time::{Duration, Instant};
 use zenoh::sample::SampleKind;
 use zenoh::Wait;
-
-fn skyhaul() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_skyhaul"))
-}
 
 /// A loopback port for test `k`, spread by process id so parallel runs do not collide.
 fn port(k: u16) -> u16 {
@@ -19,14 +17,6 @@ fn port(k: u16) -> u16 {
 
 fn endpoint(k: u16) -> String {
     format!("tcp/127.0.0.1:{}", port(k))
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 fn flight(k: u16, id: &str, extra: &[&str]) -> Child {

@@ -1,10 +1,7 @@
 //! The command line, run as a user would.
 
-use std::process::Command;
-
-fn skyhaul() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_skyhaul"))
-}
+mod common;
+use common::skyhaul;
 
 #[test]
 fn fly_json_prints_one_object_per_episode() {

@@ -1,27 +1,9 @@
 //! The MPC end to end with a tiny model (CI sizes): collect PID data, train, fly MPC with the
 //! recording holding the model, and replay it with the planner re-run bit for bit.
 
-use std::process::{Command, Output};
-
-fn skyhaul(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skyhaul"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-/// The last line of stdout (`fly --json` ends with the last episode's summary), parsed.
-fn last_json_line(o: &Output) -> serde_json::Value {
-    serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap()
-}
+mod common;
+use common::{last_json_line, run, text};
+use std::process::Output;
 
 /// `fly` MPC with the tiny model at tiny planner sizes (12 sequences, 3 particles, horizon 4,
 /// 3 elites), recorded to `file`, with `extra` flags.
@@ -46,12 +28,12 @@ fn fly_tiny_mpc(model: &str, file: &str, extra: &[&str]) -> Output {
         file,
     ];
     args.extend_from_slice(extra);
-    skyhaul(&args)
+    run(&args)
 }
 
 /// Collects a little PID data into `data` and trains a tiny ensemble on it into `model`.
 fn tiny_model(data: &str, model: &str) {
-    let collect = skyhaul(&[
+    let collect = run(&[
         "collect",
         "--episodes",
         "2",
@@ -63,7 +45,7 @@ fn tiny_model(data: &str, model: &str) {
         data,
     ]);
     assert!(collect.status.success(), "{}", text(&collect));
-    let train = skyhaul(&[
+    let train = run(&[
         "train",
         "--data",
         data,
@@ -105,7 +87,7 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
         assert!(fly.status.success(), "{}", text(&fly));
         let summary = last_json_line(&fly);
         assert_eq!(summary["controller"], "mpc");
-        let replan = skyhaul(&["replay", &file, "--replan"]);
+        let replan = run(&["replay", &file, "--replan"]);
         assert!(replan.status.success(), "{optimizer}: {}", text(&replan));
         assert!(
             text(&replan).contains("physics and controllers"),
@@ -151,7 +133,7 @@ fn a_live_flight_cut_short_by_its_deadline_replans_bit_for_bit() {
             .all(|d| d.diagnostics["iterations"].as_u64() == Some(1)),
         "every plan ran out of time after one iteration"
     );
-    let replan = skyhaul(&["replay", &file, "--replan"]);
+    let replan = run(&["replay", &file, "--replan"]);
     assert!(replan.status.success(), "{}", text(&replan));
     assert!(
         text(&replan).contains("physics and controllers"),
@@ -179,7 +161,7 @@ fn a_bf16_flight_replans_bit_for_bit_where_amx_runs() {
         return;
     }
     assert!(fly.status.success(), "{}", text(&fly));
-    let replan = skyhaul(&["replay", &file, "--replan"]);
+    let replan = run(&["replay", &file, "--replan"]);
     assert!(replan.status.success(), "{}", text(&replan));
     assert!(
         text(&replan).contains("physics and controllers"),
@@ -190,7 +172,7 @@ fn a_bf16_flight_replans_bit_for_bit_where_amx_runs() {
 
 #[test]
 fn mpc_without_a_fitting_model_says_why() {
-    let out = skyhaul(&[
+    let out = run(&[
         "fly",
         "--no-zenoh",
         "--no-record",
@@ -213,7 +195,7 @@ fn a_model_for_another_team_is_refused() {
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
     tiny_model(&p("d.skyds"), &p("m.json"));
     let quad = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/quad.toml");
-    let out = skyhaul(&[
+    let out = run(&[
         "fly",
         "--no-zenoh",
         "--no-record",
@@ -237,7 +219,7 @@ fn a_model_for_another_team_is_refused() {
 /// team carries the payload to its goal and holds it there.
 #[test]
 fn the_shipped_model_carries_the_payload() {
-    let fly = skyhaul(&[
+    let fly = run(&[
         "fly",
         "--no-zenoh",
         "--no-record",
@@ -269,7 +251,7 @@ fn the_oracle_plans_with_the_simulator() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("oracle.mcap");
     let file = file.to_str().unwrap();
-    let fly = skyhaul(&[
+    let fly = run(&[
         "fly",
         "--no-zenoh",
         "--controller",
@@ -291,9 +273,9 @@ fn the_oracle_plans_with_the_simulator() {
     let summary = last_json_line(&fly);
     assert_eq!(summary["controller"], "mpc");
     assert_eq!(summary["steps"], 20);
-    let verify = skyhaul(&["replay", file, "--verify"]);
+    let verify = run(&["replay", file, "--verify"]);
     assert!(verify.status.success(), "{}", text(&verify));
-    let replan = skyhaul(&["replay", file, "--replan"]);
+    let replan = run(&["replay", file, "--replan"]);
     assert!(!replan.status.success());
     assert!(
         text(&replan).contains("model is not attached"),

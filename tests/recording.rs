@@ -2,29 +2,11 @@
 //! replays bit for bit, golden recordings still replay, kill -9 and SIGTERM leave readable
 //! files, and bad files get clear errors.
 
+mod common;
+use common::{root, run, skyhaul, text};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-fn skyhaul() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_skyhaul"))
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn run(args: &[&str]) -> Output {
-    skyhaul().args(args).output().expect("skyhaul runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()

@@ -144,15 +144,17 @@ fn first_version() -> u32 {
 }
 
 impl Default for PlannerConfig {
+    /// The live planner's settings (the CLI's defaults are these): CEM 40 × 2 iterations with
+    /// 5 elites, H = 15, P = 5, scored against the goal (see [`PlannerConfig::for_scenario`]).
     fn default() -> Self {
         PlannerConfig {
             optimizer: Optimizer::Cem,
-            horizon: 10,
-            sequences: 100,
-            particles: 10,
+            horizon: 15,
+            sequences: 40,
+            particles: 5,
             propagation: Propagation::TsInf,
-            elites: 10,
-            iterations: 3,
+            elites: 5,
+            iterations: 2,
             alpha: 0.1,
             seed: 1,
             threads: 0,
@@ -161,6 +163,21 @@ impl Default for PlannerConfig {
             reference: None,
             precision: Precision::F32,
             integral: None,
+        }
+    }
+}
+
+impl PlannerConfig {
+    /// The default planner for a scenario: [`Default`] scored against a reference that moves
+    /// as the scenario's PID reference does (`pid.reference_speed_m_s`, `reference_accel_m_s2`).
+    pub fn for_scenario(s: &Scenario, seed: u64) -> PlannerConfig {
+        PlannerConfig {
+            seed,
+            reference: Some(ReferenceLimits {
+                speed_m_s: s.pid.reference_speed_m_s,
+                accel_m_s2: s.pid.reference_accel_m_s2,
+            }),
+            ..PlannerConfig::default()
         }
     }
 }

@@ -4,6 +4,36 @@
 use skyhaul::control::Stick;
 use skyhaul::scenario::Scenario;
 use std::path::PathBuf;
+use std::process::{Command, Output};
+
+/// The skyhaul binary under test.
+pub fn skyhaul() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_skyhaul"))
+}
+
+/// Runs skyhaul with `args` to the end.
+pub fn run(args: &[&str]) -> Output {
+    skyhaul().args(args).output().expect("skyhaul runs")
+}
+
+/// A run's stdout then stderr, for assertion messages and searches.
+pub fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// The last line of stdout (`fly --json` ends with the last episode's summary), parsed.
+pub fn last_json_line(o: &Output) -> serde_json::Value {
+    serde_json::from_str(String::from_utf8_lossy(&o.stdout).lines().last().unwrap()).unwrap()
+}
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
 
 /// A shipped scenario by name (`default`, `single`, ...).
 pub fn shipped(name: &str) -> Scenario {
