@@ -1,7 +1,9 @@
 //! skyhaul: a team of simulated quadrotors carrying one cable-suspended payload.
 //!
-//! Data flows one way: [`scenario`] → [`sim`] → [`control`] → [`episode`] (and from there to
-//! recordings, the bus and the UI, which only observe).
+//! Data flows one way: [`scenario`] → [`sim`] → [`control`] → [`episode`] → [`pets`] (learned
+//! models and the MPC) and [`record`] / [`bus`] (which only observe) → [`session`] (the one
+//! flight loop) → [`tui`] (observes a session, sends operator inputs) → [`cli`]. No module imports
+//! one that imports it back (`cargo test --test architecture` checks it).
 
 pub mod bench;
 pub mod bus;

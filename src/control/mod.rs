@@ -10,6 +10,7 @@
 pub mod formation;
 pub mod modal;
 pub mod pid;
+pub mod script;
 pub mod stick;
 pub mod team;
 pub mod teleop;

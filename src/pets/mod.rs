@@ -8,6 +8,7 @@ pub mod dataset;
 pub mod fastmath;
 pub mod imagined;
 pub mod kernel;
+pub mod learn;
 pub mod model;
 pub mod planner;
 pub mod streams;

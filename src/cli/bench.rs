@@ -1,0 +1,152 @@
+//! `skyhaul bench`: the measurements, as a table or JSON.
+
+use super::*;
+
+/// Arguments of `skyhaul bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Simulated seconds flown per measurement.
+    #[arg(long, default_value_t = 120.0)]
+    pub sim_seconds: f64,
+    /// Episodes of live MPC with the shipped model.
+    #[arg(long, default_value_t = 2)]
+    pub mpc_episodes: u64,
+    /// Only the live-MPC measurement.
+    #[arg(long)]
+    pub mpc_only: bool,
+    /// Only the planning, forward and training measurements.
+    #[arg(long, conflicts_with = "mpc_only")]
+    pub planning_only: bool,
+    /// Planner settings of the live-MPC measurement (and `--threads` for every planning one);
+    /// `--model` picks the model it flies.
+    #[command(flatten)]
+    pub planner: PlannerArgs,
+    /// Timed planning steps per optimizer (after one warm-up); the median is reported.
+    #[arg(long, default_value_t = 5)]
+    pub plans: usize,
+}
+
+pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
+    let base = Scenario::embedded_default();
+    // The shipped model at the default planner settings: does live MPC keep up?
+    let threads = args
+        .planner
+        .threads
+        .unwrap_or_else(crate::pets::planner::default_threads);
+    // Live flight: the planner works to the deadline of a paced session.
+    let measure_live_mpc = |model| {
+        let mut cfg = args.planner.config(&base, 1);
+        cfg.threads = threads;
+        cfg.deadline_s = Some(0.8 * base.world.control_dt_s);
+        crate::bench::bench_live_mpc(&base, model, cfg, args.mpc_episodes)
+    };
+    if args.mpc_only {
+        let (model, _) = load_model(args.planner.model.as_ref(), &base)?;
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&measure_live_mpc(model)?)?
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    if args.planning_only {
+        let planning = crate::bench::bench_planning(&base, threads, args.plans)?;
+        println!("{}", serde_json::to_string_pretty(&planning)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let mut results = Vec::new();
+    for drones in [1, 3, 8] {
+        let r = bench_simulation(&base, drones, args.sim_seconds)?;
+        if !args.json {
+            println!(
+                "{} drones: {:.0} physics steps/s, {:.0}× real time ({:.1} s simulated in {:.2} s)",
+                r.drones, r.physics_steps_per_s, r.realtime_factor, r.sim_time_s, r.wall_time_s
+            );
+        }
+        results.push(r);
+    }
+    let recording = crate::bench::bench_recording(&base, args.sim_seconds)?;
+    if !args.json {
+        println!(
+            "recording (3 drones): {:.0}× real time recording vs {:.0}× without ({:.1}% overhead), {:.0} bytes per simulated minute; replay --verify {:.0}× real time",
+            recording.realtime_factor_recording,
+            recording.realtime_factor_plain,
+            recording.overhead_percent,
+            recording.bytes_per_sim_minute,
+            recording.replay_verify_realtime_factor
+        );
+    }
+    let bus = crate::bench::bench_bus(&base, 10.0, args.sim_seconds)?;
+    if !args.json {
+        println!(
+            "zenoh (3 drones, loopback): latency p50 {:.3} ms p99 {:.3} ms, {} of {} states received, {:.0} msg/s at the control rate; {:.0}× real time publishing vs {:.0}× without",
+            bus.latency_p50_ms,
+            bus.latency_p99_ms,
+            bus.states_received,
+            bus.states_sent,
+            bus.messages_per_s,
+            bus.realtime_factor_publishing,
+            bus.realtime_factor_plain
+        );
+    }
+    let planning = crate::bench::bench_planning(&base, threads, args.plans)?;
+    if !args.json {
+        println!(
+            "planning ({}, {} threads, {} kernel, FMA peak {:.0} GFLOP/s; 45-state, 12-action, 5 × 4×200 SiLU): random shooting N=1000 H=15 P=20 {:.0} ms ({:.0}% of peak); CEM 400×5 it, 40 elites, H=15 P=20 {:.0} ms ({:.0}% of peak); forward {:.1} GFLOP/s on one thread vs {:.1} dfdx ({:.2}× faster); training {:.0} samples/s",
+            planning.cpu.model,
+            planning.threads,
+            planning.kernel,
+            planning.fma_peak_gflops,
+            planning.random_shooting_ms,
+            planning.random_shooting.percent_of_peak,
+            planning.cem_ms,
+            planning.cem.percent_of_peak,
+            planning.forward_gflops,
+            planning.dfdx_forward_gflops,
+            planning.fused_speedup,
+            planning.training_samples_per_s
+        );
+    }
+    let live_mpc = match load_model(None, &base) {
+        Ok((model, _)) => {
+            let r = measure_live_mpc(model)?;
+            if !args.json {
+                println!(
+                    "live MPC (shipped model {}, default planner): {:.1} ms per control step (p50 {:.1}, p99 {:.1}, {} of {} over) of a {:.0} ms period, {:.2}× real time, {}/{} episodes succeeded, {} held at end",
+                    r.network,
+                    r.step_ms_mean,
+                    r.step_ms_p50,
+                    r.step_ms_p99,
+                    r.steps_over_period,
+                    r.steps,
+                    r.control_period_ms,
+                    r.realtime_factor,
+                    r.successes,
+                    r.episodes,
+                    r.held_at_end
+                );
+            }
+            Some(r)
+        }
+        Err(e) => {
+            eprintln!("live MPC not measured: {e}");
+            None
+        }
+    };
+    if args.json {
+        let profile = if cfg!(debug_assertions) {
+            "debug"
+        } else {
+            "release"
+        };
+        let doc = serde_json::json!({
+            "bench": "simulation", "profile": profile, "threads": threads,
+            "results": results, "recording": recording, "zenoh": bus, "planning": planning,
+            "live_mpc": live_mpc,
+        });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+    }
+    Ok(ExitCode::SUCCESS)
+}

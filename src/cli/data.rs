@@ -1,0 +1,145 @@
+//! `skyhaul collect` and `skyhaul train`: transition datasets and the ensemble trained on them.
+
+use super::*;
+
+/// Arguments of `skyhaul collect`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CollectArgs {
+    /// Scenario file; default: the embedded default.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Episodes to fly.
+    #[arg(long, default_value_t = 5)]
+    pub episodes: u64,
+    /// Base seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Episode length, s.
+    #[arg(long)]
+    pub duration: Option<f32>,
+    /// pid, or teleop with --script.
+    #[arg(long, value_enum, default_value = "pid")]
+    pub controller: ControllerKind,
+    /// Operator inputs for teleop.
+    #[arg(long)]
+    pub script: Option<PathBuf>,
+    /// Exploration: Gaussian noise of this standard deviation added to the leader's stick.
+    #[arg(long, default_value_t = 0.0)]
+    pub action_noise: f32,
+    /// Build the dataset from recordings instead of flying.
+    #[arg(long = "from-recording")]
+    pub from_recording: Vec<PathBuf>,
+    /// The dataset file to write.
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+/// Arguments of `skyhaul train`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainArgs {
+    /// Dataset files.
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
+    /// Scenario file the data came from; default: the embedded default.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Sizes.
+    #[command(flatten)]
+    pub train: TrainOpts,
+    /// Threads the members are trained on (default: every core; the model is the same bits
+    /// for any count).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// The model file to write.
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
+    let scenario =
+        load_scenario_with_duration(args.scenario.as_ref(), args.duration, "--duration")?;
+    let data = if !args.from_recording.is_empty() {
+        let mut all: Option<crate::pets::dataset::Dataset> = None;
+        for f in &args.from_recording {
+            let rec = read_recording(f)?;
+            let d = crate::record::dataset_from_recording(&rec, &f.display().to_string())?;
+            match all.as_mut() {
+                Some(a) => a.extend(&d)?,
+                None => all = Some(d),
+            }
+        }
+        all.expect("at least one recording")
+    } else {
+        let script = match &args.script {
+            Some(p) => InputScript::from_file(p)?,
+            None => InputScript::default(),
+        };
+        let mode = args
+            .controller
+            .mode("collect flies pid or teleop; MPC data comes from `learn` or recordings")?;
+        let modal = ModalController::new(&scenario, mode);
+        let base = args.seed.unwrap_or(scenario.seeds.base);
+        let mut controller =
+            crate::control::Explore::new(modal, scenario.team.leader, args.action_noise, base);
+        let mut builder = crate::pets::dataset::DatasetBuilder::new(&scenario);
+        let b = bar(
+            args.episodes * scenario.control_steps_per_episode(),
+            "collect",
+        );
+        fly_into_dataset(
+            &scenario,
+            &mut controller,
+            base..base + args.episodes,
+            &script,
+            &mut builder,
+            &b,
+        )?;
+        b.finish_and_clear();
+        eprintln!("dropped {} rows by the filter", builder.dropped);
+        builder.finish()
+    };
+    data.save(&args.output)?;
+    println!(
+        "{}",
+        serde_json::json!({ "output": args.output, "rows": data.len(), "sim_time_s": data.header.sim_time_s, "state_dim": data.header.state_dim, "action_dim": data.header.action_dim })
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+pub(super) fn train_cmd(args: TrainArgs) -> anyhow::Result<ExitCode> {
+    let scenario = load_scenario(args.scenario.as_ref())?;
+    let mut data = crate::pets::dataset::Dataset::load(&args.data[0])?;
+    for f in &args.data[1..] {
+        data.extend(&crate::pets::dataset::Dataset::load(f)?)?;
+    }
+    let cfg = args.train.config(args.seed, args.threads.unwrap_or(0))?;
+    let b = bar(cfg.epochs as u64, "train");
+    let (model, report) = crate::pets::model::train(&data, &scenario, &cfg, &mut |_, mse| {
+        b.inc(1);
+        b.set_message(format!("mse {mse:.3}"));
+    })?;
+    b.finish_and_clear();
+    model.save(&args.output)?;
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Flies `episodes` episodes of `s` with `controller` and adds their transitions to `builder`;
+/// returns the summaries.
+pub(super) fn fly_into_dataset(
+    s: &Scenario,
+    controller: &mut dyn Controller,
+    seeds: std::ops::Range<u64>,
+    script: &InputScript,
+    builder: &mut crate::pets::dataset::DatasetBuilder,
+    bar: &indicatif::ProgressBar,
+) -> anyhow::Result<Vec<EpisodeSummary>> {
+    Ok(
+        builder.fly(s, controller, seeds, &|e, k| script.at(e, k), &mut || {
+            bar.inc(1)
+        })?,
+    )
+}

@@ -1,0 +1,207 @@
+//! The command line: `skyhaul` and its subcommands.
+
+use crate::bench::bench_simulation;
+use crate::bus::{default_session_id, Bus, BusOptions, RemoteCommand};
+use crate::control::modal::ModalController;
+use crate::control::script::InputScript;
+use crate::control::{Controller, Mode, OperatorInput};
+use crate::episode::EpisodeSummary;
+use crate::pets::planner::PlannerConfig;
+use crate::record::reader::Inspection;
+use crate::record::{
+    default_recording_path, inspect, recover, replay, Recorder, Recording, SessionInfo,
+};
+use crate::scenario::Scenario;
+use crate::session::{Pacer, Session, SessionParts};
+use clap::{Parser, Subcommand, ValueEnum};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+mod attach;
+mod bench;
+mod check;
+mod data;
+mod fly;
+mod learn;
+mod options;
+mod recording;
+mod tui;
+
+use attach::*;
+use bench::*;
+use check::*;
+use data::*;
+use fly::*;
+use learn::*;
+pub use options::{
+    load_model, mpc_planner, ControllerKind, PlannerArgs, PlannerWithAttachment, TrainOpts,
+    ZenohArgs,
+};
+use recording::*;
+use tui::*;
+
+/// skyhaul: a team of quadrotors carries a cable-suspended payload.
+#[derive(Debug, Parser)]
+#[command(
+    name = "skyhaul",
+    version,
+    about,
+    args_conflicts_with_subcommands = true
+)]
+pub struct Cli {
+    /// What to do; without one, the live dashboard (`skyhaul [FLAGS]` is `skyhaul tui [FLAGS]`).
+    #[command(subcommand)]
+    pub command: Option<Command>,
+    /// The dashboard's flags, when no subcommand is given.
+    #[command(flatten)]
+    pub tui: TuiArgs,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Open the live terminal dashboard (what `skyhaul` alone does).
+    Tui(TuiArgs),
+    /// Fly episodes headless, print one summary per episode, record the session.
+    Fly(FlyArgs),
+    /// Play a recording back (`--verify`: prove it replays bit for bit).
+    Replay(ReplayArgs),
+    /// Show a recording's channels, counts, duration, scenario and episodes.
+    Inspect {
+        /// The recording.
+        file: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write every complete message of a damaged recording to a new, valid file.
+    Recover {
+        /// The damaged recording.
+        file: PathBuf,
+        /// Where to write the recovered file.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// List live sessions on the bus, stream one's messages, or send it a command.
+    Attach(AttachArgs),
+    /// Fly PID (or scripted teleop) episodes, or read recordings, into a transition dataset.
+    Collect(CollectArgs),
+    /// Train the dynamics ensemble on datasets.
+    Train(TrainArgs),
+    /// The PETS loop: initial PID data, then K iterations of train → fly MPC → add data.
+    Learn(LearnArgs),
+    /// Measure simulation speed (steps per second, real-time factor) for 1, 3 and 8 drones.
+    Bench(BenchArgs),
+    /// Check scenario files and report the first problem of each.
+    Check {
+        /// Scenario files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+}
+
+/// Arguments as the flags' defaults give them (so a `Default` cannot drift from the flags).
+fn flag_defaults<T: clap::Args + clap::FromArgMatches>() -> T {
+    let matches = T::augment_args(clap::Command::new("defaults")).get_matches_from(["defaults"]);
+    T::from_arg_matches(&matches).expect("the flags' defaults parse")
+}
+
+/// Set by Ctrl-C or SIGTERM; the flight loop ends the episode and closes the recording.
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+fn install_interrupt_handler() {
+    // Fails only if a handler is already installed, which is fine.
+    let _ = ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst));
+}
+
+/// Runs the command line; errors are printed and give a non-zero exit.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        None => tui_cmd(cli.tui),
+        Some(Command::Tui(args)) => tui_cmd(args),
+        Some(Command::Fly(args)) => fly_cmd(args),
+        Some(Command::Replay(args)) => replay_cmd(args),
+        Some(Command::Inspect { file, json }) => inspect_cmd(&file, json),
+        Some(Command::Recover { file, output }) => recover_cmd(&file, &output),
+        Some(Command::Attach(args)) => attach_cmd(args),
+        Some(Command::Collect(args)) => collect_cmd(args),
+        Some(Command::Train(args)) => train_cmd(args),
+        Some(Command::Learn(args)) => learn_cmd(args),
+        Some(Command::Bench(args)) => bench_cmd(args),
+        Some(Command::Check { files }) => check_cmd(&files),
+    }
+}
+
+/// Loads a scenario and applies an episode-length override (`flag` names it in errors).
+fn load_scenario_with_duration(
+    path: Option<&PathBuf>,
+    duration_s: Option<f32>,
+    flag: &str,
+) -> anyhow::Result<Scenario> {
+    let mut scenario = load_scenario(path)?;
+    if let Some(d) = duration_s {
+        scenario.episode.duration_s = d;
+        scenario
+            .validate()
+            .map_err(|(f, m)| anyhow::anyhow!("{flag}: field `{f}`: {m}"))?;
+    }
+    Ok(scenario)
+}
+
+/// Loads the scenario named on the command line, or the embedded default.
+pub fn load_scenario(path: Option<&PathBuf>) -> anyhow::Result<Scenario> {
+    match path {
+        Some(p) => Ok(Scenario::from_file(p)?),
+        None => Ok(Scenario::embedded_default()),
+    }
+}
+
+fn command_line() -> String {
+    std::env::args().collect::<Vec<_>>().join(" ")
+}
+
+/// Opens the bus of a session unless `--no-zenoh`.
+fn open_bus(z: &ZenohArgs, scenario: &Scenario) -> anyhow::Result<Option<Bus>> {
+    if z.no_zenoh {
+        return Ok(None);
+    }
+    let id = z
+        .session_id
+        .clone()
+        .unwrap_or_else(|| default_session_id(&scenario.name));
+    let bus = Bus::open(&z.options(), &id, scenario)?;
+    eprintln!(
+        "zenoh: session {} on {} (key skyhaul/{}/…)",
+        bus.id(),
+        bus.endpoint(),
+        bus.id()
+    );
+    Ok(Some(bus))
+}
+
+fn bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    let b = indicatif::ProgressBar::new(len);
+    b.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{msg:>12} [{bar:30}] {pos}/{len} {elapsed_precise}",
+        )
+        .expect("a valid template")
+        .progress_chars("=> "),
+    );
+    b.set_message(what.to_string());
+    b
+}

@@ -1,0 +1,334 @@
+//! Options shared by several commands: the controller, the MPC's planner and model, Zenoh,
+//! training.
+
+use super::*;
+
+/// Which controller flies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ControllerKind {
+    /// Leader PID to the waypoint, followers in formation.
+    Pid,
+    /// The leader flies by operator input (from `--script`), followers in formation.
+    Teleop,
+    /// The leader flies by the PETS model-predictive controller (`--model`), followers in formation.
+    Mpc,
+}
+
+impl ControllerKind {
+    /// The flight mode this controller starts in.
+    pub fn start_mode(self) -> Mode {
+        match self {
+            ControllerKind::Pid => Mode::Pid,
+            ControllerKind::Teleop => Mode::Teleop,
+            ControllerKind::Mpc => Mode::Mpc,
+        }
+    }
+
+    /// The flight mode of a PID or teleop controller (`what` says why MPC is refused here).
+    pub fn mode(self, what: &str) -> anyhow::Result<Mode> {
+        match self {
+            ControllerKind::Pid => Ok(Mode::Pid),
+            ControllerKind::Teleop => Ok(Mode::Teleop),
+            ControllerKind::Mpc => anyhow::bail!("{what}"),
+        }
+    }
+}
+
+/// Planner options of `--controller mpc`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PlannerArgs {
+    /// The learned model (default: the shipped model of the scenario, `assets/models/<scenario>.json`).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Plan with the simulator itself as the model instead of a learned one: a check of the
+    /// planner and the reward that leaves learning out (slow: one world per rollout).
+    #[arg(long, conflicts_with = "model")]
+    pub oracle: bool,
+    /// Optimizer.
+    #[arg(long, value_enum, default_value_t = DEFAULT_PLANNER.optimizer)]
+    pub optimizer: crate::pets::planner::Optimizer,
+    /// Horizon H, control steps.
+    #[arg(long, default_value_t = DEFAULT_PLANNER.horizon)]
+    pub horizon: usize,
+    /// Sequences N (random shooting) or population (CEM).
+    #[arg(long, default_value_t = DEFAULT_PLANNER.sequences)]
+    pub sequences: usize,
+    /// Particles P.
+    #[arg(long, default_value_t = DEFAULT_PLANNER.particles)]
+    pub particles: usize,
+    /// Trajectory sampling.
+    #[arg(long, value_enum, default_value_t = DEFAULT_PLANNER.propagation)]
+    pub propagation: crate::pets::planner::Propagation,
+    /// CEM elites.
+    #[arg(id = "cem_elites", long = "cem-elites", default_value_t = DEFAULT_PLANNER.elites)]
+    pub elites: usize,
+    /// CEM iterations.
+    #[arg(id = "cem_iterations", long = "cem-iterations", default_value_t = DEFAULT_PLANNER.iterations)]
+    pub iterations: usize,
+    /// Threads the planner's rollouts are split over (default: every core). The plans are the
+    /// same bits for any count.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Score plans against a reference that moves from the payload toward the goal at this
+    /// speed, m/s, as the PID leader follows one (default: the scenario's
+    /// `pid.reference_speed_m_s`); 0 scores against the goal itself.
+    #[arg(long)]
+    pub reference_speed: Option<f32>,
+    /// The reference's acceleration limit, m/s² (default: the scenario's
+    /// `pid.reference_accel_m_s2`).
+    #[arg(long)]
+    pub reference_accel: Option<f32>,
+    /// Integral action on the payload's error near the goal, 1/s, like the PID team's (clipped
+    /// at the scenario's `pid.payload_correction_limit_m`); default none (measured: 0.15 took
+    /// the mean final error from 0.213 to 0.195 m, 0.4 made the team unstable).
+    #[arg(long)]
+    pub payload_ki: Option<f32>,
+    /// The network's arithmetic in the rollouts: f32 (the same bits on every x86-64 CPU) or
+    /// bf16 on AMX (faster; needs a CPU with AMX to make or re-make the plans).
+    #[arg(long, value_enum, default_value_t = DEFAULT_PLANNER.precision)]
+    pub precision: crate::pets::planner::Precision,
+}
+
+/// The library's planner defaults, which the flags' defaults are.
+static DEFAULT_PLANNER: std::sync::LazyLock<PlannerConfig> =
+    std::sync::LazyLock::new(PlannerConfig::default);
+
+impl Default for PlannerArgs {
+    /// The flags' defaults (the library's [`PlannerConfig`] defaults).
+    fn default() -> Self {
+        flag_defaults()
+    }
+}
+
+impl PlannerArgs {
+    /// The planner configuration for `scenario`: the library's default for it
+    /// ([`PlannerConfig::for_scenario`]) with the flags applied.
+    pub fn config(&self, scenario: &Scenario, seed: u64) -> PlannerConfig {
+        let base = PlannerConfig::for_scenario(scenario, seed);
+        PlannerConfig {
+            optimizer: self.optimizer,
+            horizon: self.horizon,
+            sequences: self.sequences,
+            particles: self.particles,
+            propagation: self.propagation,
+            elites: self.elites,
+            iterations: self.iterations,
+            threads: self.threads.unwrap_or(0),
+            reference: match (self.reference_speed, base.reference) {
+                (Some(v), _) if v <= 0.0 => None,
+                (speed, Some(r)) => Some(crate::pets::planner::ReferenceLimits {
+                    speed_m_s: speed.unwrap_or(r.speed_m_s),
+                    accel_m_s2: self.reference_accel.unwrap_or(r.accel_m_s2),
+                }),
+                (_, None) => None,
+            },
+            integral: match self.payload_ki.unwrap_or(0.0) {
+                ki if ki > 0.0 && scenario.pid.payload_correction_limit_m > 0.0 => {
+                    Some(crate::pets::planner::IntegralGain {
+                        ki,
+                        limit_m: scenario.pid.payload_correction_limit_m,
+                    })
+                }
+                _ => None,
+            },
+            precision: self.precision,
+            ..base
+        }
+    }
+}
+
+/// A planner and the bytes a recording attaches so that replay can rebuild it.
+pub type PlannerWithAttachment = (Box<dyn Controller>, Option<Vec<u8>>);
+
+/// The MPC of `--controller mpc` and what a recording attaches so that replay can rebuild it
+/// (nothing for `--oracle`, which plans with the simulator). `deadline_s`: live flight's time
+/// limit per plan (see `PlannerConfig::deadline_s`).
+pub fn mpc_planner(
+    args: &PlannerArgs,
+    scenario: &Scenario,
+    seed: u64,
+    deadline_s: Option<f32>,
+) -> anyhow::Result<PlannerWithAttachment> {
+    let mut cfg = args.config(scenario, seed);
+    cfg.deadline_s = deadline_s;
+    if args.oracle {
+        let mpc = crate::pets::planner::MpcController::with_simulator(scenario, cfg)?;
+        return Ok((Box::new(mpc), None));
+    }
+    let (model, _) = load_model(args.model.as_ref(), scenario)?;
+    let bytes = crate::pets::planner::recording_attachment(&model, &cfg)?;
+    let mpc = crate::pets::planner::MpcController::new(scenario, model, cfg)?;
+    Ok((Box::new(mpc), Some(bytes)))
+}
+
+/// The model for a scenario and a label for it: the given file; else the model embedded in the
+/// binary for the scenario's name; else `models/<name>.json` beside the binary, then in the
+/// user's data directory (`$XDG_DATA_HOME/skyhaul/models`, `~/.local/share/skyhaul/models`);
+/// else a clear error saying where it looked.
+pub fn load_model(
+    path: Option<&PathBuf>,
+    scenario: &Scenario,
+) -> anyhow::Result<(crate::pets::model::Ensemble, String)> {
+    use crate::pets::model::Ensemble;
+    let file_name = format!("{}.json", scenario.name);
+    let (model, label) = match path {
+        Some(p) => (Ensemble::load(p)?, p.display().to_string()),
+        None => match Ensemble::shipped(&scenario.name) {
+            Some(model) => {
+                eprintln!(
+                    "using the shipped model `{}` (inside the binary)",
+                    scenario.name
+                );
+                (model?, format!("shipped {file_name}"))
+            }
+            None => {
+                let places = model_dirs();
+                let found = places
+                    .iter()
+                    .map(|d| d.join(&file_name))
+                    .find(|p| p.exists());
+                let Some(found) = found else {
+                    anyhow::bail!(
+                        "no model fits scenario `{}`: none is shipped for it, and none is in {}; \
+                         learn one with `skyhaul learn` and pass --model",
+                        scenario.name,
+                        places
+                            .iter()
+                            .map(|d| d.join(&file_name).display().to_string())
+                            .collect::<Vec<_>>()
+                            .join(" or ")
+                    );
+                };
+                eprintln!("using the model {}", found.display());
+                (Ensemble::load(&found)?, found.display().to_string())
+            }
+        },
+    };
+    model
+        .check_fits(scenario)
+        .map_err(|e| anyhow::anyhow!("{label}: {e}"))?;
+    if !model.same_scenario(scenario) {
+        eprintln!(
+            "note: {label} was trained on a different version of scenario `{}`",
+            model.scenario
+        );
+    }
+    Ok((model, label))
+}
+
+/// Where models that are not shipped are looked for: beside the binary, then the user's data
+/// directory.
+pub(super) fn model_dirs() -> Vec<PathBuf> {
+    let mut dirs = Vec::new();
+    if let Some(bin) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        dirs.push(bin.join("models"));
+    }
+    let data = std::env::var_os("XDG_DATA_HOME")
+        .map(PathBuf::from)
+        .filter(|p| p.is_absolute())
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share")));
+    if let Some(d) = data {
+        dirs.push(d.join("skyhaul/models"));
+    }
+    dirs
+}
+
+/// Zenoh options of a session.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// Do not open a Zenoh session.
+    #[arg(long)]
+    pub no_zenoh: bool,
+    /// Endpoint to listen on (repeatable; default tcp/127.0.0.1:7447).
+    #[arg(long = "zenoh-listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Endpoint to connect to (repeatable).
+    #[arg(long = "zenoh-connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// A Zenoh configuration file (JSON5), e.g. for TLS, user/password or access control.
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// The session id in keys `skyhaul/<id>/…` (default: `<scenario>-<pid>`).
+    #[arg(long)]
+    pub session_id: Option<String>,
+    /// Honour remote commands (`cmd/waypoint`, `cmd/mode`).
+    #[arg(long)]
+    pub accept_remote_commands: bool,
+    /// Publish every this many control steps.
+    #[arg(long, default_value_t = 1)]
+    pub publish_every: u64,
+}
+
+impl ZenohArgs {
+    /// The bus options these flags describe.
+    pub fn options(&self) -> BusOptions {
+        let listen = if self.listen.is_empty() {
+            vec![crate::bus::DEFAULT_LISTEN.to_string()]
+        } else {
+            self.listen.clone()
+        };
+        BusOptions {
+            listen,
+            connect: self.connect.clone(),
+            config_file: self.config.clone(),
+            accept_remote_commands: self.accept_remote_commands,
+            publish_every: self.publish_every.max(1),
+        }
+    }
+}
+
+/// Network and training sizes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TrainOpts {
+    /// Ensemble members B.
+    #[arg(long, default_value_t = 5)]
+    pub ensemble: usize,
+    /// Hidden layers.
+    #[arg(long, default_value_t = 3)]
+    pub layers: usize,
+    /// Units per hidden layer.
+    #[arg(long, default_value_t = 128)]
+    pub units: usize,
+    /// Passes over the data.
+    #[arg(long, default_value_t = 40)]
+    pub epochs: usize,
+    /// Rows per gradient step and member.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub learning_rate: f32,
+    /// Loss: nll (PETS) or mse (the thesis).
+    #[arg(long, default_value = "nll")]
+    pub loss: String,
+}
+
+impl TrainOpts {
+    /// The training configuration (`threads`: 0 for every core).
+    pub fn config(
+        &self,
+        seed: u64,
+        threads: usize,
+    ) -> anyhow::Result<crate::pets::model::TrainConfig> {
+        let loss = match self.loss.as_str() {
+            "nll" => crate::pets::model::Loss::Nll,
+            "mse" => crate::pets::model::Loss::Mse,
+            other => anyhow::bail!("--loss: `{other}` is not nll or mse"),
+        };
+        Ok(crate::pets::model::TrainConfig {
+            ensemble: self.ensemble,
+            hidden_layers: self.layers,
+            hidden_units: self.units,
+            loss,
+            learning_rate: self.learning_rate,
+            batch_size: self.batch,
+            epochs: self.epochs,
+            holdout_fraction: 0.1,
+            seed,
+            threads,
+        })
+    }
+}

@@ -1,0 +1,92 @@
+//! `skyhaul tui` (and `skyhaul` alone): the live dashboard.
+
+use super::*;
+
+/// Arguments of `skyhaul tui`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TuiArgs {
+    /// Scenario file (TOML); default: the embedded default scenario.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Base seed; default: the scenario's `seeds.base`.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// The mode to start in.
+    #[arg(long, value_enum, default_value = "pid")]
+    pub controller: ControllerKind,
+    /// Record to this file (default: `recordings/<UTC time>-<scenario>-<seed>.mcap`).
+    #[arg(long, conflicts_with = "no_record")]
+    pub record: Option<PathBuf>,
+    /// Do not record.
+    #[arg(long)]
+    pub no_record: bool,
+    /// Zenoh options.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+    /// The MPC mode's model and planner.
+    #[command(flatten)]
+    pub planner: PlannerArgs,
+}
+
+impl Default for TuiArgs {
+    /// The flags' defaults.
+    fn default() -> Self {
+        flag_defaults()
+    }
+}
+
+/// Refuses to open the UI without a terminal (CI, pipes) instead of hanging.
+pub(super) fn require_terminal() -> anyhow::Result<()> {
+    use std::io::IsTerminal;
+    if std::io::stdout().is_terminal() && std::io::stdin().is_terminal() {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "the terminal UI needs a terminal, and stdin/stdout is not one (CI, a pipe?).\n\
+         Headless: `skyhaul fly` flies episodes and prints their summaries (`skyhaul fly --help`);\n\
+         `skyhaul replay FILE` plays a recording back; `skyhaul --help` lists everything."
+    )
+}
+
+pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
+    require_terminal()?;
+    let scenario = load_scenario(args.scenario.as_ref())?;
+    let seed = args.seed.unwrap_or(scenario.seeds.base);
+    let record = if args.no_record {
+        None
+    } else {
+        Some(args.record.clone().unwrap_or_else(|| {
+            default_recording_path(Path::new("recordings"), &scenario.name, seed)
+        }))
+    };
+    let mpc = if args.planner.oracle {
+        Err("the dashboard flies learned models only (--oracle is for `fly`)".to_string())
+    } else {
+        load_model(args.planner.model.as_ref(), &scenario)
+            .map(|(model, label)| crate::tui::live::MpcSetup {
+                label,
+                model,
+                planner: args.planner.config(&scenario, seed),
+            })
+            .map_err(|e| e.to_string())
+    };
+    if let (ControllerKind::Mpc, Err(why)) = (args.controller, &mpc) {
+        anyhow::bail!("--controller mpc: {why}");
+    }
+    install_interrupt_handler();
+    let scenario_for_bus = scenario.clone();
+    let opts = crate::tui::LiveOptions {
+        scenario,
+        seed,
+        record,
+        mode: args.controller.start_mode(),
+        mpc,
+        command_line: command_line(),
+        speed: crate::tui::live::REAL_TIME,
+        bus: open_bus(&args.zenoh, &scenario_for_bus)?.map(std::sync::Arc::new),
+    };
+    if let Some(path) = crate::tui::run_live(opts, &INTERRUPTED)? {
+        eprintln!("recorded to {}", path.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
