@@ -86,7 +86,8 @@ pub struct RecordingBenchResult {
     pub realtime_factor_plain: f64,
     /// Real-time factor flying and recording.
     pub realtime_factor_recording: f64,
-    /// Slow-down from recording, % of the plain simulation speed.
+    /// Slow-down from recording, % of the plain flight's wall time (medians of alternating
+    /// runs, the recording's writer thread and the file's finishing included).
     pub overhead_percent: f64,
     /// Recording size per simulated minute, bytes.
     pub bytes_per_sim_minute: f64,
@@ -94,7 +95,11 @@ pub struct RecordingBenchResult {
     pub replay_verify_realtime_factor: f64,
 }
 
-/// Flies the default scenario with and without recording, then verifies the recording.
+/// Plain and recording flights per recording measurement (alternating; medians are reported).
+const RECORDING_ROUNDS: usize = 5;
+
+/// Flies the default scenario without and with recording (alternating, [`RECORDING_ROUNDS`]
+/// times each; medians), then verifies the recording.
 pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<RecordingBenchResult> {
     use crate::control::modal::ModalController;
     use crate::control::Mode;
@@ -142,8 +147,21 @@ pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<Reco
         session.finish("the bench ended")?;
         Ok((sim_time, start.elapsed().as_secs_f64()))
     };
-    let (sim_time, plain_wall) = run(false)?;
-    let (_, recording_wall) = run(true)?;
+    // Alternating runs, medians: the machine is shared and noisy.
+    let mut plain = Vec::new();
+    let mut recording = Vec::new();
+    let mut sim_time = 0.0;
+    for _ in 0..RECORDING_ROUNDS {
+        let (t, wall) = run(false)?;
+        sim_time = t;
+        plain.push(wall);
+        recording.push(run(true)?.1);
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (plain_wall, recording_wall) = (median(&mut plain), median(&mut recording));
     let bytes = std::fs::metadata(&path)?.len() as f64;
     let start = Instant::now();
     let rec = Recording::read(&path)?;
@@ -712,6 +730,10 @@ pub fn bench_live_mpc(
     );
     let mut mpc = crate::pets::planner::MpcController::new(s, model, cfg.clone())?;
     let mut steps_ms = Vec::new();
+    anyhow::ensure!(
+        episodes > 0,
+        "live MPC is measured over at least one episode (--mpc-episodes)"
+    );
     let mut iterations = 0u64;
     let mut successes = 0;
     let mut held_at_end = 0;

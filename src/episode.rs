@@ -12,8 +12,9 @@ use crate::sim::{SimError, Simulation, Termination};
 use rapier3d::glamx::Vec3;
 use serde::{Deserialize, Serialize};
 
-/// The summary of one episode (one JSON line of `skyhaul fly --json`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// The summary of one episode (one JSON line of `skyhaul fly --json`). Values that can be
+/// non-finite (an episode ended by NaN) are written as `null`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EpisodeSummary {
     /// Index of the episode in the run, from 0.
     pub episode: u64,
@@ -29,13 +30,17 @@ pub struct EpisodeSummary {
     #[serde(default)]
     pub held_at_end: bool,
     /// Distance of the carried point (payload, or leader) from the goal at the end, m.
+    #[schemars(with = "Option<f32>")]
     pub final_payload_error_m: f32,
     /// Largest swing of any cable during the episode, degrees.
+    #[schemars(with = "Option<f32>")]
     pub max_swing_deg: f32,
     /// Follower distance from slot, averaged over followers and steps, m.
+    #[schemars(with = "Option<f32>")]
     pub mean_formation_error_m: f32,
     /// Sum of the rewards of all control steps.
     #[serde(rename = "return")]
+    #[schemars(with = "Option<f32>")]
     pub return_: f32,
     /// Control steps flown.
     pub steps: u64,
@@ -47,6 +52,7 @@ pub struct EpisodeSummary {
     /// The termination with its details.
     pub termination_detail: Termination,
     /// The goal of the carried point at the end, m.
+    #[schemars(with = "[Option<f32>; 3]")]
     pub goal_m: [f32; 3],
 }
 

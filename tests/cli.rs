@@ -148,6 +148,19 @@ fn dashboard_flags_work_without_the_tui_subcommand() {
 }
 
 #[test]
+fn bench_without_mpc_episodes_is_a_clear_error_not_a_panic() {
+    // Regression: `--mpc-episodes 0` indexed an empty list of step times.
+    let out = skyhaul()
+        .args(["bench", "--mpc-only", "--mpc-episodes", "0"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("at least one episode"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
 fn the_shipped_model_flies_from_any_directory() {
     // The model is inside the binary: no assets/ folder beside the working directory.
     let dir = tempfile::tempdir().unwrap();
@@ -193,7 +206,7 @@ fn the_shipped_model_flies_from_any_directory() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("none is shipped") && err.contains("skyhaul/models/single.json"),
+        err.contains("none is shipped") && err.contains("skyhaul/models/single.safetensors"),
         "{err}"
     );
 }

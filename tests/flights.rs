@@ -145,7 +145,7 @@ fn waypoint_lists_are_flown_in_turn() {
 #[test]
 fn the_pid_team_holds_the_disturbance_fixtures() {
     let model = skyhaul::pets::model::Ensemble::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/default.json"),
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/default.safetensors"),
     )
     .unwrap();
     for name in ["windy", "heavy"] {

@@ -67,7 +67,7 @@ fn tiny_model(data: &str, model: &str) {
 fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
     let dir = tempfile::tempdir().unwrap();
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
-    tiny_model(&p("d.skyds"), &p("m.json"));
+    tiny_model(&p("d.safetensors"), &p("m.safetensors"));
     // The third flight scores its plans against a moving reference with integral action
     // (controller state that replay must rebuild).
     for (optimizer, reference) in [("cem", None), ("random", None), ("cem", Some("1.0"))] {
@@ -83,7 +83,7 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
         if let Some(speed) = reference {
             extra.extend(["--reference-speed", speed, "--payload-ki", "0.3"]);
         }
-        let fly = fly_tiny_mpc(&p("m.json"), &file, &extra);
+        let fly = fly_tiny_mpc(&p("m.safetensors"), &file, &extra);
         assert!(fly.status.success(), "{}", text(&fly));
         let summary = last_json_line(&fly);
         assert_eq!(summary["controller"], "mpc");
@@ -105,10 +105,10 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
 fn a_live_flight_cut_short_by_its_deadline_replans_bit_for_bit() {
     let dir = tempfile::tempdir().unwrap();
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
-    tiny_model(&p("d.skyds"), &p("m.json"));
+    tiny_model(&p("d.safetensors"), &p("m.safetensors"));
     let file = p("live.mcap");
     let fly = fly_tiny_mpc(
-        &p("m.json"),
+        &p("m.safetensors"),
         &file,
         &[
             "--cem-iterations",
@@ -148,10 +148,10 @@ fn a_live_flight_cut_short_by_its_deadline_replans_bit_for_bit() {
 fn a_bf16_flight_replans_bit_for_bit_where_amx_runs() {
     let dir = tempfile::tempdir().unwrap();
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
-    tiny_model(&p("d.skyds"), &p("m.json"));
+    tiny_model(&p("d.safetensors"), &p("m.safetensors"));
     let file = p("bf16.mcap");
     let fly = fly_tiny_mpc(
-        &p("m.json"),
+        &p("m.safetensors"),
         &file,
         &["--precision", "bf16", "--threads", "2", "--duration", "1.5"],
     );
@@ -193,7 +193,7 @@ fn mpc_without_a_fitting_model_says_why() {
 fn a_model_for_another_team_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
-    tiny_model(&p("d.skyds"), &p("m.json"));
+    tiny_model(&p("d.safetensors"), &p("m.safetensors"));
     let quad = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/quad.toml");
     let out = run(&[
         "fly",
@@ -202,7 +202,7 @@ fn a_model_for_another_team_is_refused() {
         "--controller",
         "mpc",
         "--model",
-        &p("m.json"),
+        &p("m.safetensors"),
         "--scenario",
         quad,
     ]);
@@ -214,7 +214,7 @@ fn a_model_for_another_team_is_refused() {
     );
 }
 
-/// The model shipped for `default.toml` (assets/models/default.json, made by `skyhaul learn`,
+/// The model shipped for `default.toml` (assets/models/default.safetensors, made by `skyhaul learn`,
 /// command in the README) flies at once without `--model`: on a seed never used in training the
 /// team carries the payload to its goal and holds it there.
 #[test]

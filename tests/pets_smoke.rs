@@ -63,7 +63,7 @@ fn dataset_files_round_trip_and_filter_out_of_bounds_rows() {
     s.episode.duration_s = 3.0;
     let data = pid_data(&s, 1);
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("d.skyds");
+    let file = dir.path().join("d.safetensors");
     data.save(&file).unwrap();
     assert_eq!(Dataset::load(&file).unwrap(), data);
     // A row outside the bounds is dropped together with its neighbours.

@@ -20,6 +20,9 @@ pub struct BenchArgs {
     /// Only the planning, forward and training measurements.
     #[arg(long, conflicts_with = "mpc_only")]
     pub planning_only: bool,
+    /// Only the recording measurement (its overhead on a PID flight, in one run; JSON).
+    #[arg(long, conflicts_with_all = ["mpc_only", "planning_only"])]
+    pub recording_only: bool,
     /// Planner settings of the live-MPC measurement (and `--threads` for every planning one);
     /// `--model` picks the model it flies.
     #[command(flatten)]
@@ -54,6 +57,12 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
     if args.planning_only {
         let planning = crate::bench::bench_planning(&base, threads, args.plans)?;
         println!("{}", serde_json::to_string_pretty(&planning)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    if args.recording_only {
+        let recording = crate::bench::bench_recording(&base, args.sim_seconds)?;
+        let doc = serde_json::json!({ "cpu": crate::pets::kernel::CpuInfo::detect(), "recording": recording });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(ExitCode::SUCCESS);
     }
     let mut results = Vec::new();
@@ -110,6 +119,8 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let live_mpc = match load_model(None, &base) {
+        // `--mpc-episodes 0`: not measured.
+        Ok(_) if args.mpc_episodes == 0 => None,
         Ok((model, _)) => {
             let r = measure_live_mpc(model)?;
             if !args.json {

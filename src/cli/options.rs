@@ -170,7 +170,7 @@ pub fn load_model(
     scenario: &Scenario,
 ) -> anyhow::Result<(crate::pets::model::Ensemble, String)> {
     use crate::pets::model::Ensemble;
-    let file_name = format!("{}.json", scenario.name);
+    let file_name = format!("{}.safetensors", scenario.name);
     let (model, label) = match path {
         Some(p) => (Ensemble::load(p)?, p.display().to_string()),
         None => match Ensemble::shipped(&scenario.name) {

@@ -42,7 +42,7 @@ pub trait Controller {
 }
 
 /// Flight modes an operator can switch between.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
     /// The operator flies the leader.
@@ -66,7 +66,7 @@ impl Mode {
 
 /// Something an operator (keyboard, script, remote command) did, recorded at the control step it
 /// took effect so that replay reproduces it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum OperatorInput {
     /// A new goal for the carried point, m.

@@ -2,15 +2,16 @@
 //! from flights or recordings, filtered (out-of-bounds samples and their neighbours, implausible
 //! jumps, non-finite values), normalized by the training mean and standard deviation.
 //!
-//! File format (`.skyds`): one JSON header line, then the rows as little-endian f32
-//! (`states`, `actions`, `deltas`, each `rows × dim`).
+//! File format (`skyhaul-dataset-2`, `.safetensors`): tensors `states` and `deltas`
+//! (`rows × state_dim`) and `actions` (`rows × action_dim`), the [`DatasetHeader`] in the
+//! `skyhaul` metadata entry (see `super::tensors`). Files of the old `skyhaul-dataset-1` format
+//! (a JSON line and raw f32) are refused, naming it.
 
 use crate::control::pid::wrap_angle;
 use crate::control::Stick;
 use crate::scenario::Scenario;
 use crate::sim::state::{state_dim, TeamState, DRONE_STATE_DIM};
 use serde::{Deserialize, Serialize};
-use std::io::{BufRead, Read, Write};
 use std::path::Path;
 
 /// Whether component `i` of a state vector is an angle (roll, pitch, yaw of a drone or the payload).
@@ -80,6 +81,9 @@ pub fn scenario_hash(s: &Scenario) -> u64 {
     }
     h
 }
+
+/// The format name of dataset files.
+pub const DATASET_FORMAT: &str = "skyhaul-dataset-2";
 
 /// The header of a dataset file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -168,7 +172,7 @@ impl DatasetBuilder {
         DatasetBuilder {
             data: Dataset {
                 header: DatasetHeader {
-                    format: "skyhaul-dataset-1".into(),
+                    format: DATASET_FORMAT.into(),
                     scenario: s.name.clone(),
                     scenario_hash: scenario_hash(s),
                     drones,
@@ -328,44 +332,29 @@ impl Dataset {
 
     /// Writes the dataset file.
     pub fn save(&self, path: &Path) -> anyhow::Result<()> {
-        let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
-        writeln!(f, "{}", serde_json::to_string(&self.header)?)?;
-        for v in [&self.states, &self.actions, &self.deltas] {
-            for x in v.iter() {
-                f.write_all(&x.to_le_bytes())?;
-            }
-        }
-        f.flush()?;
+        let h = &self.header;
+        super::tensors::write(
+            path,
+            h,
+            &[
+                ("states".into(), vec![h.rows, h.state_dim], &self.states),
+                ("actions".into(), vec![h.rows, h.action_dim], &self.actions),
+                ("deltas".into(), vec![h.rows, h.state_dim], &self.deltas),
+            ],
+        )?;
         Ok(())
     }
 
     /// Reads a dataset file, checking its shape.
     pub fn load(path: &Path) -> anyhow::Result<Dataset> {
-        let mut r = std::io::BufReader::new(
-            std::fs::File::open(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
-        );
-        let mut line = String::new();
-        r.read_line(&mut line)?;
-        let header: DatasetHeader = serde_json::from_str(&line)
-            .map_err(|e| anyhow::anyhow!("{}: not a skyhaul dataset ({e})", path.display()))?;
-        anyhow::ensure!(
-            header.format == "skyhaul-dataset-1",
-            "{}: unknown dataset format {}",
-            path.display(),
-            header.format
-        );
-        let mut read = |n: usize| -> anyhow::Result<Vec<f32>> {
-            let mut bytes = vec![0u8; n * 4];
-            r.read_exact(&mut bytes)
-                .map_err(|e| anyhow::anyhow!("{}: truncated ({e})", path.display()))?;
-            Ok(bytes
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect())
-        };
-        let states = read(header.rows * header.state_dim)?;
-        let actions = read(header.rows * header.action_dim)?;
-        let deltas = read(header.rows * header.state_dim)?;
+        let (header, mut t): (DatasetHeader, _) = super::tensors::read(path, DATASET_FORMAT)?;
+        let origin = path.display().to_string();
+        let (rows, s, a) = (header.rows, header.state_dim, header.action_dim);
+        let mut take =
+            |name: &str, cols: usize| super::tensors::take(&mut t, name, &[rows, cols], &origin);
+        let states = take("states", s)?;
+        let actions = take("actions", a)?;
+        let deltas = take("deltas", s)?;
         Ok(Dataset {
             header,
             states,

@@ -12,3 +12,4 @@ pub mod learn;
 pub mod model;
 pub mod planner;
 pub mod streams;
+pub mod tensors;

@@ -12,10 +12,13 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The format name of model files (safetensors with this header).
+pub const MODEL_FORMAT: &str = "skyhaul-ensemble-3";
+
 /// The models embedded in the binary, by scenario name.
 const SHIPPED: &[(&str, &[u8])] = &[(
     "default",
-    include_bytes!("../../assets/models/default.json"),
+    include_bytes!("../../assets/models/default.safetensors"),
 )];
 
 /// The training loss.
@@ -184,7 +187,7 @@ impl Ensemble {
             })
             .collect();
         Ensemble {
-            format: "skyhaul-ensemble-2".into(),
+            format: MODEL_FORMAT.into(),
             scenario: "random".into(),
             scenario_hash: 0,
             drones,
@@ -202,27 +205,73 @@ impl Ensemble {
         }
     }
 
-    /// Saves the model (JSON).
+    /// Saves the model: a safetensors file (`member<m>.layer<l>.weight`, `inputs × outputs`,
+    /// and `.bias`), everything else in its `skyhaul` header.
     pub fn save(&self, path: &Path) -> anyhow::Result<()> {
-        std::fs::write(path, serde_json::to_vec(self)?)?;
+        let (header, tensors) = self.split();
+        let named: Vec<(String, Vec<usize>, &[f32])> = tensors
+            .iter()
+            .map(|(n, shape, d)| (n.clone(), shape.clone(), d.as_slice()))
+            .collect();
+        super::tensors::write(path, &header, &named)?;
         Ok(())
     }
 
-    /// Loads a model.
-    pub fn load(path: &Path) -> anyhow::Result<Ensemble> {
-        let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        Self::from_json(&bytes, &path.display().to_string())
+    /// The model as a safetensors file's bytes (what [`Ensemble::save`] writes).
+    pub fn to_safetensors(&self) -> Vec<u8> {
+        let (header, tensors) = self.split();
+        let named: Vec<(String, Vec<usize>, &[f32])> = tensors
+            .iter()
+            .map(|(n, shape, d)| (n.clone(), shape.clone(), d.as_slice()))
+            .collect();
+        super::tensors::encode(&header, &named)
     }
 
-    /// Reads a model from its JSON; `origin` names it in errors.
-    pub fn from_json(bytes: &[u8], origin: &str) -> anyhow::Result<Ensemble> {
-        let model: Ensemble = serde_json::from_slice(bytes)
-            .map_err(|e| anyhow::anyhow!("{origin}: not a skyhaul model ({e})"))?;
-        anyhow::ensure!(
-            model.format == "skyhaul-ensemble-2",
-            "{origin}: unknown model format {}",
-            model.format
-        );
+    /// The header (the model without its weights) and the weight tensors.
+    #[allow(clippy::type_complexity)]
+    fn split(&self) -> (Ensemble, Vec<(String, Vec<usize>, Vec<f32>)>) {
+        let mut header = self.clone();
+        header.format = MODEL_FORMAT.into();
+        let mut tensors = Vec::new();
+        for (m, member) in header.members.iter_mut().enumerate() {
+            for (l, layer) in member.layers.iter_mut().enumerate() {
+                let weights = std::mem::take(&mut layer.weights);
+                let bias = std::mem::take(&mut layer.bias);
+                tensors.push((
+                    format!("member{m}.layer{l}.weight"),
+                    vec![layer.inputs, layer.outputs],
+                    weights,
+                ));
+                tensors.push((
+                    format!("member{m}.layer{l}.bias"),
+                    vec![layer.outputs],
+                    bias,
+                ));
+            }
+        }
+        (header, tensors)
+    }
+
+    /// Loads a model file (safetensors; a file of the old JSON format is refused, naming it).
+    pub fn load(path: &Path) -> anyhow::Result<Ensemble> {
+        let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Self::from_safetensors(&bytes, &path.display().to_string())
+    }
+
+    /// Reads a model from a safetensors file's bytes; `origin` names it in errors.
+    pub fn from_safetensors(bytes: &[u8], origin: &str) -> anyhow::Result<Ensemble> {
+        let (mut model, mut tensors): (Ensemble, _) =
+            super::tensors::decode(bytes, origin, MODEL_FORMAT)?;
+        for (m, member) in model.members.iter_mut().enumerate() {
+            for (l, layer) in member.layers.iter_mut().enumerate() {
+                let (i, o) = (layer.inputs, layer.outputs);
+                let mut take = |name: String, shape: &[usize]| {
+                    super::tensors::take(&mut tensors, &name, shape, origin)
+                };
+                layer.weights = take(format!("member{m}.layer{l}.weight"), &[i, o])?;
+                layer.bias = take(format!("member{m}.layer{l}.bias"), &[o])?;
+            }
+        }
         Ok(model)
     }
 
@@ -232,7 +281,9 @@ impl Ensemble {
         SHIPPED
             .iter()
             .find(|(name, _)| *name == scenario)
-            .map(|(name, bytes)| Self::from_json(bytes, &format!("the shipped model `{name}`")))
+            .map(|(name, bytes)| {
+                Self::from_safetensors(bytes, &format!("the shipped model `{name}`"))
+            })
     }
 
     /// Checks that the model fits a scenario (same state layout; warns via the error text when the
@@ -696,7 +747,7 @@ pub fn train(
     let (validation_mse, validation_nll) =
         evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
     let model = Ensemble {
-        format: "skyhaul-ensemble-2".into(),
+        format: MODEL_FORMAT.into(),
         scenario: h.scenario.clone(),
         scenario_hash: scenario_hash(scenario),
         drones: h.drones,

@@ -40,6 +40,19 @@ impl Serialize for F32 {
     }
 }
 
+impl schemars::JsonSchema for F32 {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "F32".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": ["number", "null"],
+            "description": "an f32, exactly (the shortest decimal that reads back to its bits); null: non-finite"
+        })
+    }
+}
+
 impl<'de> Deserialize<'de> for F32 {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<F32, D::Error> {
         let v: Option<f64> = Deserialize::deserialize(d)?;
@@ -56,7 +69,7 @@ fn narrow(v: [F32; 3]) -> Vec3 {
 }
 
 /// One drone's state in a message.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct DroneStateMsg {
     /// m.
     pub position_m: [F32; 3],
@@ -69,7 +82,7 @@ pub struct DroneStateMsg {
 }
 
 /// The payload's state in a message.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PayloadStateMsg {
     /// m.
     pub position_m: [F32; 3],
@@ -80,7 +93,7 @@ pub struct PayloadStateMsg {
 }
 
 /// `/skyhaul/state`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct StateMsg {
     /// Episode index.
     pub episode: u64,
@@ -164,7 +177,7 @@ impl StateMsg {
 }
 
 /// `/skyhaul/action`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ActionMsg {
     /// Episode index.
     pub episode: u64,
@@ -206,7 +219,7 @@ impl ActionMsg {
 }
 
 /// `/skyhaul/operator_input`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct InputMsg {
     /// Episode index.
     pub episode: u64,
@@ -221,7 +234,7 @@ pub struct InputMsg {
 }
 
 /// `/skyhaul/reward`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RewardMsg {
     /// Episode index.
     pub episode: u64,
@@ -250,7 +263,7 @@ impl RewardMsg {
 }
 
 /// `/skyhaul/metrics`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct MetricsMsg {
     /// Episode index.
     pub episode: u64,
@@ -312,7 +325,7 @@ impl MetricsMsg {
 }
 
 /// `/skyhaul/episode`: start and end of an episode.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EpisodeEventMsg {
     /// "start" or "end".
     pub event: String,
@@ -333,7 +346,7 @@ pub struct EpisodeEventMsg {
 }
 
 /// `/skyhaul/controller`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ControllerMsg {
     /// Episode index.
     pub episode: u64,

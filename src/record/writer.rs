@@ -12,7 +12,6 @@ use crate::scenario::Scenario;
 use crate::sim::state::{rotation_from_attitude, TeamState};
 use rapier3d::glamx::Vec3;
 use serde::Serialize;
-use serde_json::{json, Value};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
@@ -104,9 +103,13 @@ struct SceneGeometry {
     cables: crate::sim::CableGeometry,
 }
 
-/// Writes one session to an MCAP file.
-pub struct Recorder {
-    writer: Option<mcap::Writer<BufWriter<File>>>,
+/// Encodes a session's messages and hands them, in batches, to the thread that compresses and
+/// writes them. Runs in the recorder's own thread (see [`Recorder`]).
+struct Encoder {
+    writer: Option<WriterThread>,
+    /// Messages not yet handed to the writer thread, and when the last batch went.
+    batch: Vec<(mcap::records::MessageHeader, Vec<u8>)>,
+    batch_sent: Instant,
     path: PathBuf,
     channels: HashMap<&'static str, u16>,
     sequence: u32,
@@ -115,17 +118,105 @@ pub struct Recorder {
     steps_before_episode: u64,
     steps_in_episode: u64,
     geometry: SceneGeometry,
-    flush_every: Duration,
-    last_flush: Instant,
 }
 
-impl Recorder {
+/// What the writer thread is asked to do.
+enum Job {
+    /// Messages in order (handed over in batches: one wake-up of the thread per batch).
+    Messages(Vec<(mcap::records::MessageHeader, Vec<u8>)>),
+    Attach(mcap::Attachment<'static>),
+    Flush,
+}
+
+/// The thread that owns the MCAP writer.
+struct WriterThread {
+    jobs: std::sync::mpsc::Sender<Job>,
+    handle: std::thread::JoinHandle<Result<(), RecordError>>,
+    /// The first error the thread met, for the caller's next call.
+    failed: std::sync::Arc<std::sync::Mutex<Option<String>>>,
+}
+
+impl WriterThread {
+    /// Starts the thread; it flushes at least every `flush_every` (also while no message comes),
+    /// so a killed process leaves everything up to the last flush readable.
+    fn spawn(
+        mut w: mcap::Writer<BufWriter<File>>,
+        path: String,
+        flush_every: Duration,
+    ) -> Result<WriterThread, RecordError> {
+        let (jobs, queue) = std::sync::mpsc::channel::<Job>();
+        let failed = std::sync::Arc::new(std::sync::Mutex::new(None::<String>));
+        let report = failed.clone();
+        let thread_path = path.clone();
+        let handle = std::thread::Builder::new()
+            .name("skyhaul-recorder".into())
+            .spawn(move || {
+                let path = thread_path;
+                let mcap = |source| RecordError::Mcap {
+                    path: path.clone(),
+                    source,
+                };
+                let mut result: Result<(), RecordError> = Ok(());
+                let mut last_flush = Instant::now();
+                loop {
+                    let job = match queue.recv_timeout(flush_every) {
+                        Ok(job) => Some(job),
+                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
+                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+                    };
+                    if result.is_err() {
+                        continue; // drain: the caller hears of the first error
+                    }
+                    let done = match job {
+                        Some(Job::Messages(batch)) => batch
+                            .iter()
+                            .try_for_each(|(header, data)| w.write_to_known_channel(header, data)),
+                        Some(Job::Attach(a)) => w.attach(&a),
+                        Some(Job::Flush) | None => {
+                            last_flush = Instant::now();
+                            w.flush()
+                        }
+                    };
+                    let done = done.and_then(|()| {
+                        if last_flush.elapsed() >= flush_every {
+                            last_flush = Instant::now();
+                            w.flush()
+                        } else {
+                            Ok(())
+                        }
+                    });
+                    if let Err(e) = done {
+                        let e = mcap(e);
+                        if let Ok(mut f) = report.lock() {
+                            *f = Some(e.to_string());
+                        }
+                        result = Err(e);
+                    }
+                }
+                result?;
+                w.finish().map_err(mcap)?;
+                let mut inner = w.into_inner();
+                std::io::Write::flush(&mut inner).map_err(|source| RecordError::Io {
+                    path: path.clone(),
+                    source,
+                })
+            })
+            .map_err(|source| RecordError::Io { path, source })?;
+        Ok(WriterThread {
+            jobs,
+            handle,
+            failed,
+        })
+    }
+}
+
+impl Encoder {
     /// Creates the file (and its folder), writes the header, channels and session metadata.
-    pub fn create(
+    fn create(
         path: &Path,
         scenario: &Scenario,
         info: &SessionInfo,
-    ) -> Result<Recorder, RecordError> {
+    ) -> Result<Encoder, RecordError> {
         let p = path.display().to_string();
         let io = |source| RecordError::Io {
             path: p.clone(),
@@ -141,6 +232,9 @@ impl Recorder {
         let file = File::create(path).map_err(io)?;
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
+            // Level 1: measured as small as the default (3) on our messages, and faster.
+            .compression_level(1)
+            // zstd's own workers did not help (the writer thread already runs beside the flight).
             .compression_threads(0)
             .chunk_size(Some(256 * 1024))
             .profile("")
@@ -149,12 +243,12 @@ impl Recorder {
             .map_err(mc)?;
         let mut channels = HashMap::new();
         for topic in ALL_TOPICS {
-            let schema_text = serde_json::to_vec(&(topic.schema)()).expect("schemas serialize");
+            let (schema_encoding, schema_data, message_encoding) = topic.channel_schema();
             let schema_id = writer
-                .add_schema(topic.schema_name, "jsonschema", &schema_text)
+                .add_schema(topic.schema_name, schema_encoding, &schema_data)
                 .map_err(mc)?;
             let id = writer
-                .add_channel(schema_id, topic.name, "json", &BTreeMap::new())
+                .add_channel(schema_id, topic.name, message_encoding, &BTreeMap::new())
                 .map_err(mc)?;
             channels.insert(topic.name, id);
         }
@@ -177,8 +271,16 @@ impl Recorder {
                 },
             ),
         };
-        let mut recorder = Recorder {
-            writer: Some(writer),
+        // The header, schemas, channels and metadata are on disk before the first step.
+        writer.flush().map_err(mc)?;
+        let mut recorder = Encoder {
+            writer: Some(WriterThread::spawn(
+                writer,
+                p.clone(),
+                Duration::from_secs(1),
+            )?),
+            batch: Vec::new(),
+            batch_sent: Instant::now(),
             path: path.to_path_buf(),
             channels,
             sequence: 0,
@@ -186,24 +288,9 @@ impl Recorder {
             steps_before_episode: 0,
             steps_in_episode: 0,
             geometry,
-            flush_every: Duration::from_secs(1),
-            last_flush: Instant::now(),
         };
-        // The header, schemas, channels and metadata are on disk before the first step.
         recorder.flush()?;
         Ok(recorder)
-    }
-
-    /// The file being written.
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
-    fn mcap_err(&self, source: mcap::McapError) -> RecordError {
-        RecordError::Mcap {
-            path: self.path.display().to_string(),
-            source,
-        }
     }
 
     fn log_time_ns(&self, steps_into_episode: u64) -> u64 {
@@ -217,14 +304,14 @@ impl Recorder {
         message: &T,
     ) -> Result<(), RecordError> {
         let data = serde_json::to_vec(message).expect("messages serialize");
-        self.write_raw(topic, log_time_ns, &data)
+        self.write_raw(topic, log_time_ns, data)
     }
 
     fn write_raw(
         &mut self,
         topic: Topic,
         log_time_ns: u64,
-        data: &[u8],
+        data: Vec<u8>,
     ) -> Result<(), RecordError> {
         let channel_id = self.channels[topic.name];
         self.sequence = self.sequence.wrapping_add(1);
@@ -234,63 +321,85 @@ impl Recorder {
             log_time: log_time_ns,
             publish_time: log_time_ns,
         };
-        let result = match self.writer.as_mut() {
-            Some(w) => w.write_to_known_channel(&header, data),
-            None => return Ok(()),
-        };
-        result.map_err(|e| self.mcap_err(e))?;
-        if self.last_flush.elapsed() >= self.flush_every {
-            self.flush()?;
+        self.batch.push((header, data));
+        // A batch goes when it is large, or 0.1 s old (so the once-a-second flush of a paced
+        // session still has everything up to a tenth of a second before it).
+        if self.batch.len() >= 256 || self.batch_sent.elapsed() >= Duration::from_millis(100) {
+            self.send_batch()?;
         }
         Ok(())
     }
 
-    /// Closes the open chunk and writes it to disk.
-    pub fn flush(&mut self) -> Result<(), RecordError> {
-        self.last_flush = Instant::now();
-        let result = match self.writer.as_mut() {
-            Some(w) => w.flush(),
-            None => return Ok(()),
+    fn send_batch(&mut self) -> Result<(), RecordError> {
+        self.batch_sent = Instant::now();
+        if self.batch.is_empty() {
+            return Ok(());
+        }
+        let batch = std::mem::take(&mut self.batch);
+        self.send(Job::Messages(batch))
+    }
+
+    /// Hands a job to the writer thread (after the messages before it), or reports the error
+    /// that stopped it.
+    fn send(&mut self, job: Job) -> Result<(), RecordError> {
+        if !matches!(job, Job::Messages(_)) && !self.batch.is_empty() {
+            self.send_batch()?;
+        }
+        let Some(w) = self.writer.as_ref() else {
+            return Ok(());
         };
-        result.map_err(|e| self.mcap_err(e))
+        let failed = w.failed.lock().ok().and_then(|f| f.clone());
+        if let Some(why) = failed {
+            return Err(self.stopped(why));
+        }
+        if w.jobs.send(job).is_err() {
+            return Err(self.stopped("the writer thread stopped".into()));
+        }
+        Ok(())
+    }
+
+    fn stopped(&self, why: String) -> RecordError {
+        RecordError::Io {
+            path: self.path.display().to_string(),
+            source: std::io::Error::other(why),
+        }
+    }
+
+    /// Asks for the open chunk to be closed and written to disk (the writer thread also does
+    /// so at least once a second).
+    fn flush(&mut self) -> Result<(), RecordError> {
+        self.send(Job::Flush)
     }
 
     /// Records the start of an episode.
-    pub fn episode_start(
+    fn episode_start(
         &mut self,
-        runner: &EpisodeRunner,
-        controller: &str,
+        msg: &EpisodeEventMsg,
+        state: &TeamState,
     ) -> Result<(), RecordError> {
         self.steps_in_episode = 0;
-        let msg = EpisodeEventMsg {
-            event: "start".into(),
-            episode: runner.episode(),
-            seed: runner.seed(),
-            time_s: 0.0,
-            goal_m: runner.goal_m().to_array().map(F32),
-            controller: controller.to_string(),
-            params: Some(runner.sim().params().clone()),
-            summary: None,
-        };
         let t = self.log_time_ns(0);
-        self.write_json(schema::EPISODE, t, &msg)?;
-        let state = runner.sim().true_state();
-        self.write_scene(t, &state, runner.goal_m())
+        self.write_json(schema::EPISODE, t, msg)?;
+        let goal = Vec3::new(msg.goal_m[0].0, msg.goal_m[1].0, msg.goal_m[2].0);
+        self.write_scene(t, state, goal)
     }
 
     /// Records one control step: its inputs, action, diagnostics, state, reward, metrics, scene.
     /// `sources[i]` says where `r.inputs[i]` came from (keyboard, script, remote).
-    pub fn step(
+    fn step(
         &mut self,
         episode: u64,
         r: &StepReport,
-        sources: &[&str],
+        sources: &[String],
     ) -> Result<(), RecordError> {
         let start_ns = self.log_time_ns(r.step);
         let end_ns = self.log_time_ns(r.step + 1);
         let start_s = r.start_time_s;
         for (i, input) in r.inputs.iter().enumerate() {
-            let source = sources.get(i).copied().unwrap_or("operator").to_string();
+            let source = sources
+                .get(i)
+                .cloned()
+                .unwrap_or_else(|| "operator".to_string());
             let msg = InputMsg {
                 episode,
                 step: r.step,
@@ -328,7 +437,7 @@ impl Recorder {
     }
 
     /// Records the end of an episode with its summary.
-    pub fn episode_end(&mut self, summary: &EpisodeSummary) -> Result<(), RecordError> {
+    fn episode_end(&mut self, summary: &EpisodeSummary) -> Result<(), RecordError> {
         let msg = EpisodeEventMsg {
             event: "end".into(),
             episode: summary.episode,
@@ -347,20 +456,361 @@ impl Recorder {
     }
 
     /// Stores a file (a learned model's weights) as an attachment.
-    pub fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> Result<(), RecordError> {
+    fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> Result<(), RecordError> {
         let t = self.log_time_ns(self.steps_in_episode);
-        let attachment = mcap::Attachment {
+        self.send(Job::Attach(mcap::Attachment {
             log_time: t,
             create_time: t,
             name: name.to_string(),
             media_type: media_type.to_string(),
-            data: std::borrow::Cow::Borrowed(data),
+            data: std::borrow::Cow::Owned(data.to_vec()),
+        }))
+    }
+
+    fn finish_in_place(&mut self) -> Result<(), RecordError> {
+        self.send_batch()?;
+        let Some(w) = self.writer.take() else {
+            return Ok(());
         };
-        let result = match self.writer.as_mut() {
-            Some(w) => w.attach(&attachment),
-            None => return Ok(()),
+        drop(w.jobs);
+        match w.handle.join() {
+            Ok(result) => result,
+            Err(_) => Err(self.stopped("the writer thread panicked".into())),
+        }
+    }
+
+    /// Foxglove transforms (`/tf`) and scene (`/scene`) of a state, in protobuf.
+    fn write_scene(
+        &mut self,
+        log_time_ns: u64,
+        state: &TeamState,
+        goal_m: Vec3,
+    ) -> Result<(), RecordError> {
+        use foxglove::messages::{
+            line_primitive, Color, CubePrimitive, Duration as FgDuration, FrameTransform,
+            FrameTransforms, LinePrimitive, Point3, Pose, Quaternion, SceneEntity, SceneUpdate,
+            SpherePrimitive, Timestamp, Vector3,
         };
-        result.map_err(|e| self.mcap_err(e))
+        let stamp = Some(Timestamp::new(
+            (log_time_ns / 1_000_000_000) as u32,
+            (log_time_ns % 1_000_000_000) as u32,
+        ));
+        // Display only: f32 precision is plenty.
+        let v3 = |v: Vec3| Vector3 {
+            x: v.x as f64,
+            y: v.y as f64,
+            z: v.z as f64,
+        };
+        let quat = |a: Vec3| {
+            let q = rotation_from_attitude(a);
+            Quaternion {
+                x: q.x as f64,
+                y: q.y as f64,
+                z: q.z as f64,
+                w: q.w as f64,
+            }
+        };
+        let transform = |child: String, position: Vec3, attitude: Vec3| FrameTransform {
+            timestamp: stamp,
+            parent_frame_id: "world".into(),
+            child_frame_id: child,
+            translation: Some(v3(position)),
+            rotation: Some(quat(attitude)),
+        };
+        let mut transforms: Vec<FrameTransform> = state
+            .drones
+            .iter()
+            .enumerate()
+            .map(|(i, d)| transform(format!("drone{i}"), d.position_m, d.attitude_rad))
+            .collect();
+        if let Some(p) = &state.payload {
+            transforms.push(transform("payload".into(), p.position_m, p.attitude_rad));
+        }
+        self.write_protobuf(schema::TF, log_time_ns, &FrameTransforms { transforms })?;
+        // Bodies follow their /tf frames, so their shapes are re-sent only once a second (and at
+        // an episode's start); cables and goal change every step.
+        let full = self.steps_in_episode.is_multiple_of(20);
+
+        let g = &self.geometry;
+        let color = |r: f64, g: f64, b: f64, a: f64| Some(Color { r, g, b, a });
+        let at = |position: Vec3| {
+            Some(Pose {
+                position: Some(v3(position)),
+                orientation: Some(Quaternion {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    w: 1.0,
+                }),
+            })
+        };
+        let size = |x: f32, y: f32, z: f32| Some(v3(Vec3::new(x, y, z)));
+        let entity = |id: String, frame: String| SceneEntity {
+            timestamp: stamp,
+            frame_id: frame,
+            id,
+            lifetime: Some(FgDuration::new(0, 0)),
+            frame_locked: true,
+            ..Default::default()
+        };
+        let mut entities = Vec::new();
+        for i in (0..state.drones.len()).filter(|_| full) {
+            // The body as a flat box across the rotors, and a sphere for the hub.
+            let hub = g.drone_radius_m * 0.5;
+            entities.push(SceneEntity {
+                cubes: vec![CubePrimitive {
+                    pose: at(Vec3::ZERO),
+                    size: size(g.arm_m * 2.0, g.arm_m * 2.0, 0.04),
+                    color: if i == 0 {
+                        color(0.95, 0.55, 0.1, 1.0)
+                    } else {
+                        color(0.2, 0.6, 0.95, 1.0)
+                    },
+                }],
+                spheres: vec![SpherePrimitive {
+                    pose: at(Vec3::ZERO),
+                    size: size(hub, hub, hub),
+                    color: color(0.9, 0.9, 0.9, 1.0),
+                }],
+                ..entity(format!("drone{i}"), format!("drone{i}"))
+            });
+        }
+        if state.payload.is_some() {
+            if full {
+                let [sx, sy, sz] = g.payload_size_m;
+                entities.push(SceneEntity {
+                    cubes: vec![CubePrimitive {
+                        pose: at(Vec3::ZERO),
+                        size: size(sx, sy, sz),
+                        color: color(0.6, 0.45, 0.3, 1.0),
+                    }],
+                    ..entity("payload".into(), "payload".into())
+                });
+            }
+            let points = crate::metrics::cable_anchors_world(state, &g.cables)
+                .into_iter()
+                .flat_map(|(a, b)| [a, b])
+                .map(|p| Point3 {
+                    x: p.x as f64,
+                    y: p.y as f64,
+                    z: p.z as f64,
+                })
+                .collect();
+            entities.push(SceneEntity {
+                lines: vec![LinePrimitive {
+                    r#type: line_primitive::Type::LineList as i32,
+                    pose: at(Vec3::ZERO),
+                    thickness: 0.02,
+                    scale_invariant: false,
+                    points,
+                    color: color(0.85, 0.85, 0.85, 1.0),
+                    colors: vec![],
+                    indices: vec![],
+                }],
+                ..entity("cables".into(), "world".into())
+            });
+        }
+        entities.push(SceneEntity {
+            spheres: vec![SpherePrimitive {
+                pose: at(goal_m),
+                size: size(0.3, 0.3, 0.3),
+                color: color(0.2, 0.9, 0.3, 0.6),
+            }],
+            ..entity("goal".into(), "world".into())
+        });
+        self.write_protobuf(
+            schema::SCENE,
+            log_time_ns,
+            &SceneUpdate {
+                deletions: vec![],
+                entities,
+            },
+        )
+    }
+
+    fn write_protobuf<T: foxglove::Encode>(
+        &mut self,
+        topic: Topic,
+        log_time_ns: u64,
+        message: &T,
+    ) -> Result<(), RecordError> {
+        let mut data = Vec::with_capacity(message.encoded_len().unwrap_or(512));
+        message
+            .encode(&mut data)
+            .expect("a Vec grows to fit a message");
+        self.write_raw(topic, log_time_ns, data)
+    }
+}
+
+impl Drop for Encoder {
+    fn drop(&mut self) {
+        let _ = self.finish_in_place();
+    }
+}
+
+/// What the recorder's thread is asked to do.
+enum Event {
+    EpisodeStart(Box<(EpisodeEventMsg, TeamState)>),
+    Step(u64, Box<StepReport>, Vec<String>),
+    EpisodeEnd(Box<EpisodeSummary>),
+    Attach(String, String, Vec<u8>),
+    Flush,
+}
+
+/// Writes one session to an MCAP file. The flight only hands each step over: the recorder's
+/// own thread encodes the messages and another compresses and writes them, so recording costs
+/// the flight little. A write error is reported by the next call, and by [`Recorder::finish`];
+/// dropping the recorder (a panic, an early return) still finishes the file.
+pub struct Recorder {
+    events: Option<std::sync::mpsc::Sender<Vec<Event>>>,
+    handle: Option<std::thread::JoinHandle<Result<(), RecordError>>>,
+    failed: std::sync::Arc<std::sync::Mutex<Option<String>>>,
+    /// Events not yet handed over (one wake-up of the thread per batch), and when the last went.
+    pending: Vec<Event>,
+    pending_since: Instant,
+    path: PathBuf,
+}
+
+impl Recorder {
+    /// Creates the file (and its folder), writes the header, channels and session metadata.
+    pub fn create(
+        path: &Path,
+        scenario: &Scenario,
+        info: &SessionInfo,
+    ) -> Result<Recorder, RecordError> {
+        let mut encoder = Encoder::create(path, scenario, info)?;
+        let (events, queue) = std::sync::mpsc::channel::<Vec<Event>>();
+        let failed = std::sync::Arc::new(std::sync::Mutex::new(None::<String>));
+        let report = failed.clone();
+        let handle = std::thread::Builder::new()
+            .name("skyhaul-encoder".into())
+            .spawn(move || {
+                let mut result = Ok(());
+                loop {
+                    // Idle (a paused session): flush once a second all the same.
+                    let batch = match queue.recv_timeout(Duration::from_secs(1)) {
+                        Ok(batch) => batch,
+                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => vec![Event::Flush],
+                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+                    };
+                    if result.is_err() {
+                        continue;
+                    }
+                    for event in batch {
+                        let done = match event {
+                            Event::EpisodeStart(start) => encoder.episode_start(&start.0, &start.1),
+                            Event::Step(episode, r, sources) => encoder.step(episode, &r, &sources),
+                            Event::EpisodeEnd(summary) => encoder.episode_end(&summary),
+                            Event::Attach(name, media, data) => {
+                                encoder.attach(&name, &media, &data)
+                            }
+                            Event::Flush => encoder.flush(),
+                        };
+                        if let Err(e) = done {
+                            if let Ok(mut f) = report.lock() {
+                                *f = Some(e.to_string());
+                            }
+                            result = Err(e);
+                            break;
+                        }
+                    }
+                }
+                result?;
+                encoder.finish_in_place()
+            })
+            .map_err(|source| RecordError::Io {
+                path: path.display().to_string(),
+                source,
+            })?;
+        Ok(Recorder {
+            events: Some(events),
+            handle: Some(handle),
+            failed,
+            pending: Vec::new(),
+            pending_since: Instant::now(),
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn stopped(&self, why: String) -> RecordError {
+        RecordError::Io {
+            path: self.path.display().to_string(),
+            source: std::io::Error::other(why),
+        }
+    }
+
+    /// Queues an event; hands the queue over when it is long, 0.1 s old, or `now`.
+    fn push(&mut self, event: Event, now: bool) -> Result<(), RecordError> {
+        let failed = self.failed.lock().ok().and_then(|f| f.clone());
+        if let Some(why) = failed {
+            return Err(self.stopped(why));
+        }
+        self.pending.push(event);
+        if now
+            || self.pending.len() >= 32
+            || self.pending_since.elapsed() >= Duration::from_millis(100)
+        {
+            self.pending_since = Instant::now();
+            let batch = std::mem::take(&mut self.pending);
+            let sent = self.events.as_ref().map(|e| e.send(batch));
+            if let Some(Err(_)) = sent {
+                return Err(self.stopped("the recorder's thread stopped".into()));
+            }
+        }
+        Ok(())
+    }
+
+    /// Asks for everything so far to be written to disk (it is at least once a second anyway).
+    pub fn flush(&mut self) -> Result<(), RecordError> {
+        self.push(Event::Flush, true)
+    }
+
+    /// Records the start of an episode.
+    pub fn episode_start(
+        &mut self,
+        runner: &EpisodeRunner,
+        controller: &str,
+    ) -> Result<(), RecordError> {
+        let msg = EpisodeEventMsg {
+            event: "start".into(),
+            episode: runner.episode(),
+            seed: runner.seed(),
+            time_s: 0.0,
+            goal_m: runner.goal_m().to_array().map(F32),
+            controller: controller.to_string(),
+            params: Some(runner.sim().params().clone()),
+            summary: None,
+        };
+        let start = Box::new((msg, runner.sim().true_state()));
+        self.push(Event::EpisodeStart(start), false)
+    }
+
+    /// Records one control step: its inputs, action, diagnostics, state, reward, metrics, scene.
+    /// `sources[i]` says where `r.inputs[i]` came from (keyboard, script, remote).
+    pub fn step(
+        &mut self,
+        episode: u64,
+        r: &StepReport,
+        sources: &[&str],
+    ) -> Result<(), RecordError> {
+        let sources = sources.iter().map(|s| s.to_string()).collect();
+        self.push(Event::Step(episode, Box::new(r.clone()), sources), false)
+    }
+
+    /// Records the end of an episode with its summary (and flushes).
+    pub fn episode_end(&mut self, summary: &EpisodeSummary) -> Result<(), RecordError> {
+        self.push(Event::EpisodeEnd(Box::new(summary.clone())), true)
+    }
+
+    /// Stores a file (a learned model's weights) as an attachment.
+    pub fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> Result<(), RecordError> {
+        let event = Event::Attach(name.into(), media_type.into(), data.to_vec());
+        self.push(event, true)
     }
 
     /// Writes the summary and footer and closes the file.
@@ -370,124 +820,15 @@ impl Recorder {
     }
 
     fn finish_in_place(&mut self) -> Result<(), RecordError> {
-        if let Some(mut w) = self.writer.take() {
-            w.finish().map_err(|e| self.mcap_err(e))?;
-            let mut inner = w.into_inner();
-            std::io::Write::flush(&mut inner).map_err(|source| RecordError::Io {
-                path: self.path.display().to_string(),
-                source,
-            })?;
+        if let (Some(events), false) = (self.events.as_ref(), self.pending.is_empty()) {
+            let _ = events.send(std::mem::take(&mut self.pending));
         }
-        Ok(())
-    }
-
-    /// Foxglove transforms (`/tf`) and scene (`/scene`) of a state.
-    fn write_scene(
-        &mut self,
-        log_time_ns: u64,
-        state: &TeamState,
-        goal_m: Vec3,
-    ) -> Result<(), RecordError> {
-        let stamp =
-            json!({ "sec": log_time_ns / 1_000_000_000, "nsec": log_time_ns % 1_000_000_000 });
-        // Display only: f32 precision (short numbers) is plenty.
-        let v3 = |v: Vec3| json!({ "x": v.x, "y": v.y, "z": v.z });
-        let quat = |a: Vec3| {
-            let q = rotation_from_attitude(a);
-            json!({ "x": q.x, "y": q.y, "z": q.z, "w": q.w })
-        };
-        let mut transforms = Vec::new();
-        for (i, d) in state.drones.iter().enumerate() {
-            transforms.push(json!({ "timestamp": stamp, "parent_frame_id": "world", "child_frame_id": format!("drone{i}"),
-                "translation": v3(d.position_m), "rotation": quat(d.attitude_rad) }));
+        drop(self.events.take());
+        match self.handle.take().map(|h| h.join()) {
+            None => Ok(()),
+            Some(Ok(result)) => result,
+            Some(Err(_)) => Err(self.stopped("the recorder's thread panicked".into())),
         }
-        if let Some(p) = &state.payload {
-            transforms.push(
-                json!({ "timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "payload",
-                "translation": v3(p.position_m), "rotation": quat(p.attitude_rad) }),
-            );
-        }
-        self.write_json(
-            schema::TF,
-            log_time_ns,
-            &json!({ "transforms": transforms }),
-        )?;
-        // Bodies follow their /tf frames, so their shapes are re-sent only once a second (and at
-        // an episode's start); cables and goal change every step.
-        let full = self.steps_in_episode.is_multiple_of(20);
-
-        let g = &self.geometry;
-        let color = |r: f32, gr: f32, b: f32| json!({ "r": r, "g": gr, "b": b, "a": 1.0 });
-        let identity = json!({ "x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0 });
-        let mut entities: Vec<Value> = Vec::new();
-        let entity = |id: String,
-                      frame: String,
-                      cubes: Vec<Value>,
-                      spheres: Vec<Value>,
-                      lines: Vec<Value>| {
-            json!({ "timestamp": stamp, "frame_id": frame, "id": id, "lifetime": { "sec": 0, "nsec": 0 },
-                "frame_locked": true, "metadata": [], "arrows": [], "cubes": cubes, "spheres": spheres,
-                "cylinders": [], "lines": lines, "triangles": [], "texts": [], "models": [] })
-        };
-        for i in (0..state.drones.len()).filter(|_| full) {
-            // The body as a flat box across the rotors, and a sphere for the hub.
-            let arms = json!({ "pose": { "position": v3(Vec3::ZERO), "orientation": identity },
-                "size": { "x": g.arm_m * 2.0, "y": g.arm_m * 2.0, "z": 0.04 },
-                "color": if i == 0 { color(0.95, 0.55, 0.1) } else { color(0.2, 0.6, 0.95) } });
-            let hub = json!({ "pose": { "position": v3(Vec3::ZERO), "orientation": identity },
-                "size": { "x": g.drone_radius_m * 0.5, "y": g.drone_radius_m * 0.5, "z": g.drone_radius_m * 0.5 },
-                "color": color(0.9, 0.9, 0.9) });
-            entities.push(entity(
-                format!("drone{i}"),
-                format!("drone{i}"),
-                vec![arms],
-                vec![hub],
-                vec![],
-            ));
-        }
-        if state.payload.is_some() {
-            if full {
-                let [sx, sy, sz] = g.payload_size_m;
-                let cube = json!({ "pose": { "position": v3(Vec3::ZERO), "orientation": identity },
-                    "size": { "x": sx, "y": sy, "z": sz }, "color": color(0.6, 0.45, 0.3) });
-                entities.push(entity(
-                    "payload".into(),
-                    "payload".into(),
-                    vec![cube],
-                    vec![],
-                    vec![],
-                ));
-            }
-            let mut points = Vec::new();
-            for (a, b) in crate::metrics::cable_anchors_world(state, &g.cables) {
-                points.push(v3(a));
-                points.push(v3(b));
-            }
-            let cables = json!({ "type": 2, "pose": { "position": v3(Vec3::ZERO), "orientation": identity },
-                "thickness": 0.02, "scale_invariant": false, "points": points, "color": color(0.85, 0.85, 0.85),
-                "colors": [], "indices": [] });
-            entities.push(entity(
-                "cables".into(),
-                "world".into(),
-                vec![],
-                vec![],
-                vec![cables],
-            ));
-        }
-        let goal = json!({ "pose": { "position": v3(goal_m), "orientation": identity },
-            "size": { "x": 0.3, "y": 0.3, "z": 0.3 }, "color": { "r": 0.2, "g": 0.9, "b": 0.3, "a": 0.6 } });
-        entities.push(entity(
-            "goal".into(),
-            "world".into(),
-            vec![],
-            vec![goal],
-            vec![],
-        ));
-        self.write_json(
-            schema::SCENE,
-            log_time_ns,
-            &json!({ "deletions": [], "entities": entities }),
-        )
     }
 }
 

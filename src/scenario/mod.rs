@@ -1083,43 +1083,28 @@ fn line_column(text: &str, offset: usize) -> (usize, usize) {
     (line, column)
 }
 
-/// The line where a dotted field (`drone.mass_kg`, or `pid.horizontal.kp`) is set, or 0 if it is
-/// not set in the text (left at its default). A plain scan of `[table]` headers and `key =` lines:
-/// enough for scenario files, which use one table per section.
+/// The line where a dotted field (`drone.mass_kg`, or `pid.horizontal.kp`) is set, from the TOML
+/// parser's spans (headers, dotted keys and inline tables alike). A field left at its default
+/// gets the line of the nearest enclosing table the file sets, or 0 when there is none.
 fn find_field_line(text: &str, field: &str) -> usize {
-    let (table, key) = match field.rsplit_once('.') {
-        Some((t, k)) => (t.to_string(), k),
-        None => (String::new(), field),
+    let Ok(root) = toml::de::DeTable::parse(text) else {
+        return 0;
     };
-    let mut current = String::new();
-    let mut table_line = 0;
-    for (i, raw) in text.lines().enumerate() {
-        let line = raw.trim();
-        if let Some(header) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
-            current = header.trim().to_string();
-            if current == table || current == field {
-                table_line = i + 1;
-            }
-            continue;
-        }
-        let Some((k, _)) = line.split_once('=') else {
-            continue;
+    let mut table = root.get_ref();
+    let mut line = 0;
+    for part in field.split('.') {
+        // `team.formation_offsets_m[1]`: the array's line.
+        let part = part.split('[').next().unwrap_or(part);
+        let Some((key, value)) = table.iter().find(|(k, _)| &**k.get_ref() == part) else {
+            return line;
         };
-        let k = k.trim();
-        if current == table && k == key {
-            return i + 1;
-        }
-        // Inline tables: `horizontal = { kp = ... }` inside `[pid]`.
-        if let Some((parent, sub)) = table.rsplit_once('.') {
-            if current == parent && k == sub {
-                return i + 1;
-            }
-        }
-        if current == field.rsplit_once('.').map(|x| x.0).unwrap_or("") && k == key {
-            return i + 1;
+        line = line_column(text, key.span().start).0;
+        match value.get_ref().as_table() {
+            Some(t) => table = t,
+            None => return line,
         }
     }
-    table_line
+    line
 }
 
 #[cfg(test)]
@@ -1140,6 +1125,12 @@ mod tests {
         assert_eq!(find_field_line(text, "drone.mass_kg"), 3);
         assert_eq!(find_field_line(text, "pid.horizontal.kp"), 5);
         assert_eq!(find_field_line(text, "world.gravity_m_s2"), 0);
+        // Left at its default inside a table the file sets: the table's line.
+        assert_eq!(find_field_line(text, "drone.arm_length_m"), 2);
+        // Dotted keys and a multi-line table the old line scanner could not follow.
+        let dotted = "name = \"x\"\n\ndrone.mass_kg = 2\n[pid.horizontal]\n\nkd = -1\n";
+        assert_eq!(find_field_line(dotted, "drone.mass_kg"), 3);
+        assert_eq!(find_field_line(dotted, "pid.horizontal.kd"), 6);
     }
 
     #[test]

@@ -20,7 +20,7 @@ pub use stick::Stick;
 use wind::Wind;
 
 /// Why an episode ended. Every end has a reason; none is a panic.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "reason", rename_all = "snake_case")]
 pub enum Termination {
     /// The episode's time ran out.
@@ -88,7 +88,7 @@ impl Termination {
 }
 
 /// The physical parameters one episode flies with (nominal, or randomized from the scenario).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EpisodeParams {
     /// Each drone's mass, kg.
     pub drone_masses_kg: Vec<f32>,
