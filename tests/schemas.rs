@@ -49,6 +49,12 @@ fn validate_recording(file: &Path) -> HashMap<String, usize> {
                         let scene = foxglove::messages::SceneUpdate::decode(&m.data[..]).unwrap();
                         assert!(scene.entities.iter().any(|e| e.id == "goal"));
                     }
+                    "foxglove.PointCloud" => {
+                        let cloud = foxglove::messages::PointCloud::decode(&m.data[..]).unwrap();
+                        assert_eq!(cloud.frame_id, "world");
+                        assert_eq!(cloud.data.len() % cloud.point_stride as usize, 0);
+                        assert!(cloud.data.len() >= 4 * cloud.point_stride as usize);
+                    }
                     other => panic!("{}: unexpected protobuf schema {other}", channel.topic),
                 }
             }
@@ -90,6 +96,7 @@ fn every_recorded_message_validates_against_its_schema() {
         "/skyhaul/controller",
         "/tf",
         "/scene",
+        "/points",
     ] {
         assert!(
             counts.get(topic).copied().unwrap_or(0) > 0,

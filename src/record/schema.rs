@@ -128,9 +128,18 @@ pub const SCENE: Topic = Topic {
     encoding: Encoding::Protobuf(foxglove_schema::<foxglove::messages::SceneUpdate>),
 };
 
+/// Foxglove point cloud of the drones, the payload, points along the cables and the goal, in
+/// `world` (what Rerun's MCAP import draws in 3D: it maps `PointCloud` to `Points3D` and
+/// `FrameTransforms` to `Transform3D`, but keeps `SceneUpdate` as a raw message).
+pub const POINTS: Topic = Topic {
+    name: "/points",
+    schema_name: "foxglove.PointCloud",
+    encoding: Encoding::Protobuf(foxglove_schema::<foxglove::messages::PointCloud>),
+};
+
 /// Every topic a recording has.
-pub const ALL_TOPICS: [Topic; 9] = [
-    STATE, ACTION, INPUT, REWARD, METRICS, EPISODE, CONTROLLER, TF, SCENE,
+pub const ALL_TOPICS: [Topic; 10] = [
+    STATE, ACTION, INPUT, REWARD, METRICS, EPISODE, CONTROLLER, TF, SCENE, POINTS,
 ];
 
 #[cfg(test)]
@@ -139,7 +148,7 @@ mod tests {
 
     #[test]
     fn schema_names_match_the_foxglove_types() {
-        for t in [TF, SCENE] {
+        for t in [TF, SCENE, POINTS] {
             let Encoding::Protobuf(schema) = t.encoding else {
                 panic!("{} is protobuf", t.name)
             };

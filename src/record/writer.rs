@@ -625,7 +625,74 @@ impl Encoder {
                 deletions: vec![],
                 entities,
             },
-        )
+        )?;
+        self.write_points(log_time_ns, state, goal_m)
+    }
+
+    /// The `/points` cloud: x, y, z (f32) and r, g, b, a (u8) per point, in `world`.
+    fn write_points(
+        &mut self,
+        log_time_ns: u64,
+        state: &TeamState,
+        goal_m: Vec3,
+    ) -> Result<(), RecordError> {
+        use foxglove::messages::packed_element_field::NumericType;
+        use foxglove::messages::{PackedElementField, PointCloud, Timestamp};
+        const STRIDE: usize = 16;
+        const CABLE_POINTS: usize = 8;
+        let mut data = Vec::with_capacity(STRIDE * 64);
+        let mut point = |p: Vec3, rgba: [u8; 4]| {
+            for v in [p.x, p.y, p.z] {
+                data.extend_from_slice(&v.to_le_bytes());
+            }
+            data.extend_from_slice(&rgba);
+        };
+        for (i, d) in state.drones.iter().enumerate() {
+            let leader = i == 0;
+            point(
+                d.position_m,
+                if leader {
+                    [242, 140, 26, 255]
+                } else {
+                    [51, 153, 242, 255]
+                },
+            );
+        }
+        if let Some(p) = &state.payload {
+            point(p.position_m, [153, 115, 77, 255]);
+            for (a, b) in crate::metrics::cable_anchors_world(state, &self.geometry.cables) {
+                for k in 1..CABLE_POINTS {
+                    let t = k as f32 / CABLE_POINTS as f32;
+                    point(a + (b - a) * t, [217, 217, 217, 255]);
+                }
+            }
+        }
+        point(goal_m, [51, 230, 77, 255]);
+        let field = |name: &str, offset: u32, kind: NumericType| PackedElementField {
+            name: name.into(),
+            offset,
+            r#type: kind as i32,
+        };
+        let cloud = PointCloud {
+            timestamp: Some(Timestamp::new(
+                (log_time_ns / 1_000_000_000) as u32,
+                (log_time_ns % 1_000_000_000) as u32,
+            )),
+            frame_id: "world".into(),
+            pose: None,
+            point_stride: STRIDE as u32,
+            fields: vec![
+                field("x", 0, NumericType::Float32),
+                field("y", 4, NumericType::Float32),
+                field("z", 8, NumericType::Float32),
+                field("red", 12, NumericType::Uint8),
+                field("green", 13, NumericType::Uint8),
+                field("blue", 14, NumericType::Uint8),
+                field("alpha", 15, NumericType::Uint8),
+            ],
+            data: foxglove::bytes::Bytes::from(data),
+        };
+        self.write_protobuf(schema::POINTS, log_time_ns, &cloud)
     }
 
     fn write_protobuf<T: foxglove::Encode>(
