@@ -156,7 +156,7 @@ pub fn mpc_planner(
         return Ok((Box::new(mpc), None));
     }
     let (model, _) = load_model(args.model.as_ref(), scenario)?;
-    let bytes = crate::pets::planner::recording_attachment(&model, &cfg)?;
+    let bytes = crate::pets::planner::ModelAttachment::new(&model, &cfg).to_bytes();
     let mpc = crate::pets::planner::MpcController::new(scenario, model, cfg)?;
     Ok((Box::new(mpc), Some(bytes)))
 }

@@ -198,26 +198,67 @@ enum Dynamics {
     Simulator(std::sync::Arc<Scenario>),
 }
 
-/// What a recording attaches for an MPC (`schema::MODEL_ATTACHMENT`): the model and the
-/// planner settings, from which `replay --replan` rebuilds the same controller.
-/// Beside them, for the reader, the engine it ran on (kernel path, threads, CPU): none of it
-/// changes a plan.
-pub fn recording_attachment(model: &Ensemble, cfg: &PlannerConfig) -> serde_json::Result<Vec<u8>> {
-    let threads = if cfg.threads == 0 {
-        default_threads()
-    } else {
-        cfg.threads
-    };
-    let kernel = match cfg.precision {
-        Precision::F32 => KernelPath::from_env().unwrap_or(KernelPath::Scalar).name(),
-        Precision::Bf16 => "amx_bf16",
-    };
-    let engine = serde_json::json!({
-        "kernel": kernel,
-        "threads": threads,
-        "cpu": kernel::CpuInfo::detect().model,
-    });
-    serde_json::to_vec(&serde_json::json!({ "planner": cfg, "model": model, "engine": engine }))
+/// What a recording attaches for an MPC (`schema::MODEL_ATTACHMENT`, JSON): the model and the
+/// planner settings, from which `replay --replan` rebuilds the same controller. Beside them, for
+/// the reader, the engine it ran on (kernel path, threads, CPU): none of it changes a plan.
+/// Written and read through this one type (a test checks every weight reads back bit for bit).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ModelAttachment {
+    /// Planner settings.
+    pub planner: PlannerConfig,
+    /// The learned model.
+    pub model: Ensemble,
+    /// Where the plans were made (absent in recordings made before it was written).
+    #[serde(default)]
+    pub engine: Option<Engine>,
+}
+
+/// The machine side of an MPC session, for the reader of a recording.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Engine {
+    /// The network's kernel path (`scalar`, `avx2`, `avx512`, `amx_bf16`).
+    pub kernel: String,
+    /// Threads the rollouts were split over.
+    pub threads: usize,
+    /// The CPU model.
+    pub cpu: String,
+}
+
+impl ModelAttachment {
+    /// The attachment of an MPC flying `model` with `cfg` on this machine.
+    pub fn new(model: &Ensemble, cfg: &PlannerConfig) -> ModelAttachment {
+        let threads = if cfg.threads == 0 {
+            default_threads()
+        } else {
+            cfg.threads
+        };
+        let kernel = match cfg.precision {
+            Precision::F32 => KernelPath::from_env().unwrap_or(KernelPath::Scalar).name(),
+            Precision::Bf16 => "amx_bf16",
+        };
+        ModelAttachment {
+            planner: cfg.clone(),
+            model: model.clone(),
+            engine: Some(Engine {
+                kernel: kernel.to_string(),
+                threads,
+                cpu: kernel::CpuInfo::detect().model,
+            }),
+        }
+    }
+
+    /// The attachment's bytes. Through a `serde_json::Value` on purpose: it holds each f32
+    /// weight as its exact f64, which reads back to the same bits, where the f32's own shortest
+    /// decimal, read as f64 and narrowed, could round differently.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let value = serde_json::to_value(self).expect("attachments serialize");
+        serde_json::to_vec(&value).expect("attachments serialize")
+    }
+
+    /// Reads an attachment.
+    pub fn from_bytes(bytes: &[u8]) -> serde_json::Result<ModelAttachment> {
+        serde_json::from_slice(bytes)
+    }
 }
 
 /// The MPC controller: plans the leader, the followers hold formation.
@@ -923,6 +964,24 @@ impl Controller for MpcController {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn the_model_attachment_reads_back_bit_for_bit() {
+        let model = Ensemble::random(45, 12, 3, true, &[64], 2, 9);
+        let a = ModelAttachment::new(&model, &PlannerConfig::default());
+        let back = ModelAttachment::from_bytes(&a.to_bytes()).unwrap();
+        let bits = |m: &Ensemble| -> Vec<u32> {
+            m.members
+                .iter()
+                .flat_map(|m| &m.layers)
+                .flat_map(|l| l.weights.iter().chain(&l.bias))
+                .map(|x| x.to_bits())
+                .collect()
+        };
+        assert_eq!(bits(&back.model), bits(&model));
+        assert_eq!(back.planner, a.planner);
+        assert!(back.engine.is_some());
+    }
     use super::*;
 
     /// The chosen action and expected return of a few plans, as bits.

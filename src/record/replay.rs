@@ -96,12 +96,7 @@ pub fn session_controller(
         .find(|a| a.name == schema::MODEL_ATTACHMENT)
     {
         Some(attachment) => {
-            #[derive(serde::Deserialize)]
-            struct Attached {
-                planner: crate::pets::planner::PlannerConfig,
-                model: crate::pets::model::Ensemble,
-            }
-            let a: Attached = serde_json::from_slice(&attachment.data)
+            let a = crate::pets::planner::ModelAttachment::from_bytes(&attachment.data)
                 .map_err(|e| format!("model attachment: {e}"))?;
             let mpc = crate::pets::planner::MpcController::new(scenario, a.model, a.planner)
                 .map_err(|e| e.to_string())?;
