@@ -312,9 +312,9 @@ impl Dataset {
     }
 
     /// Appends another dataset of the same shape.
-    pub fn extend(&mut self, other: &Dataset) -> anyhow::Result<()> {
+    pub fn extend(&mut self, other: &Dataset) -> super::Result<()> {
         let (a, b) = (&self.header, &other.header);
-        anyhow::ensure!(
+        super::ensure!(
             a.state_dim == b.state_dim && a.action_dim == b.action_dim,
             "datasets do not fit together: {}+{} vs {}+{} values",
             a.state_dim,
@@ -331,7 +331,7 @@ impl Dataset {
     }
 
     /// Writes the dataset file.
-    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
+    pub fn save(&self, path: &Path) -> super::Result<()> {
         let h = &self.header;
         super::tensors::write(
             path,
@@ -346,7 +346,7 @@ impl Dataset {
     }
 
     /// Reads a dataset file, checking its shape.
-    pub fn load(path: &Path) -> anyhow::Result<Dataset> {
+    pub fn load(path: &Path) -> super::Result<Dataset> {
         let (header, mut t): (DatasetHeader, _) = super::tensors::read(path, DATASET_FORMAT)?;
         let origin = path.display().to_string();
         let (rows, s, a) = (header.rows, header.state_dim, header.action_dim);

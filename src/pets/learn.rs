@@ -79,7 +79,7 @@ pub fn learn(
     s: &Scenario,
     plan: &LearnPlan,
     progress: &mut dyn FnMut(LearnProgress),
-) -> anyhow::Result<Ensemble> {
+) -> super::Result<Ensemble> {
     let steps = s.control_steps_per_episode();
     let no_inputs = |_: u64, _: u64| Vec::new();
     let mut builder = DatasetBuilder::new(s);

@@ -3,6 +3,33 @@
 //! x86-64 path), counter-based random streams for the rollouts, and the MPC that plans the
 //! leader's actions with trajectory sampling while the followers hold formation.
 
+/// What can go wrong in learning and planning.
+#[derive(Debug, thiserror::Error)]
+pub enum PetsError {
+    /// A dataset or model file could not be read or written, or is not what it should be.
+    #[error(transparent)]
+    File(#[from] tensors::TensorFileError),
+    /// A flight (data collection or an MPC episode) could not start or step.
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
+    /// Settings, data or a model that do not fit (the message says which and why).
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// The result of a PETS operation.
+pub type Result<T> = std::result::Result<T, PetsError>;
+
+/// Returns `PetsError::Invalid` with the message unless the condition holds.
+macro_rules! ensure {
+    ($cond:expr, $($arg:tt)+) => {
+        if !$cond {
+            return Err($crate::pets::PetsError::Invalid(format!($($arg)+)));
+        }
+    };
+}
+pub(crate) use ensure;
+
 pub mod amx;
 pub mod dataset;
 pub mod fastmath;

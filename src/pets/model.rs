@@ -207,7 +207,7 @@ impl Ensemble {
 
     /// Saves the model: a safetensors file (`member<m>.layer<l>.weight`, `inputs × outputs`,
     /// and `.bias`), everything else in its `skyhaul` header.
-    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
+    pub fn save(&self, path: &Path) -> super::Result<()> {
         let (header, tensors) = self.split();
         let named: Vec<(String, Vec<usize>, &[f32])> = tensors
             .iter()
@@ -253,13 +253,14 @@ impl Ensemble {
     }
 
     /// Loads a model file (safetensors; a file of the old JSON format is refused, naming it).
-    pub fn load(path: &Path) -> anyhow::Result<Ensemble> {
-        let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    pub fn load(path: &Path) -> super::Result<Ensemble> {
+        let bytes = std::fs::read(path)
+            .map_err(|e| super::PetsError::Invalid(format!("{}: {e}", path.display())))?;
         Self::from_safetensors(&bytes, &path.display().to_string())
     }
 
     /// Reads a model from a safetensors file's bytes; `origin` names it in errors.
-    pub fn from_safetensors(bytes: &[u8], origin: &str) -> anyhow::Result<Ensemble> {
+    pub fn from_safetensors(bytes: &[u8], origin: &str) -> super::Result<Ensemble> {
         let (mut model, mut tensors): (Ensemble, _) =
             super::tensors::decode(bytes, origin, MODEL_FORMAT)?;
         for (m, member) in model.members.iter_mut().enumerate() {
@@ -277,7 +278,7 @@ impl Ensemble {
 
     /// The model shipped inside the binary for the scenario named `scenario`, if there is one
     /// (`assets/models/<name>.json`, embedded at build time so an installed binary has it).
-    pub fn shipped(scenario: &str) -> Option<anyhow::Result<Ensemble>> {
+    pub fn shipped(scenario: &str) -> Option<super::Result<Ensemble>> {
         SHIPPED
             .iter()
             .find(|(name, _)| *name == scenario)
@@ -288,9 +289,9 @@ impl Ensemble {
 
     /// Checks that the model fits a scenario (same state layout; warns via the error text when the
     /// scenario text differs but the layout fits is not an error).
-    pub fn check_fits(&self, s: &Scenario) -> anyhow::Result<()> {
+    pub fn check_fits(&self, s: &Scenario) -> super::Result<()> {
         let dim = crate::sim::state::state_dim(s.team.drones, s.payload.enabled);
-        anyhow::ensure!(
+        super::ensure!(
             self.drones == s.team.drones && self.payload == s.payload.enabled && self.state_dim == dim,
             "the model was trained for scenario `{}` ({} drones, payload {}, state {} values); scenario `{}` has {} drones, payload {}, state {} values",
             self.scenario,
@@ -593,10 +594,10 @@ pub fn train(
     scenario: &Scenario,
     cfg: &TrainConfig,
     progress: &mut dyn FnMut(usize, f32),
-) -> anyhow::Result<(Ensemble, TrainReport)> {
+) -> super::Result<(Ensemble, TrainReport)> {
     let h = &data.header;
-    anyhow::ensure!(data.len() >= 20, "too few rows to train on: {}", data.len());
-    anyhow::ensure!(
+    super::ensure!(data.len() >= 20, "too few rows to train on: {}", data.len());
+    super::ensure!(
         cfg.ensemble >= 1 && cfg.hidden_layers >= 1 && cfg.hidden_units >= 1,
         "empty network"
     );
@@ -656,7 +657,8 @@ pub fn train(
     // (members on 2 threads: 38.6k samples/s with one worker each, 27.8k with a shared pool).
     let pools = (0..threads)
         .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| super::PetsError::Invalid(format!("training threads: {e}")))?;
     let batch = cfg.batch_size.min(train_rows.len()).max(1);
     let batches = (train_rows.len() / batch).max(1);
     let mut t = 0i32;

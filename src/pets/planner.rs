@@ -306,13 +306,13 @@ pub struct MpcController {
 
 impl MpcController {
     /// An MPC for a scenario with a model that fits it.
-    pub fn new(s: &Scenario, model: Ensemble, cfg: PlannerConfig) -> anyhow::Result<MpcController> {
+    pub fn new(s: &Scenario, model: Ensemble, cfg: PlannerConfig) -> super::Result<MpcController> {
         model.check_fits(s)?;
         Self::with_dynamics(s, Dynamics::Learned(std::sync::Arc::new(model)), cfg)
     }
 
     /// An MPC that plans with the simulator as its model (see [`Dynamics::Simulator`]).
-    pub fn with_simulator(s: &Scenario, cfg: PlannerConfig) -> anyhow::Result<MpcController> {
+    pub fn with_simulator(s: &Scenario, cfg: PlannerConfig) -> super::Result<MpcController> {
         Self::with_dynamics(s, Dynamics::Simulator(std::sync::Arc::new(s.clone())), cfg)
     }
 
@@ -320,12 +320,12 @@ impl MpcController {
         s: &Scenario,
         dynamics: Dynamics,
         cfg: PlannerConfig,
-    ) -> anyhow::Result<MpcController> {
-        anyhow::ensure!(
+    ) -> super::Result<MpcController> {
+        super::ensure!(
             cfg.horizon >= 1 && cfg.sequences >= 1 && cfg.particles >= 1,
             "empty planner"
         );
-        anyhow::ensure!(
+        super::ensure!(
             cfg.version == PLANNER_VERSION,
             "the plans were made by planner version {} and this build plans with version {}: \
              its arithmetic and random streams differ, so the plans cannot be re-made bit for bit",
@@ -333,11 +333,11 @@ impl MpcController {
             PLANNER_VERSION
         );
         if cfg.precision == Precision::Bf16 {
-            anyhow::ensure!(
+            super::ensure!(
                 matches!(dynamics, Dynamics::Learned(_)),
                 "bf16 is the learned model's precision; the oracle plans with the simulator"
             );
-            anyhow::ensure!(
+            super::ensure!(
                 amx::available(),
                 "bf16 plans are computed on AMX (AMX-TILE and AMX-BF16 with the OS's permission), \
                  which this CPU or OS does not offer, so they cannot be made or re-made here; \
@@ -345,20 +345,23 @@ impl MpcController {
             );
         }
         if let Some(r) = cfg.reference {
-            anyhow::ensure!(
+            super::ensure!(
                 r.speed_m_s > 0.0 && r.accel_m_s2 > 0.0 && r.speed_m_s.is_finite() && r.accel_m_s2.is_finite(),
                 "the planner's reference needs a positive, finite speed and acceleration (got {} m/s, {} m/s²)",
                 r.speed_m_s,
                 r.accel_m_s2
             );
         }
-        let rewards = RewardModel::new(s, CableGeometry::nominal(s).map_err(anyhow::Error::msg)?);
+        let rewards = RewardModel::new(
+            s,
+            CableGeometry::nominal(s).map_err(super::PetsError::Invalid)?,
+        );
         let template = TeamState::from_vector(
             &vec![0.0; crate::sim::state::state_dim(s.team.drones, s.payload.enabled)],
             s.team.drones,
             s.payload.enabled,
         )
-        .ok_or_else(|| anyhow::anyhow!("state layout"))?;
+        .ok_or_else(|| super::PetsError::Invalid("state layout".into()))?;
         let mapper = crate::control::team::stick_mappers(s)[s.team.leader];
         let level = crate::sim::state::DroneState {
             position_m: Vec3::ZERO,
@@ -403,7 +406,7 @@ impl MpcController {
                 }
                 _ => Vec::new(),
             }),
-            kernel: KernelPath::from_env().map_err(anyhow::Error::msg)?,
+            kernel: KernelPath::from_env().map_err(super::PetsError::Invalid)?,
             threads: if cfg.threads == 0 {
                 default_threads()
             } else {
@@ -432,8 +435,8 @@ impl MpcController {
     }
 
     /// Computes the network on `path` (the CPU must run it). The plan does not change.
-    pub fn set_kernel(&mut self, path: KernelPath) -> anyhow::Result<()> {
-        anyhow::ensure!(
+    pub fn set_kernel(&mut self, path: KernelPath) -> super::Result<()> {
+        super::ensure!(
             path.supported(),
             "this CPU does not run the {} kernel",
             path.name()
