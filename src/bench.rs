@@ -8,6 +8,47 @@ use crate::scenario::Scenario;
 use serde::Serialize;
 use std::time::Instant;
 
+/// Why a measurement could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// A flight could not start or step.
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
+    /// A session failed.
+    #[error(transparent)]
+    Session(#[from] crate::session::SessionError),
+    /// A recording could not be written.
+    #[error(transparent)]
+    Record(#[from] crate::record::RecordError),
+    /// A recording could not be read back.
+    #[error(transparent)]
+    Read(#[from] crate::record::reader::ReadError),
+    /// A recording did not replay.
+    #[error(transparent)]
+    Replay(#[from] crate::record::replay::ReplayError),
+    /// The planner or the training failed.
+    #[error(transparent)]
+    Pets(#[from] crate::pets::PetsError),
+    /// The bus could not be opened.
+    #[error(transparent)]
+    Bus(#[from] crate::bus::BusError),
+    /// A temporary file could not be written.
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    /// Anything else, said in words.
+    #[error("{0}")]
+    Other(String),
+}
+
+/// Returns `BenchError::Other` with the message unless the condition holds.
+macro_rules! ensure {
+    ($cond:expr, $($arg:tt)+) => {
+        if !$cond {
+            return Err(BenchError::Other(format!($($arg)+)));
+        }
+    };
+}
+
 /// One team size's figures.
 #[derive(Debug, Clone, Serialize)]
 pub struct SimBenchResult {
@@ -43,10 +84,10 @@ pub fn bench_simulation(
     base: &Scenario,
     drones: usize,
     sim_seconds: f64,
-) -> anyhow::Result<SimBenchResult> {
+) -> Result<SimBenchResult, BenchError> {
     let s = scenario_with_drones(base, drones);
     s.validate()
-        .map_err(|(f, m)| anyhow::anyhow!("bench scenario: {f}: {m}"))?;
+        .map_err(|(f, m)| BenchError::Other(format!("bench scenario: {f}: {m}")))?;
     let mut controller = TeamController::new(&s);
     let mut sim_time = 0.0;
     let mut control_steps = 0u64;
@@ -100,7 +141,10 @@ const RECORDING_ROUNDS: usize = 5;
 
 /// Flies the default scenario without and with recording (alternating, [`RECORDING_ROUNDS`]
 /// times each; medians), then verifies the recording.
-pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<RecordingBenchResult> {
+pub fn bench_recording(
+    base: &Scenario,
+    sim_seconds: f64,
+) -> Result<RecordingBenchResult, BenchError> {
     use crate::control::modal::ModalController;
     use crate::control::Mode;
     use crate::record::{replay, Recorder, Recording, SessionInfo};
@@ -119,7 +163,7 @@ pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<Reco
     std::fs::create_dir_all(&dir)?;
     let path = dir.join("bench.mcap");
     // Both runs fly through the same session loop as `fly`; only the recorder differs.
-    let run = |record: bool| -> anyhow::Result<(f64, f64)> {
+    let run = |record: bool| -> Result<(f64, f64), BenchError> {
         let recorder = if record {
             Some(Recorder::create(&path, &s, &info)?)
         } else {
@@ -167,7 +211,7 @@ pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<Reco
     let rec = Recording::read(&path)?;
     let outcome = replay(&rec, "bench", false)?;
     let verify_wall = start.elapsed().as_secs_f64();
-    anyhow::ensure!(
+    ensure!(
         outcome.first_difference.is_none(),
         "bench recording does not replay: {:?}",
         outcome.first_difference
@@ -208,7 +252,7 @@ pub fn bench_bus(
     base: &Scenario,
     paced_s: f64,
     sim_seconds: f64,
-) -> anyhow::Result<BusBenchResult> {
+) -> Result<BusBenchResult, BenchError> {
     use crate::bus::{open_session, Bus, BusOptions};
     use crate::control::modal::ModalController;
     use crate::control::{Controller, Mode};
@@ -260,7 +304,7 @@ pub fn bench_bus(
             }
         })
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(|e| BenchError::Other(e.to_string()))?;
     std::thread::sleep(std::time::Duration::from_millis(500)); // let the subscription reach the publisher
 
     // Paced at the control rate.
@@ -302,7 +346,7 @@ pub fn bench_bus(
     };
 
     // Flat out, with and without publishing.
-    let fly = |publish: bool| -> anyhow::Result<f64> {
+    let fly = |publish: bool| -> Result<f64, BenchError> {
         let mut s = base.clone();
         s.episode.duration_s = sim_seconds as f32;
         let mut controller = ModalController::new(&s, Mode::Pid);
@@ -509,7 +553,7 @@ pub fn bench_planning(
     base: &Scenario,
     threads: usize,
     plans: usize,
-) -> anyhow::Result<PlanningBenchResult> {
+) -> Result<PlanningBenchResult, BenchError> {
     use crate::pets::kernel::{forward, Buffers, KernelPath, PackedMember};
     use crate::pets::model::{dfdx_forward, train, Ensemble, TrainConfig};
     use crate::pets::planner::{MpcController, Optimizer, PlannerConfig, Propagation};
@@ -519,10 +563,10 @@ pub fn bench_planning(
     let flops_per_row = packed[0].flops_per_row();
     let start_state = crate::sim::Simulation::new(&s, 1)?.true_state();
     let goal = rapier3d::glamx::Vec3::new(3.0, -2.0, 3.0);
-    let kernel = KernelPath::from_env().map_err(anyhow::Error::msg)?;
+    let kernel = KernelPath::from_env().map_err(BenchError::Other)?;
     let fma_peak_gflops_one_thread = measure_fma_peak(1, 0.3);
     let fma_peak_gflops = measure_fma_peak(threads, 0.3);
-    let time_plans = |cfg: PlannerConfig, peak_gflops: f64| -> anyhow::Result<PlanTiming> {
+    let time_plans = |cfg: PlannerConfig, peak_gflops: f64| -> Result<PlanTiming, BenchError> {
         let rows = (cfg.sequences * cfg.particles * cfg.horizon) as f64;
         let evaluations = match cfg.optimizer {
             Optimizer::Random => 1.0,
@@ -720,7 +764,7 @@ pub fn bench_live_mpc(
     model: crate::pets::model::Ensemble,
     cfg: crate::pets::planner::PlannerConfig,
     episodes: u64,
-) -> anyhow::Result<LiveMpcBenchResult> {
+) -> Result<LiveMpcBenchResult, BenchError> {
     use crate::control::Controller;
     use crate::episode::{episode_seed, EpisodeRunner};
     let network = format!(
@@ -730,7 +774,7 @@ pub fn bench_live_mpc(
     );
     let mut mpc = crate::pets::planner::MpcController::new(s, model, cfg.clone())?;
     let mut steps_ms = Vec::new();
-    anyhow::ensure!(
+    ensure!(
         episodes > 0,
         "live MPC is measured over at least one episode (--mpc-episodes)"
     );

@@ -32,14 +32,34 @@ pub struct AttachOptions {
     pub tui: bool,
 }
 
+/// Why `attach` stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum AttachError {
+    /// The Zenoh session could not be opened or asked.
+    #[error(transparent)]
+    Bus(#[from] super::BusError),
+    /// No session, or several, to attach to (the message says which).
+    #[error("{0}")]
+    Sessions(String),
+    /// Writing to the output failed.
+    #[error("output: {0}")]
+    Output(#[from] std::io::Error),
+    /// The output could not be encoded.
+    #[error("output: {0}")]
+    Json(#[from] serde_json::Error),
+    /// The read-only dashboard failed.
+    #[error("dashboard: {0}")]
+    Dashboard(Box<dyn std::error::Error + Send + Sync>),
+}
+
 /// The ids of the sessions whose liveliness tokens are up.
-pub fn live_sessions(session: &Session) -> anyhow::Result<Vec<String>> {
+pub fn live_sessions(session: &Session) -> Result<Vec<String>, super::BusError> {
     let replies = session
         .liveliness()
         .get(format!("{PREFIX}/*/alive"))
         .timeout(Duration::from_millis(500))
         .wait()
-        .map_err(|e| anyhow::anyhow!("liveliness query: {e}"))?;
+        .map_err(|e| super::BusError::Declare(format!("liveliness query: {e}")))?;
     let mut ids = Vec::new();
     while let Ok(reply) = replies.recv() {
         if let Ok(sample) = reply.result() {
@@ -73,14 +93,15 @@ pub fn current_episode(session: &Session, id: &str) -> Option<Value> {
 /// What `attach --tui` runs once a session is chosen: the dashboard of a remote session, given
 /// the open Zenoh session, the chosen session's id and the endpoint (the terminal UI's, passed in
 /// so that the bus does not depend on the UI).
-pub type AttachedDashboard<'a> = &'a dyn Fn(&Session, &str, &str) -> anyhow::Result<()>;
+pub type AttachedDashboard<'a> =
+    &'a dyn Fn(&Session, &str, &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>>;
 
 /// Runs `attach`; returns the process exit code. `dashboard` runs for `--tui`.
 pub fn run_attach(
     opts: &AttachOptions,
     out: &mut dyn Write,
     dashboard: AttachedDashboard,
-) -> anyhow::Result<u8> {
+) -> Result<u8, AttachError> {
     let session = open_session(&opts.bus)?;
     let start = Instant::now();
     let chosen = loop {
@@ -102,10 +123,10 @@ pub fn run_attach(
             Some(want) => ids.iter().find(|i| *i == want).cloned(),
             None if ids.len() == 1 => Some(ids[0].clone()),
             None if ids.len() > 1 => {
-                anyhow::bail!(
+                return Err(AttachError::Sessions(format!(
                     "several live sessions ({}): pick one with --session",
                     ids.join(", ")
-                )
+                )))
             }
             None => None,
         };
@@ -113,7 +134,7 @@ pub fn run_attach(
             break id;
         }
         if start.elapsed().as_secs_f64() >= opts.wait_s {
-            anyhow::bail!(
+            return Err(AttachError::Sessions(format!(
                 "no live skyhaul session{} reachable at {} after {:.0} s",
                 opts.session
                     .as_ref()
@@ -121,7 +142,7 @@ pub fn run_attach(
                     .unwrap_or_default(),
                 opts.bus.connect.join(", "),
                 opts.wait_s
-            );
+            )));
         }
         std::thread::sleep(Duration::from_millis(200));
     };
@@ -132,7 +153,7 @@ pub fn run_attach(
             session
                 .put(&key, serde_json::json!({ "goal_m": goal }).to_string())
                 .wait()
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+                .map_err(|e| super::BusError::Declare(e.to_string()))?;
             writeln!(out, "sent {key} {goal:?}")?;
         }
         if let Some(mode) = opts.mode {
@@ -140,7 +161,7 @@ pub fn run_attach(
             session
                 .put(&key, serde_json::json!({ "mode": mode }).to_string())
                 .wait()
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+                .map_err(|e| super::BusError::Declare(e.to_string()))?;
             writeln!(out, "sent {key} {}", mode.name())?;
         }
         // Give the messages time to leave before the session closes.
@@ -153,18 +174,18 @@ pub fn run_attach(
         let endpoint = opts.bus.connect.join(",");
         let result = dashboard(&session, &chosen, &endpoint);
         let _ = session.close().wait();
-        result?;
+        result.map_err(AttachError::Dashboard)?;
         return Ok(0);
     }
     let data = session
         .declare_subscriber(format!("{PREFIX}/{chosen}/*"))
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(|e| super::BusError::Declare(e.to_string()))?;
     let alive = session
         .liveliness()
         .declare_subscriber(format!("{PREFIX}/{chosen}/alive"))
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(|e| super::BusError::Declare(e.to_string()))?;
     if !opts.json {
         writeln!(out, "attached to {chosen}")?;
     }

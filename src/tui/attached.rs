@@ -22,25 +22,25 @@ pub fn run_attached(
     id: &str,
     endpoint: &str,
     interrupted: &AtomicBool,
-) -> anyhow::Result<()> {
+) -> Result<(), super::TuiError> {
     let replies = session
         .get(format!("skyhaul/{id}/scenario"))
         .timeout(Duration::from_secs(3))
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let reply = replies
-        .recv()
-        .map_err(|_| anyhow::anyhow!("session {id} did not answer for its scenario"))?;
-    let sample = reply
-        .result()
-        .map_err(|e| anyhow::anyhow!("scenario query: {:?}", e.payload().try_to_string()))?;
+        .map_err(|e| super::TuiError::Other(format!("{e}")))?;
+    let reply = replies.recv().map_err(|_| {
+        super::TuiError::Other(format!("session {id} did not answer for its scenario"))
+    })?;
+    let sample = reply.result().map_err(|e| {
+        super::TuiError::Other(format!("scenario query: {:?}", e.payload().try_to_string()))
+    })?;
     let text = sample
         .payload()
         .try_to_string()
-        .map_err(|e| anyhow::anyhow!("{e}"))?
+        .map_err(|e| super::TuiError::Other(format!("{e}")))?
         .into_owned();
     let scenario = Scenario::from_toml_str(&text, &format!("skyhaul/{id}/scenario"))?;
-    let cables = CableGeometry::nominal(&scenario).map_err(anyhow::Error::msg)?;
+    let cables = CableGeometry::nominal(&scenario).map_err(super::TuiError::Other)?;
     let start = crate::sim::Simulation::new(&scenario, scenario.seeds.base)?.true_state();
     // The current episode's start event, asked for: it went out before we attached.
     let current = crate::bus::attach::current_episode(session, id);
@@ -64,15 +64,15 @@ pub fn run_attached(
     let data = session
         .declare_subscriber(format!("skyhaul/{id}/*"))
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(|e| super::TuiError::Other(format!("{e}")))?;
     let alive = session
         .liveliness()
         .declare_subscriber(format!("skyhaul/{id}/alive"))
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(|e| super::TuiError::Other(format!("{e}")))?;
 
     let mut terminal = ratatui::try_init()?;
-    let result = (|| -> anyhow::Result<()> {
+    let result = (|| -> Result<(), super::TuiError> {
         let mut latest_state: Option<StateMsg> = None;
         let mut latest_reward: Option<RewardMsg> = None;
         let mut episode = u64::MAX;

@@ -94,7 +94,7 @@ pub fn simulation_loop(
     opts: LiveOptions,
     dashboard: Arc<Mutex<Dashboard>>,
     commands: Receiver<SimCommand>,
-) -> anyhow::Result<Option<PathBuf>> {
+) -> Result<Option<PathBuf>, super::TuiError> {
     let s = &opts.scenario;
     let planner: Option<Box<dyn Controller>> = match &opts.mpc {
         Ok(m) => {
@@ -348,16 +348,18 @@ pub fn simulation_loop(
 /// recording is finished before the process ends.
 struct SimulationGuard {
     commands: Sender<SimCommand>,
-    handle: Option<JoinHandle<anyhow::Result<Option<PathBuf>>>>,
+    handle: Option<JoinHandle<Result<Option<PathBuf>, super::TuiError>>>,
 }
 
 impl SimulationGuard {
-    fn stop(&mut self) -> anyhow::Result<Option<PathBuf>> {
+    fn stop(&mut self) -> Result<Option<PathBuf>, super::TuiError> {
         let _ = self.commands.send(SimCommand::Quit);
         match self.handle.take() {
             Some(h) => match h.join() {
                 Ok(result) => result,
-                Err(_) => Err(anyhow::anyhow!("the simulation thread panicked")),
+                Err(_) => Err(super::TuiError::Other(
+                    "the simulation thread panicked".into(),
+                )),
             },
             None => Ok(None),
         }
@@ -372,7 +374,10 @@ impl Drop for SimulationGuard {
 
 /// Runs the live dashboard until the operator quits (or `interrupted` is set). Returns the
 /// recording's path.
-pub fn run_live(opts: LiveOptions, interrupted: &AtomicBool) -> anyhow::Result<Option<PathBuf>> {
+pub fn run_live(
+    opts: LiveOptions,
+    interrupted: &AtomicBool,
+) -> Result<Option<PathBuf>, super::TuiError> {
     let first = EpisodeRunner::new(&opts.scenario, 0, episode_seed(opts.seed, 0))?;
     let dashboard = Arc::new(Mutex::new(Dashboard::new(
         &opts.scenario,
@@ -418,7 +423,7 @@ fn ui_loop(
     tx: &Sender<SimCommand>,
     interrupted: &AtomicBool,
     guard: &SimulationGuard,
-) -> anyhow::Result<()> {
+) -> Result<(), super::TuiError> {
     let frame_period = Duration::from_millis(33);
     let mut drawn_version = u64::MAX;
     let mut last_draw = Instant::now() - frame_period;
@@ -428,7 +433,7 @@ fn ui_loop(
             return Ok(());
         }
         if guard.handle.as_ref().is_some_and(|h| h.is_finished()) {
-            return Err(anyhow::anyhow!("the simulation stopped"));
+            return Err(super::TuiError::Other("the simulation stopped".into()));
         }
         let wait = frame_period.saturating_sub(last_draw.elapsed());
         if event::poll(wait)? {

@@ -54,10 +54,10 @@ pub struct Player {
 
 impl Player {
     /// Prepares a recording; fails when it is not a skyhaul recording.
-    pub fn new(rec: &Recording, name: &str) -> anyhow::Result<Player> {
+    pub fn new(rec: &Recording, name: &str) -> Result<Player, super::TuiError> {
         let session = rec.session(name)?;
         let scenario = Scenario::from_recorded_toml(&session.scenario_toml, name)?;
-        let decode = |e: String| anyhow::anyhow!(e);
+        let decode = super::TuiError::Other;
         let states: Vec<StateMsg> = rec.decode(schema::STATE.name).map_err(decode)?;
         let metrics: Vec<MetricsMsg> = rec.decode(schema::METRICS.name).map_err(decode)?;
         let rewards: Vec<RewardMsg> = rec.decode(schema::REWARD.name).map_err(decode)?;
@@ -103,7 +103,7 @@ impl Player {
                 }
             })
             .collect();
-        let cables = CableGeometry::nominal(&scenario).map_err(anyhow::Error::msg)?;
+        let cables = CableGeometry::nominal(&scenario).map_err(super::TuiError::Other)?;
         Ok(Player {
             frames,
             scenario,
@@ -156,7 +156,7 @@ impl Player {
 }
 
 /// Plays a recording in the terminal until the operator quits.
-pub fn run_replay(player: &Player, interrupted: &AtomicBool) -> anyhow::Result<()> {
+pub fn run_replay(player: &Player, interrupted: &AtomicBool) -> Result<(), super::TuiError> {
     let mut terminal = ratatui::try_init()?;
     let result = replay_loop(&mut terminal, player, interrupted);
     ratatui::restore();
@@ -167,7 +167,7 @@ fn replay_loop(
     terminal: &mut ratatui::DefaultTerminal,
     player: &Player,
     interrupted: &AtomicBool,
-) -> anyhow::Result<()> {
+) -> Result<(), super::TuiError> {
     let n = player.frames.len();
     let steps_per_s = 1.0 / player.scenario.world.control_dt_s as f64;
     let mut position = 0.0f64;
