@@ -92,11 +92,7 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
         });
         let mut r = Recorder::create(&path, &scenario, &info)?;
         if let Some(bytes) = &attachment {
-            r.attach(
-                crate::record::schema::MODEL_ATTACHMENT,
-                "application/json",
-                bytes,
-            )?;
+            r.attach_model(bytes)?;
         }
         Some(r)
     };

@@ -217,16 +217,6 @@ impl Ensemble {
         Ok(())
     }
 
-    /// The model as a safetensors file's bytes (what [`Ensemble::save`] writes).
-    pub fn to_safetensors(&self) -> Vec<u8> {
-        let (header, tensors) = self.split();
-        let named: Vec<(String, Vec<usize>, &[f32])> = tensors
-            .iter()
-            .map(|(n, shape, d)| (n.clone(), shape.clone(), d.as_slice()))
-            .collect();
-        super::tensors::encode(&header, &named)
-    }
-
     /// The header (the model without its weights) and the weight tensors.
     #[allow(clippy::type_complexity)]
     fn split(&self) -> (Ensemble, Vec<(String, Vec<usize>, Vec<f32>)>) {

@@ -103,13 +103,11 @@ struct SceneGeometry {
     cables: crate::sim::CableGeometry,
 }
 
-/// Encodes a session's messages and hands them, in batches, to the thread that compresses and
-/// writes them. Runs in the recorder's own thread (see [`Recorder`]).
+/// Encodes a session's messages and writes them to the MCAP file. Runs in the recorder's own
+/// thread (see [`Recorder`]); flushes at least once a second.
 struct Encoder {
-    writer: Option<WriterThread>,
-    /// Messages not yet handed to the writer thread, and when the last batch went.
-    batch: Vec<(mcap::records::MessageHeader, Vec<u8>)>,
-    batch_sent: Instant,
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    last_flush: Instant,
     path: PathBuf,
     channels: HashMap<&'static str, u16>,
     sequence: u32,
@@ -118,96 +116,6 @@ struct Encoder {
     steps_before_episode: u64,
     steps_in_episode: u64,
     geometry: SceneGeometry,
-}
-
-/// What the writer thread is asked to do.
-enum Job {
-    /// Messages in order (handed over in batches: one wake-up of the thread per batch).
-    Messages(Vec<(mcap::records::MessageHeader, Vec<u8>)>),
-    Attach(mcap::Attachment<'static>),
-    Flush,
-}
-
-/// The thread that owns the MCAP writer.
-struct WriterThread {
-    jobs: std::sync::mpsc::Sender<Job>,
-    handle: std::thread::JoinHandle<Result<(), RecordError>>,
-    /// The first error the thread met, for the caller's next call.
-    failed: std::sync::Arc<std::sync::Mutex<Option<String>>>,
-}
-
-impl WriterThread {
-    /// Starts the thread; it flushes at least every `flush_every` (also while no message comes),
-    /// so a killed process leaves everything up to the last flush readable.
-    fn spawn(
-        mut w: mcap::Writer<BufWriter<File>>,
-        path: String,
-        flush_every: Duration,
-    ) -> Result<WriterThread, RecordError> {
-        let (jobs, queue) = std::sync::mpsc::channel::<Job>();
-        let failed = std::sync::Arc::new(std::sync::Mutex::new(None::<String>));
-        let report = failed.clone();
-        let thread_path = path.clone();
-        let handle = std::thread::Builder::new()
-            .name("skyhaul-recorder".into())
-            .spawn(move || {
-                let path = thread_path;
-                let mcap = |source| RecordError::Mcap {
-                    path: path.clone(),
-                    source,
-                };
-                let mut result: Result<(), RecordError> = Ok(());
-                let mut last_flush = Instant::now();
-                loop {
-                    let job = match queue.recv_timeout(flush_every) {
-                        Ok(job) => Some(job),
-                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => None,
-                        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
-                    };
-                    if result.is_err() {
-                        continue; // drain: the caller hears of the first error
-                    }
-                    let done = match job {
-                        Some(Job::Messages(batch)) => batch
-                            .iter()
-                            .try_for_each(|(header, data)| w.write_to_known_channel(header, data)),
-                        Some(Job::Attach(a)) => w.attach(&a),
-                        Some(Job::Flush) | None => {
-                            last_flush = Instant::now();
-                            w.flush()
-                        }
-                    };
-                    let done = done.and_then(|()| {
-                        if last_flush.elapsed() >= flush_every {
-                            last_flush = Instant::now();
-                            w.flush()
-                        } else {
-                            Ok(())
-                        }
-                    });
-                    if let Err(e) = done {
-                        let e = mcap(e);
-                        if let Ok(mut f) = report.lock() {
-                            *f = Some(e.to_string());
-                        }
-                        result = Err(e);
-                    }
-                }
-                result?;
-                w.finish().map_err(mcap)?;
-                let mut inner = w.into_inner();
-                std::io::Write::flush(&mut inner).map_err(|source| RecordError::Io {
-                    path: path.clone(),
-                    source,
-                })
-            })
-            .map_err(|source| RecordError::Io { path, source })?;
-        Ok(WriterThread {
-            jobs,
-            handle,
-            failed,
-        })
-    }
 }
 
 impl Encoder {
@@ -271,16 +179,9 @@ impl Encoder {
                 },
             ),
         };
-        // The header, schemas, channels and metadata are on disk before the first step.
-        writer.flush().map_err(mc)?;
         let mut recorder = Encoder {
-            writer: Some(WriterThread::spawn(
-                writer,
-                p.clone(),
-                Duration::from_secs(1),
-            )?),
-            batch: Vec::new(),
-            batch_sent: Instant::now(),
+            writer: Some(writer),
+            last_flush: Instant::now(),
             path: path.to_path_buf(),
             channels,
             sequence: 0,
@@ -289,6 +190,7 @@ impl Encoder {
             steps_in_episode: 0,
             geometry,
         };
+        // The header, schemas, channels and metadata are on disk before the first step.
         recorder.flush()?;
         Ok(recorder)
     }
@@ -321,54 +223,32 @@ impl Encoder {
             log_time: log_time_ns,
             publish_time: log_time_ns,
         };
-        self.batch.push((header, data));
-        // A batch goes when it is large, or 0.1 s old (so the once-a-second flush of a paced
-        // session still has everything up to a tenth of a second before it).
-        if self.batch.len() >= 256 || self.batch_sent.elapsed() >= Duration::from_millis(100) {
-            self.send_batch()?;
-        }
-        Ok(())
-    }
-
-    fn send_batch(&mut self) -> Result<(), RecordError> {
-        self.batch_sent = Instant::now();
-        if self.batch.is_empty() {
-            return Ok(());
-        }
-        let batch = std::mem::take(&mut self.batch);
-        self.send(Job::Messages(batch))
-    }
-
-    /// Hands a job to the writer thread (after the messages before it), or reports the error
-    /// that stopped it.
-    fn send(&mut self, job: Job) -> Result<(), RecordError> {
-        if !matches!(job, Job::Messages(_)) && !self.batch.is_empty() {
-            self.send_batch()?;
-        }
-        let Some(w) = self.writer.as_ref() else {
-            return Ok(());
+        let result = match self.writer.as_mut() {
+            Some(w) => w.write_to_known_channel(&header, &data),
+            None => return Ok(()),
         };
-        let failed = w.failed.lock().ok().and_then(|f| f.clone());
-        if let Some(why) = failed {
-            return Err(self.stopped(why));
-        }
-        if w.jobs.send(job).is_err() {
-            return Err(self.stopped("the writer thread stopped".into()));
+        result.map_err(|e| self.mcap_err(e))?;
+        if self.last_flush.elapsed() >= Duration::from_secs(1) {
+            self.flush()?;
         }
         Ok(())
     }
 
-    fn stopped(&self, why: String) -> RecordError {
-        RecordError::Io {
+    fn mcap_err(&self, source: mcap::McapError) -> RecordError {
+        RecordError::Mcap {
             path: self.path.display().to_string(),
-            source: std::io::Error::other(why),
+            source,
         }
     }
 
-    /// Asks for the open chunk to be closed and written to disk (the writer thread also does
-    /// so at least once a second).
+    /// Closes the open chunk and writes it to disk.
     fn flush(&mut self) -> Result<(), RecordError> {
-        self.send(Job::Flush)
+        self.last_flush = Instant::now();
+        let result = match self.writer.as_mut() {
+            Some(w) => w.flush(),
+            None => return Ok(()),
+        };
+        result.map_err(|e| self.mcap_err(e))
     }
 
     /// Records the start of an episode.
@@ -458,25 +338,30 @@ impl Encoder {
     /// Stores a file (a learned model's weights) as an attachment.
     fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> Result<(), RecordError> {
         let t = self.log_time_ns(self.steps_in_episode);
-        self.send(Job::Attach(mcap::Attachment {
+        let attachment = mcap::Attachment {
             log_time: t,
             create_time: t,
             name: name.to_string(),
             media_type: media_type.to_string(),
-            data: std::borrow::Cow::Owned(data.to_vec()),
-        }))
+            data: std::borrow::Cow::Borrowed(data),
+        };
+        let result = match self.writer.as_mut() {
+            Some(w) => w.attach(&attachment),
+            None => return Ok(()),
+        };
+        result.map_err(|e| self.mcap_err(e))
     }
 
     fn finish_in_place(&mut self) -> Result<(), RecordError> {
-        self.send_batch()?;
-        let Some(w) = self.writer.take() else {
-            return Ok(());
-        };
-        drop(w.jobs);
-        match w.handle.join() {
-            Ok(result) => result,
-            Err(_) => Err(self.stopped("the writer thread panicked".into())),
+        if let Some(mut w) = self.writer.take() {
+            w.finish().map_err(|e| self.mcap_err(e))?;
+            let mut inner = w.into_inner();
+            std::io::Write::flush(&mut inner).map_err(|source| RecordError::Io {
+                path: self.path.display().to_string(),
+                source,
+            })?;
         }
+        Ok(())
     }
 
     /// Foxglove transforms (`/tf`) and scene (`/scene`) of a state, in protobuf.
@@ -725,8 +610,7 @@ enum Event {
 }
 
 /// Writes one session to an MCAP file. The flight only hands each step over: the recorder's
-/// own thread encodes the messages and another compresses and writes them, so recording costs
-/// the flight little. A write error is reported by the next call, and by [`Recorder::finish`];
+/// own thread encodes, compresses and writes the messages, so recording costs the flight little. A write error is reported by the next call, and by [`Recorder::finish`];
 /// dropping the recorder (a panic, an early return) still finishes the file.
 pub struct Recorder {
     events: Option<std::sync::mpsc::Sender<Vec<Event>>>,
@@ -750,7 +634,7 @@ impl Recorder {
         let failed = std::sync::Arc::new(std::sync::Mutex::new(None::<String>));
         let report = failed.clone();
         let handle = std::thread::Builder::new()
-            .name("skyhaul-encoder".into())
+            .name("skyhaul-recorder".into())
             .spawn(move || {
                 let mut result = Ok(());
                 loop {
@@ -878,6 +762,12 @@ impl Recorder {
     pub fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> Result<(), RecordError> {
         let event = Event::Attach(name.into(), media_type.into(), data.to_vec());
         self.push(event, true)
+    }
+
+    /// Stores an MPC's model and planner settings (`ModelAttachment::to_bytes`) under
+    /// [`schema::MODEL_ATTACHMENT`], where `replay --replan` looks for them.
+    pub fn attach_model(&mut self, attachment: &[u8]) -> Result<(), RecordError> {
+        self.attach(schema::MODEL_ATTACHMENT, "application/json", attachment)
     }
 
     /// Writes the summary and footer and closes the file.

@@ -123,12 +123,8 @@ pub fn simulation_loop(
             let mut r = Recorder::create(p, s, &info)?;
             // The MPC's model and settings, so that replay can re-run a switch to MPC.
             if let Ok(m) = &opts.mpc {
-                let bytes =
-                    crate::pets::planner::ModelAttachment::new(&m.model, &m.planner).to_bytes();
-                r.attach(
-                    crate::record::schema::MODEL_ATTACHMENT,
-                    "application/json",
-                    &bytes,
+                r.attach_model(
+                    &crate::pets::planner::ModelAttachment::new(&m.model, &m.planner).to_bytes(),
                 )?;
             }
             Some(r)
