@@ -40,15 +40,6 @@ pub enum BenchError {
     Other(String),
 }
 
-/// Returns `BenchError::Other` with the message unless the condition holds.
-macro_rules! ensure {
-    ($cond:expr, $($arg:tt)+) => {
-        if !$cond {
-            return Err(BenchError::Other(format!($($arg)+)));
-        }
-    };
-}
-
 /// One team size's figures.
 #[derive(Debug, Clone, Serialize)]
 pub struct SimBenchResult {
@@ -211,8 +202,9 @@ pub fn bench_recording(
     let rec = Recording::read(&path)?;
     let outcome = replay(&rec, "bench", false)?;
     let verify_wall = start.elapsed().as_secs_f64();
-    ensure!(
+    crate::ensure_or!(
         outcome.first_difference.is_none(),
+        BenchError::Other,
         "bench recording does not replay: {:?}",
         outcome.first_difference
     );
@@ -774,8 +766,9 @@ pub fn bench_live_mpc(
     );
     let mut mpc = crate::pets::planner::MpcController::new(s, model, cfg.clone())?;
     let mut steps_ms = Vec::new();
-    ensure!(
+    crate::ensure_or!(
         episodes > 0,
+        BenchError::Other,
         "live MPC is measured over at least one episode (--mpc-episodes)"
     );
     let mut iterations = 0u64;

@@ -5,6 +5,17 @@
 //! flight loop) → [`tui`] (observes a session, sends operator inputs) → [`cli`]. No module imports
 //! one that imports it back (`cargo test --test architecture` checks it).
 
+/// Returns `Err(make(message))` from the function unless the condition holds: the typed-error
+/// `ensure!` of the modules (`make` is the variant that carries a message).
+macro_rules! ensure_or {
+    ($cond:expr, $make:expr, $($arg:tt)+) => {
+        if !$cond {
+            return Err($make(format!($($arg)+)));
+        }
+    };
+}
+pub(crate) use ensure_or;
+
 pub mod bench;
 pub mod bus;
 pub mod cli;

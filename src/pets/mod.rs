@@ -23,9 +23,7 @@ pub type Result<T> = std::result::Result<T, PetsError>;
 /// Returns `PetsError::Invalid` with the message unless the condition holds.
 macro_rules! ensure {
     ($cond:expr, $($arg:tt)+) => {
-        if !$cond {
-            return Err($crate::pets::PetsError::Invalid(format!($($arg)+)));
-        }
+        $crate::ensure_or!($cond, $crate::pets::PetsError::Invalid, $($arg)+)
     };
 }
 pub(crate) use ensure;
