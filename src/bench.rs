@@ -693,7 +693,7 @@ pub fn bench_planning(
         epochs: 1,
         ..TrainConfig::default()
     };
-    let (_, report) = train(&data, &small, &cfg, &mut |_, _| {})?;
+    let (_, report) = train(&data, &small, &cfg, &mut |_| {})?;
     Ok(PlanningBenchResult {
         cpu: CpuInfo::detect(),
         threads,

@@ -111,6 +111,22 @@ impl Session {
         self.recorder.as_ref().map(|r| r.path().to_path_buf())
     }
 
+    /// Adds an MPC planner under `name` (a model learned in the session) and attaches its
+    /// model and settings to the recording, so that replay can fly it too. An
+    /// `OperatorInput::Model` input chooses it.
+    pub fn add_planner(
+        &mut self,
+        name: &str,
+        planner: Box<dyn Controller>,
+        attachment: &[u8],
+    ) -> Result<(), SessionError> {
+        if let Some(r) = self.recorder.as_mut() {
+            r.attach_model(name, attachment)?;
+        }
+        self.controller.add_planner(name, planner);
+        Ok(())
+    }
+
     /// Whether the current episode has ended (call [`Session::end_episode`]).
     pub fn episode_done(&self) -> bool {
         self.runner.is_done()

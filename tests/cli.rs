@@ -231,3 +231,93 @@ fn fly_records_by_default_to_recordings_utc_scenario_seed() {
         "{name}"
     );
 }
+
+/// `learn` starts from a teleop recording alone (`--initial-s 0`), says where each
+/// iteration's data came from, and refuses to start from nothing.
+#[test]
+fn learn_from_a_recording_without_pid_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("operator.mcap");
+    let script = common::root().join("assets/operator_flight.toml");
+    let flown = common::run(&[
+        "fly",
+        "--controller",
+        "teleop",
+        "--script",
+        script.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--duration",
+        "4",
+        "--no-zenoh",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(flown.status.success(), "{}", common::text(&flown));
+    let model = dir.path().join("m.safetensors");
+    let tiny = [
+        "--iterations",
+        "2",
+        "--iteration-s",
+        "1",
+        "--episode-s",
+        "1",
+        "--epochs",
+        "2",
+        "--ensemble",
+        "2",
+        "--layers",
+        "1",
+        "--units",
+        "8",
+        "--sequences",
+        "4",
+        "--particles",
+        "1",
+        "--horizon",
+        "3",
+        "--cem-iterations",
+        "1",
+        "--cem-elites",
+        "2",
+        "--threads",
+        "1",
+    ];
+    let mut args = vec![
+        "learn",
+        "--from-recording",
+        rec.to_str().unwrap(),
+        "--initial-s",
+        "0",
+    ];
+    args.extend(tiny);
+    args.extend(["-o", model.to_str().unwrap()]);
+    let learned = common::run(&args);
+    assert!(learned.status.success(), "{}", common::text(&learned));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&learned.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2, "{}", common::text(&learned));
+    let sources = |i: usize| -> Vec<String> {
+        lines[i]["trained_on"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["source"].as_str().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(sources(0), vec![format!("recording {}", rec.display())]);
+    assert_eq!(sources(1)[1], "mpc 1");
+    let teleop_rows = lines[0]["trained_on"][0]["rows"].as_u64().unwrap();
+    assert!(teleop_rows > 50, "4 s of teleop: {teleop_rows} rows");
+    assert!(model.exists());
+
+    let nothing = common::run(&["learn", "--initial-s", "0", "-o", model.to_str().unwrap()]);
+    assert!(!nothing.status.success());
+    assert!(
+        common::text(&nothing).contains("no initial data"),
+        "{}",
+        common::text(&nothing)
+    );
+}

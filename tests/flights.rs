@@ -162,3 +162,62 @@ fn the_pid_team_holds_the_disturbance_fixtures() {
         }
     }
 }
+
+/// `assets/operator_flight.toml` is the keyboard pilot's flight (regenerate it with
+/// `cargo run --release --example operator_script > assets/operator_flight.toml`), it stays in
+/// the world for its 2 simulated minutes, and the script alone flies exactly the pilot's flight.
+#[test]
+fn the_operator_flight_asset_is_the_keyboard_pilots_flight() {
+    use skyhaul::control::modal::ModalController;
+    use skyhaul::control::pilot::*;
+    use skyhaul::control::script::InputScript;
+    use skyhaul::control::{Controller, Mode};
+    use skyhaul::episode::EpisodeRunner;
+    let mut s = skyhaul::scenario::Scenario::default();
+    s.episode.duration_s = OPERATOR_FLIGHT_EPISODE_S;
+    let mut pilot = KeyboardPilot::new(&s, OPERATOR_FLIGHT_SEED);
+    let flown: Vec<EpisodeSummary> = (0..OPERATOR_FLIGHT_EPISODES)
+        .map(|e| {
+            let seed = episode_seed(OPERATOR_FLIGHT_SEED, e);
+            run_episode(&s, &mut pilot, e, seed, &mut |_| {}).unwrap()
+        })
+        .collect();
+    let text = pilot
+        .script()
+        .to_toml_string(OPERATOR_FLIGHT_COMMENT)
+        .unwrap();
+    let asset = std::fs::read_to_string(common::root().join("assets/operator_flight.toml"))
+        .unwrap()
+        .replace("\r\n", "\n");
+    assert!(
+        text == asset,
+        "assets/operator_flight.toml is not the pilot's flight: regenerate it"
+    );
+    for f in &flown {
+        assert_eq!(f.termination, "timeout", "episode {}: {f:?}", f.episode);
+    }
+    assert_eq!(
+        flown.len() as f32 * OPERATOR_FLIGHT_EPISODE_S,
+        120.0,
+        "2 simulated minutes"
+    );
+    // The script flies the same flight through the ordinary teleop controller.
+    let script =
+        InputScript::from_file(&common::root().join("assets/operator_flight.toml")).unwrap();
+    assert!(script.input.len() > 100, "a real flight, not a few inputs");
+    let mut teleop = ModalController::new(&s, Mode::Teleop);
+    for f in &flown {
+        let mut runner = EpisodeRunner::new(&s, f.episode, f.seed).unwrap();
+        teleop.reset();
+        while !runner.is_done() {
+            let inputs = script.at(f.episode, runner.steps());
+            runner.step(&mut teleop, &inputs).unwrap();
+        }
+        let again = runner.summary();
+        assert_eq!(again.return_.to_bits(), f.return_.to_bits());
+        assert_eq!(
+            again.final_payload_error_m.to_bits(),
+            f.final_payload_error_m.to_bits()
+        );
+    }
+}

@@ -41,7 +41,8 @@ fn tiny_ensemble_learns_better_than_a_constant_delta() {
             ..TrainConfig::default()
         };
         let mut curve = Vec::new();
-        let (model, report) = train(&data, &s, &cfg, &mut |_, mse| curve.push(mse)).unwrap();
+        let (model, report) =
+            train(&data, &s, &cfg, &mut |p| curve.push(p.validation_mse)).unwrap();
         eprintln!("{loss:?}: {report:?} curve {curve:?}");
         assert!(
             report.validation_mse < 0.7 * report.initial_validation_mse,
@@ -99,7 +100,7 @@ fn training_gives_the_same_bits_on_any_thread_count() {
             threads,
             ..TrainConfig::default()
         };
-        let (m, _) = train(&data, &s, &cfg, &mut |_, _| {}).unwrap();
+        let (m, _) = train(&data, &s, &cfg, &mut |_| {}).unwrap();
         serde_json::to_string(&m).unwrap()
     };
     let one = model(1);

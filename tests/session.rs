@@ -26,6 +26,32 @@ fn wait_until(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
     }
 }
 
+/// Tiny models, learned fast.
+fn learning(
+    scenario: &skyhaul::scenario::Scenario,
+    prefix: &std::path::Path,
+) -> skyhaul::tui::learning::LiveLearning {
+    let mut planner = skyhaul::pets::planner::PlannerConfig::for_scenario(scenario, 3);
+    planner.horizon = 4;
+    planner.sequences = 8;
+    planner.particles = 1;
+    planner.iterations = 1;
+    planner.elites = 2;
+    planner.threads = 1;
+    skyhaul::tui::learning::LiveLearning {
+        train: skyhaul::pets::model::TrainConfig {
+            ensemble: 2,
+            hidden_layers: 1,
+            hidden_units: 16,
+            epochs: 3,
+            threads: 1,
+            ..Default::default()
+        },
+        planner,
+        models_prefix: prefix.to_path_buf(),
+    }
+}
+
 #[test]
 fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
     let mut scenario = skyhaul::scenario::Scenario::embedded_default();
@@ -60,6 +86,8 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
         speed: SPEEDS.len() - 1,
         bus: Some(Arc::new(bus)),
         mpc: Err("no model in this test".into()),
+        learning: learning(&scenario, &dir.path().join("dashboard")),
+        script: None,
     };
     let first = skyhaul::episode::EpisodeRunner::new(&scenario, 0, 1).unwrap();
     let dashboard = Arc::new(Mutex::new(Dashboard::new(
@@ -128,4 +156,81 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
     );
     // The second episode flew teleop from its first step.
     assert_eq!(outcome.summaries[1].controller, "teleop");
+}
+
+/// `l` in the dashboard: a model learned from the session's scripted teleop flight, flown with
+/// `m`, saved beside the recording and attached to it; the session replays bit for bit with
+/// `--replan`, the switch to the learned model included.
+#[test]
+fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
+    let mut scenario = skyhaul::scenario::Scenario::embedded_default();
+    scenario.episode.duration_s = 3.0;
+    let dir = tempfile::tempdir().unwrap();
+    let record = dir.path().join("learn.mcap");
+    let script = skyhaul::control::script::InputScript::from_file(
+        &std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/operator_flight.toml"),
+    )
+    .unwrap();
+    let opts = LiveOptions {
+        scenario: scenario.clone(),
+        seed: 5,
+        record: Some(record.clone()),
+        mode: Mode::Teleop,
+        command_line: "test".into(),
+        speed: SPEEDS.len() - 1,
+        bus: None,
+        mpc: Err("no model yet".into()),
+        learning: learning(&scenario, &dir.path().join("learn")),
+        script: Some(script),
+    };
+    let first = skyhaul::episode::EpisodeRunner::new(&scenario, 0, 5).unwrap();
+    let dashboard = Arc::new(Mutex::new(Dashboard::new(
+        &scenario,
+        first.sim().true_state(),
+        first.goal_m(),
+    )));
+    let (tx, rx) = mpsc::channel();
+    let sim_dashboard = dashboard.clone();
+    let sim = std::thread::spawn(move || simulation_loop(opts, sim_dashboard, rx));
+
+    // MPC is refused before there is a model.
+    tx.send(SimCommand::Key(KeyAction::Mpc)).unwrap();
+    wait_until("two episodes of teleop", Duration::from_secs(60), || {
+        dashboard.lock().unwrap().episode >= 2
+    });
+    assert_eq!(dashboard.lock().unwrap().mode, "TELEOP");
+    tx.send(SimCommand::Key(KeyAction::Learn)).unwrap();
+    wait_until("the learned model", Duration::from_secs(120), || {
+        dashboard.lock().unwrap().learning.contains("model-1 (")
+    });
+    let learned = dashboard.lock().unwrap().learning.clone();
+    assert!(learned.contains("validation"), "{learned}");
+    tx.send(SimCommand::Key(KeyAction::Mpc)).unwrap();
+    wait_until("MPC", Duration::from_secs(30), || {
+        dashboard.lock().unwrap().mode == "MPC"
+    });
+    let episode = dashboard.lock().unwrap().episode;
+    wait_until(
+        "an episode flown by the learned model",
+        Duration::from_secs(120),
+        || dashboard.lock().unwrap().episode >= episode + 2,
+    );
+    tx.send(SimCommand::Quit).unwrap();
+    sim.join().unwrap().unwrap();
+
+    assert!(dir.path().join("learn.model-1.safetensors").exists());
+    let rec = skyhaul::record::Recording::read(&record).unwrap();
+    let names: Vec<&str> = rec.attachments.iter().map(|a| a.name.as_str()).collect();
+    assert_eq!(names, ["model-1"]);
+    let outcome = skyhaul::record::replay(&rec, "learn.mcap", true).unwrap();
+    assert!(
+        outcome.first_difference.is_none(),
+        "{:?}",
+        outcome.first_difference
+    );
+    assert!(
+        outcome.summaries.iter().any(|s| s.controller == "mpc"),
+        "{:?}",
+        outcome.summaries
+    );
 }

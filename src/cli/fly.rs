@@ -92,7 +92,7 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
         });
         let mut r = Recorder::create(&path, &scenario, &info)?;
         if let Some(bytes) = &attachment {
-            r.attach_model(bytes)?;
+            r.attach_model(crate::record::schema::MODEL_ATTACHMENT, bytes)?;
         }
         Some(r)
     };

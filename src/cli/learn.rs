@@ -11,7 +11,14 @@ pub struct LearnArgs {
     /// Seed of data collection, training and planning.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Simulated seconds of initial PID data.
+    /// Initial data from a dataset file (`collect`'s output); repeatable.
+    #[arg(long)]
+    pub data: Vec<PathBuf>,
+    /// Initial data from a recording (a teleop session, say); repeatable.
+    #[arg(long = "from-recording")]
+    pub from_recording: Vec<PathBuf>,
+    /// Simulated seconds of initial PID data, on top of `--data`/`--from-recording`
+    /// (0: none).
     #[arg(long, default_value_t = 120.0)]
     pub initial_s: f64,
     /// Exploration noise on the leader's stick while collecting the initial PID data.
@@ -42,9 +49,20 @@ pub(super) fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
     let scenario =
         load_scenario_with_duration(args.scenario.as_ref(), args.episode_s, "--episode-s")?;
     let per_episode = scenario.episode.duration_s as f64;
+    anyhow::ensure!(
+        args.initial_s >= 0.0 && args.initial_s.is_finite(),
+        "--initial-s: {} is not a duration",
+        args.initial_s
+    );
+    let initial_data = initial_data(&args, &scenario)?;
     let plan = LearnPlan {
         seed: args.seed,
-        initial_episodes: (args.initial_s / per_episode).floor().max(1.0) as u64,
+        initial_data,
+        initial_episodes: if args.initial_s == 0.0 {
+            0
+        } else {
+            (args.initial_s / per_episode).floor().max(1.0) as u64
+        },
         action_noise: args.action_noise,
         iterations: args.iterations,
         mpc_episodes: (args.iteration_s / per_episode).floor().max(1.0) as u64,
@@ -91,4 +109,34 @@ pub(super) fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
         started.elapsed().as_secs_f64()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// The datasets and recordings given as initial data, each with its source label. Data from
+/// another scenario (another hash) is used, with a warning: the model will say it was trained
+/// on `scenario`.
+fn initial_data(
+    args: &LearnArgs,
+    scenario: &Scenario,
+) -> anyhow::Result<Vec<(String, crate::pets::dataset::Dataset)>> {
+    let mut out = Vec::new();
+    for f in &args.data {
+        let d = crate::pets::dataset::Dataset::load(f)?;
+        out.push((format!("data {}", f.display()), d));
+    }
+    for f in &args.from_recording {
+        let rec = read_recording(f)?;
+        let d = crate::record::dataset_from_recording(&rec, &f.display().to_string())?;
+        out.push((format!("recording {}", f.display()), d));
+    }
+    let hash = crate::pets::dataset::scenario_hash(scenario);
+    for (source, d) in &out {
+        if d.header.scenario_hash != hash {
+            eprintln!(
+                "warning: {source} was flown in scenario `{}` (another hash than `{}`'s)",
+                d.header.scenario, scenario.name
+            );
+        }
+        anyhow::ensure!(!d.is_empty(), "{source}: no transitions");
+    }
+    Ok(out)
 }

@@ -23,9 +23,16 @@ pub struct TuiArgs {
     /// Zenoh options.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
+    /// Scripted operator inputs (`[[input]]` tables, as for `fly --script`), taken at their
+    /// episode and step beside the keyboard's.
+    #[arg(long)]
+    pub script: Option<PathBuf>,
     /// The MPC mode's model and planner.
     #[command(flatten)]
     pub planner: PlannerArgs,
+    /// The models `l` learns (trained on half the cores, at the lowest priority).
+    #[command(flatten, next_help_heading = "Learning in the dashboard (l)")]
+    pub train: TrainOpts,
 }
 
 impl Default for TuiArgs {
@@ -73,6 +80,24 @@ pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
     if let (ControllerKind::Mpc, Err(why)) = (args.controller, &mpc) {
         anyhow::bail!("--controller mpc: {why}");
     }
+    let script = match &args.script {
+        Some(p) => Some(InputScript::from_file(p)?),
+        None => None,
+    };
+    let models_prefix = record
+        .clone()
+        .unwrap_or_else(|| default_recording_path(Path::new("recordings"), &scenario.name, seed))
+        .with_extension("");
+    let learning = crate::tui::learning::LiveLearning {
+        train: args
+            .train
+            .config(seed, (crate::pets::planner::default_threads() / 2).max(1))?,
+        planner: match &mpc {
+            Ok(m) => m.planner.clone(),
+            Err(_) => args.planner.config(&scenario, seed),
+        },
+        models_prefix,
+    };
     install_interrupt_handler();
     let scenario_for_bus = scenario.clone();
     let opts = crate::tui::LiveOptions {
@@ -81,6 +106,8 @@ pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
         record,
         mode: args.controller.start_mode(),
         mpc,
+        learning,
+        script,
         command_line: command_line(),
         speed: crate::tui::live::REAL_TIME,
         bus: open_bus(&args.zenoh, &scenario_for_bus)?.map(std::sync::Arc::new),

@@ -10,6 +10,7 @@
 pub mod formation;
 pub mod modal;
 pub mod pid;
+pub mod pilot;
 pub mod script;
 pub mod stick;
 pub mod team;
@@ -93,6 +94,12 @@ pub enum OperatorInput {
     },
     /// Centre the sticks: level and hover where the leader is.
     Hover,
+    /// Fly the MPC with the learned model of this name from now on (a model learned in the
+    /// session; the recording holds it as the attachment of that name).
+    Model {
+        /// The model's name (`model`, `model-1`, …).
+        name: String,
+    },
 }
 
 /// Exploration for data collection: wraps a controller and adds seeded, time-correlated

@@ -1,6 +1,8 @@
 //! The session controller: one mode active at a time (teleop, PID or, where a planner was
 //! given, MPC), switched live by operator input. Switching resets the mode that takes over, so
-//! it starts from the present state.
+//! it starts from the present state. The MPC mode may have several planners (the model a
+//! session started with and models learned in it), each by name; `OperatorInput::Model`
+//! chooses which one flies.
 
 use super::team::TeamController;
 use super::teleop::TeleopController;
@@ -9,21 +11,28 @@ use crate::scenario::Scenario;
 use crate::sim::state::TeamState;
 use rapier3d::glamx::Vec3;
 
-/// Teleop, PID and an optional planner behind one controller; `OperatorInput::Mode` switches
-/// between them. A switch to MPC without a planner is ignored (the caller says why).
+/// Teleop, PID and optional planners behind one controller; `OperatorInput::Mode` switches
+/// between the modes, `OperatorInput::Model` between the planners. A switch to MPC without a
+/// planner is ignored (the caller says why).
 pub struct ModalController {
     mode: Mode,
     initial_mode: Mode,
     teleop: TeleopController,
     pid: TeamController,
-    planner: Option<Box<dyn Controller>>,
+    /// The planners by name, in the order they came.
+    planners: Vec<(String, Box<dyn Controller>)>,
+    /// The one that flies the MPC mode (it stays chosen across episodes).
+    selected: Option<usize>,
 }
+
+/// The name of the planner a session starts with (and of its model's attachment).
+pub const START_PLANNER: &str = "model";
 
 impl std::fmt::Debug for ModalController {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("ModalController")
             .field("mode", &self.mode)
-            .field("planner", &self.planner.as_ref().map(|p| p.name()))
+            .field("planner", &self.planner_name())
             .finish_non_exhaustive()
     }
 }
@@ -45,13 +54,33 @@ impl ModalController {
         } else {
             mode
         };
+        let selected = planner.as_ref().map(|_| 0);
         ModalController {
             mode,
             initial_mode: mode,
             teleop: TeleopController::new(s),
             pid: TeamController::new(s),
-            planner,
+            planners: planner
+                .into_iter()
+                .map(|p| (START_PLANNER.to_string(), p))
+                .collect(),
+            selected,
         }
+    }
+
+    /// Adds a planner under `name` (replacing one of that name); only an
+    /// `OperatorInput::Model` input chooses it (an input is recorded, so replay chooses it at
+    /// the same step).
+    pub fn add_planner(&mut self, name: &str, planner: Box<dyn Controller>) {
+        match self.planners.iter().position(|(n, _)| n == name) {
+            Some(i) => self.planners[i].1 = planner,
+            None => self.planners.push((name.to_string(), planner)),
+        }
+    }
+
+    /// The name of the planner that flies the MPC mode, if any.
+    pub fn planner_name(&self) -> Option<&str> {
+        self.selected.map(|i| self.planners[i].0.as_str())
     }
 
     /// The active mode.
@@ -59,10 +88,18 @@ impl ModalController {
         self.mode
     }
 
+    fn planner(&mut self) -> Option<&mut Box<dyn Controller>> {
+        self.selected.map(|i| &mut self.planners[i].1)
+    }
+
     fn active(&mut self) -> &mut dyn Controller {
-        match (self.mode, self.planner.as_deref_mut()) {
-            (Mode::Mpc, Some(p)) => p,
-            (Mode::Teleop, _) => &mut self.teleop,
+        if self.mode == Mode::Mpc {
+            if let Some(i) = self.selected {
+                return self.planners[i].1.as_mut();
+            }
+        }
+        match self.mode {
+            Mode::Teleop => &mut self.teleop,
             _ => &mut self.pid,
         }
     }
@@ -77,23 +114,35 @@ impl Controller for ModalController {
         self.mode = self.initial_mode;
         self.teleop.reset();
         self.pid.reset();
-        if let Some(p) = self.planner.as_mut() {
+        for (_, p) in &mut self.planners {
             p.reset();
         }
     }
 
     fn on_input(&mut self, input: &OperatorInput) {
-        if let OperatorInput::Mode { mode } = input {
-            let available = *mode != Mode::Mpc || self.planner.is_some();
-            if *mode != self.mode && available {
-                self.mode = *mode;
-                self.active().reset();
+        match input {
+            OperatorInput::Mode { mode } => {
+                let available = *mode != Mode::Mpc || self.selected.is_some();
+                if *mode != self.mode && available {
+                    self.mode = *mode;
+                    self.active().reset();
+                }
             }
+            OperatorInput::Model { name } => {
+                if let Some(i) = self.planners.iter().position(|(n, _)| n == name) {
+                    if self.selected != Some(i) {
+                        self.selected = Some(i);
+                        // The new planner takes over from the present state.
+                        self.planners[i].1.reset();
+                    }
+                }
+            }
+            _ => {}
         }
         // Stick inputs reach teleop whatever the mode, so that taking over starts from them.
         self.teleop.on_input(input);
         self.pid.on_input(input);
-        if let Some(p) = self.planner.as_mut() {
+        for (_, p) in &mut self.planners {
             p.on_input(input);
         }
     }
@@ -103,14 +152,14 @@ impl Controller for ModalController {
     }
 
     fn follow_recorded(&mut self, diagnostics: &serde_json::Value) {
-        if let Some(p) = self.planner.as_mut() {
+        if let Some(p) = self.planner() {
             p.follow_recorded(diagnostics);
         }
     }
 
     fn diagnostics(&self) -> serde_json::Value {
-        match (self.mode, self.planner.as_ref()) {
-            (Mode::Mpc, Some(p)) => p.diagnostics(),
+        match (self.mode, self.selected) {
+            (Mode::Mpc, Some(i)) => self.planners[i].1.diagnostics(),
             (Mode::Teleop, _) => self.teleop.diagnostics(),
             _ => self.pid.diagnostics(),
         }

@@ -2,7 +2,7 @@
 //! stand-in for an operator in `fly`, `collect` and the tests. See `assets/teleop_script.toml`.
 
 use super::OperatorInput;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// A script that cannot be read.
@@ -28,9 +28,10 @@ pub enum ScriptError {
 
 /// One scripted operator input: at control step `step` of episode `episode` (every episode when
 /// left out).
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ScriptEntry {
     /// Episode it applies to (all when absent).
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub episode: Option<u64>,
     /// Control step at whose start it takes effect.
     pub step: u64,
@@ -40,7 +41,7 @@ pub struct ScriptEntry {
 }
 
 /// A script of operator inputs (`[[input]]` tables).
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct InputScript {
     /// The inputs.
     #[serde(default)]
@@ -58,6 +59,14 @@ impl InputScript {
             path: path.to_path_buf(),
             source,
         })
+    }
+
+    /// The script as TOML (`[[input]]` tables), with a comment on top.
+    pub fn to_toml_string(&self, comment: &str) -> Result<String, toml::ser::Error> {
+        let mut out: String = comment.lines().map(|l| format!("# {l}\n")).collect();
+        out.push('\n');
+        out.push_str(&toml::to_string(self)?);
+        Ok(out)
     }
 
     /// The inputs that take effect at `step` of `episode`.

@@ -104,7 +104,9 @@ impl Controller for TeleopController {
                 self.axes = [0.0; 4];
                 self.hold_altitude_m = None;
             }
-            OperatorInput::Waypoint { .. } | OperatorInput::Mode { .. } => {}
+            OperatorInput::Waypoint { .. }
+            | OperatorInput::Mode { .. }
+            | OperatorInput::Model { .. } => {}
         }
     }
 

@@ -152,6 +152,7 @@ impl Default for JumpLimits {
 type CandidateRow = (Vec<f32>, Vec<f32>, Vec<f32>, bool);
 
 /// Builds datasets episode by episode, filtering as it goes.
+#[derive(Clone)]
 pub struct DatasetBuilder {
     data: Dataset,
     lo: [f32; 3],
@@ -261,6 +262,12 @@ impl DatasetBuilder {
             self.data.header.rows += 1;
             self.data.header.sim_time_s += self.dt_s;
         }
+    }
+
+    /// The dataset built so far, the current episode's rows included (they are filtered as if
+    /// it ended now); the builder goes on.
+    pub fn snapshot(&self) -> Dataset {
+        self.clone().finish()
     }
 
     /// The dataset built so far (the current episode must be ended first).

@@ -1,9 +1,10 @@
-//! The PETS loop (Chua et al. 2018, algorithm 1; thesis algorithm 2): initial data from the PID
-//! team with exploration noise on the leader's stick, then K iterations of train → fly the MPC
+//! The PETS loop (Chua et al. 2018, algorithm 1; thesis algorithm 2): initial data (given
+//! datasets — a teleop recording, say — and/or the PID team with exploration noise on the
+//! leader's stick), then K iterations of train → fly the MPC
 //! with the new model → add what it flew; the final model learns from all of it. Bit-reproducible
 //! for a seed; the caller is told of every phase and step (progress bars, wall time per phase).
 
-use super::dataset::DatasetBuilder;
+use super::dataset::{Dataset, DatasetBuilder};
 use super::model::{train, Ensemble, TrainConfig};
 use super::planner::{MpcController, PlannerConfig};
 use crate::control::modal::ModalController;
@@ -16,7 +17,10 @@ use serde::Serialize;
 pub struct LearnPlan {
     /// Seed of data collection, training and planning.
     pub seed: u64,
-    /// Episodes of initial PID data.
+    /// Initial data given (each with where it came from: a file, a recording), before the PID
+    /// data.
+    pub initial_data: Vec<(String, Dataset)>,
+    /// Episodes of initial PID data (0: none, then `initial_data` must hold some).
     pub initial_episodes: u64,
     /// Exploration noise on the leader's stick in the initial data.
     pub action_noise: f32,
@@ -30,6 +34,17 @@ pub struct LearnPlan {
     pub planner: PlannerConfig,
 }
 
+/// Rows of the training data from one source.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DataSource {
+    /// `data FILE`, `recording FILE`, `pid` (the initial PID flights) or `mpc K` (iteration K).
+    pub source: String,
+    /// Rows it gave (after the filter).
+    pub rows: usize,
+    /// Simulated time they cover, s.
+    pub sim_time_s: f64,
+}
+
 /// What one aggregation iteration gave (`learn` prints it as a JSON line).
 #[derive(Debug, Clone, Serialize)]
 pub struct IterationReport {
@@ -37,6 +52,8 @@ pub struct IterationReport {
     pub iteration: usize,
     /// Rows in the dataset after this iteration's flights were added.
     pub dataset_rows: usize,
+    /// Where this iteration's model's training data came from.
+    pub trained_on: Vec<DataSource>,
     /// Validation mean squared error of this iteration's model (normalized targets).
     pub validation_mse: f32,
     /// Validation Gaussian negative log-likelihood.
@@ -74,6 +91,27 @@ pub enum LearnProgress<'a> {
     Iteration(&'a IterationReport),
 }
 
+/// Appends `d` to the training data, noting its source.
+fn add(
+    data: &mut Option<Dataset>,
+    sources: &mut Vec<DataSource>,
+    source: String,
+    d: &Dataset,
+) -> super::Result<()> {
+    sources.push(DataSource {
+        source,
+        rows: d.len(),
+        sim_time_s: d.header.sim_time_s,
+    });
+    match data.as_mut() {
+        Some(all) => all.extend(d),
+        None => {
+            *data = Some(d.clone());
+            Ok(())
+        }
+    }
+}
+
 /// Runs the loop on scenario `s`; returns the final model.
 pub fn learn(
     s: &Scenario,
@@ -82,33 +120,59 @@ pub fn learn(
 ) -> super::Result<Ensemble> {
     let steps = s.control_steps_per_episode();
     let no_inputs = |_: u64, _: u64| Vec::new();
-    let mut builder = DatasetBuilder::new(s);
-    progress(LearnProgress::Begin {
-        phase: "PID data",
-        total: plan.initial_episodes * steps,
-    });
-    let mut pid = Explore::new(
-        ModalController::new(s, Mode::Pid),
-        s.team.leader,
-        plan.action_noise,
-        plan.seed,
+    let mut sources: Vec<DataSource> = Vec::new();
+    let mut data: Option<Dataset> = None;
+    for (source, d) in &plan.initial_data {
+        add(&mut data, &mut sources, source.clone(), d)?;
+    }
+    if plan.initial_episodes > 0 {
+        let mut builder = DatasetBuilder::new(s);
+        progress(LearnProgress::Begin {
+            phase: "PID data",
+            total: plan.initial_episodes * steps,
+        });
+        let mut pid = Explore::new(
+            ModalController::new(s, Mode::Pid),
+            s.team.leader,
+            plan.action_noise,
+            plan.seed,
+        );
+        builder.fly(
+            s,
+            &mut pid,
+            plan.seed..plan.seed + plan.initial_episodes,
+            &no_inputs,
+            &mut || progress(LearnProgress::Tick),
+        )?;
+        progress(LearnProgress::End { phase: "PID data" });
+        add(&mut data, &mut sources, "pid".into(), &builder.finish())?;
+    }
+    let mut data = match data {
+        Some(d) if !d.is_empty() => d,
+        _ => {
+            return Err(super::PetsError::Invalid(
+                "no initial data: give datasets or recordings, or PID flight time".into(),
+            ))
+        }
+    };
+    let empty = DatasetBuilder::new(s).finish();
+    super::ensure!(
+        data.header.state_dim == empty.header.state_dim
+            && data.header.action_dim == empty.header.action_dim,
+        "the initial data has {}+{} values per row; scenario `{}` needs {}+{}",
+        data.header.state_dim,
+        data.header.action_dim,
+        s.name,
+        empty.header.state_dim,
+        empty.header.action_dim
     );
-    builder.fly(
-        s,
-        &mut pid,
-        plan.seed..plan.seed + plan.initial_episodes,
-        &no_inputs,
-        &mut || progress(LearnProgress::Tick),
-    )?;
-    progress(LearnProgress::End { phase: "PID data" });
-    let mut data = builder.finish();
     let epochs = plan.train.epochs as u64;
     for k in 1..=plan.iterations {
         progress(LearnProgress::Begin {
             phase: &format!("train {k}"),
             total: epochs,
         });
-        let (model, report) = train(&data, s, &plan.train, &mut |_, _| {
+        let (model, report) = train(&data, s, &plan.train, &mut |_| {
             progress(LearnProgress::Tick)
         })?;
         progress(LearnProgress::End {
@@ -136,11 +200,19 @@ pub fn learn(
         progress(LearnProgress::End {
             phase: &format!("iteration {k}: MPC flight"),
         });
-        data.extend(&fresh.finish())?;
+        let trained_on = sources.clone();
+        let fresh = fresh.finish();
+        sources.push(DataSource {
+            source: format!("mpc {k}"),
+            rows: fresh.len(),
+            sim_time_s: fresh.header.sim_time_s,
+        });
+        data.extend(&fresh)?;
         let share = |n: usize| n as f64 / summaries.len().max(1) as f64;
         let iteration = IterationReport {
             iteration: k,
             dataset_rows: data.len(),
+            trained_on,
             validation_mse: report.validation_mse,
             validation_nll: report.validation_nll,
             constant_baseline_mse: report.constant_baseline_mse,
@@ -156,7 +228,7 @@ pub fn learn(
         phase: "final train",
         total: epochs,
     });
-    let (model, _) = train(&data, s, &plan.train, &mut |_, _| {
+    let (model, _) = train(&data, s, &plan.train, &mut |_| {
         progress(LearnProgress::Tick)
     })?;
     progress(LearnProgress::End {

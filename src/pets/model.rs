@@ -578,12 +578,25 @@ impl MemberStep<'_> {
     }
 }
 
-/// Trains an ensemble on a dataset. `progress(epoch, validation_mse)` is called after each epoch.
+/// Where a training run is, after each epoch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpochProgress {
+    /// Epochs done, from 1.
+    pub epoch: usize,
+    /// Epochs in all.
+    pub epochs: usize,
+    /// Validation mean squared error now (normalized targets).
+    pub validation_mse: f32,
+    /// The validation error of predicting no change, for comparison.
+    pub constant_baseline_mse: f32,
+}
+
+/// Trains an ensemble on a dataset; `progress` is told after each epoch.
 pub fn train(
     data: &Dataset,
     scenario: &Scenario,
     cfg: &TrainConfig,
-    progress: &mut dyn FnMut(usize, f32),
+    progress: &mut dyn FnMut(&EpochProgress),
 ) -> super::Result<(Ensemble, TrainReport)> {
     let h = &data.header;
     super::ensure!(data.len() >= 20, "too few rows to train on: {}", data.len());
@@ -733,7 +746,12 @@ pub fn train(
             }
         }
         let (mse, _) = evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
-        progress(epoch, mse);
+        progress(&EpochProgress {
+            epoch: epoch + 1,
+            epochs: cfg.epochs,
+            validation_mse: mse,
+            constant_baseline_mse: baseline,
+        });
     }
     let samples_per_s = samples as f64 / started.elapsed().as_secs_f64().max(1e-9);
     let (validation_mse, validation_nll) =

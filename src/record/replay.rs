@@ -77,8 +77,9 @@ fn show(x: f32) -> String {
 }
 
 /// The controller a session starts with, rebuilt for `--replan`: the modal controller in the
-/// recorded mode, with the MPC of the model and planner settings attached to the recording
-/// when there are some (a session that started in MPC must have them).
+/// recorded mode, with an MPC for every model attached to the recording (the start model and
+/// those learned in the session, chosen by the recorded `model` inputs); a session that started
+/// in MPC must have its start model.
 pub fn session_controller(
     scenario: &Scenario,
     name: &str,
@@ -90,26 +91,30 @@ pub fn session_controller(
         "mpc" => Mode::Mpc,
         other => return Err(format!("cannot re-run controller `{other}`")),
     };
-    let planner: Option<Box<dyn Controller>> = match rec
+    let mut planners: Vec<(String, Box<dyn Controller>)> = Vec::new();
+    for attachment in rec
         .attachments
         .iter()
-        .find(|a| a.name == schema::MODEL_ATTACHMENT)
+        .filter(|a| schema::is_model_attachment(&a.name))
     {
-        Some(attachment) => {
-            let a = crate::pets::planner::ModelAttachment::from_bytes(&attachment.data)
-                .map_err(|e| format!("model attachment: {e}"))?;
-            let mpc = crate::pets::planner::MpcController::new(scenario, a.model, a.planner)
-                .map_err(|e| e.to_string())?;
-            Some(Box::new(mpc))
-        }
-        None if mode == Mode::Mpc => {
-            return Err("the MPC's model is not attached to the recording".into())
-        }
-        None => None,
-    };
-    Ok(Box::new(ModalController::with_planner(
-        scenario, mode, planner,
-    )))
+        let a = crate::pets::planner::ModelAttachment::from_bytes(&attachment.data)
+            .map_err(|e| format!("model attachment `{}`: {e}", attachment.name))?;
+        let mpc = crate::pets::planner::MpcController::new(scenario, a.model, a.planner)
+            .map_err(|e| e.to_string())?;
+        planners.push((attachment.name.clone(), Box::new(mpc)));
+    }
+    let start = planners
+        .iter()
+        .position(|(n, _)| n == schema::MODEL_ATTACHMENT)
+        .map(|i| planners.remove(i).1);
+    if start.is_none() && mode == Mode::Mpc {
+        return Err("the MPC's model is not attached to the recording".into());
+    }
+    let mut controller = ModalController::with_planner(scenario, mode, start);
+    for (name, planner) in planners {
+        controller.add_planner(&name, planner);
+    }
+    Ok(Box::new(controller))
 }
 
 /// Replays a recording. `path` names it in errors.

@@ -15,8 +15,19 @@ use serde_json::Value;
 pub const FORMAT_VERSION: u32 = 1;
 /// Name of the metadata record holding the session's description.
 pub const SESSION_METADATA: &str = "skyhaul.session";
-/// Name of the attachment holding a learned model's weights.
-pub const MODEL_ATTACHMENT: &str = "model";
+/// Name of the attachment holding the model a session's MPC started with; models learned in
+/// the session are attached as `model-1`, `model-2`, … (the names `OperatorInput::Model`
+/// chooses).
+pub const MODEL_ATTACHMENT: &str = crate::control::modal::START_PLANNER;
+
+/// Whether an attachment of this name holds an MPC's model and planner settings.
+pub fn is_model_attachment(name: &str) -> bool {
+    name == MODEL_ATTACHMENT
+        || name
+            .strip_prefix(MODEL_ATTACHMENT)
+            .and_then(|rest| rest.strip_prefix('-'))
+            .is_some_and(|k| !k.is_empty())
+}
 
 /// How a topic's messages are encoded, with their schema.
 #[derive(Debug, Clone, Copy)]

@@ -764,10 +764,12 @@ impl Recorder {
         self.push(event, true)
     }
 
-    /// Stores an MPC's model and planner settings (`ModelAttachment::to_bytes`) under
-    /// [`schema::MODEL_ATTACHMENT`], where `replay --replan` looks for them.
-    pub fn attach_model(&mut self, attachment: &[u8]) -> Result<(), RecordError> {
-        self.attach(schema::MODEL_ATTACHMENT, "application/json", attachment)
+    /// Stores an MPC's model and planner settings (`ModelAttachment::to_bytes`) under `name`
+    /// ([`schema::MODEL_ATTACHMENT`] for the model a session starts with, `model-K` for the
+    /// K-th learned in it), where `replay --replan` looks for them.
+    pub fn attach_model(&mut self, name: &str, attachment: &[u8]) -> Result<(), RecordError> {
+        debug_assert!(schema::is_model_attachment(name));
+        self.attach(name, "application/json", attachment)
     }
 
     /// Writes the summary and footer and closes the file.

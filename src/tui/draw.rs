@@ -18,7 +18,7 @@ pub const MIN_HEIGHT: u16 = 24;
 
 /// Key help of the live dashboard (fits 80 columns).
 pub const LIVE_KEYS: &str =
-    "wasd←→↑↓ fly·spc hover·g wpt·t/c/m mode·p pause·. step·+/- speed·n new·q quit";
+    "wasd←→↑↓ fly·␣ hover·g wpt·tcm mode·l learn·p pause·. step·+- speed·n new·q quit";
 /// Key help of the replay dashboard.
 pub const REPLAY_KEYS: &str =
     "space/p pause · . step · +/- speed · ←/→ seek 5 s · home/end · q quit";

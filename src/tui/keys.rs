@@ -31,6 +31,8 @@ pub enum KeyAction {
     Pid,
     /// Switch to MPC.
     Mpc,
+    /// Learn a model from everything flown in the session so far.
+    Learn,
     /// Pause or resume.
     Pause,
     /// One control step while paused.
@@ -87,6 +89,7 @@ pub fn live_action(key: &KeyEvent) -> Option<KeyAction> {
         KeyCode::Char('t') => KeyAction::Teleop,
         KeyCode::Char('c') => KeyAction::Pid,
         KeyCode::Char('m') => KeyAction::Mpc,
+        KeyCode::Char('l') => KeyAction::Learn,
         KeyCode::Char('p') => KeyAction::Pause,
         KeyCode::Char('.') => KeyAction::Step,
         KeyCode::Char('+') | KeyCode::Char('=') => KeyAction::Faster,

@@ -51,6 +51,10 @@ pub struct LiveOptions {
     pub bus: Option<Arc<crate::bus::Bus>>,
     /// The model and planner settings of the MPC mode, or why there is no MPC.
     pub mpc: Result<MpcSetup, String>,
+    /// How `l` learns.
+    pub learning: super::learning::LiveLearning,
+    /// Scripted operator inputs (`--script`), at the session's episodes and steps.
+    pub script: Option<crate::control::script::InputScript>,
 }
 
 /// What the MPC mode of a live session flies with.
@@ -124,6 +128,7 @@ pub fn simulation_loop(
             // The MPC's model and settings, so that replay can re-run a switch to MPC.
             if let Ok(m) = &opts.mpc {
                 r.attach_model(
+                    crate::record::schema::MODEL_ATTACHMENT,
                     &crate::pets::planner::ModelAttachment::new(&m.model, &m.planner).to_bytes(),
                 )?;
             }
@@ -181,6 +186,11 @@ pub fn simulation_loop(
     let mut realtime_factor = 0.0;
     let mut sim_elapsed = 0.0f64;
     let mut quit = false;
+    // What `l` learns from: every transition flown in the session.
+    let mut flown = crate::pets::dataset::DatasetBuilder::new(s);
+    let mut trainer: Option<super::learning::Trainer> = None;
+    let mut learned = 0usize;
+    let mut mpc_available = opts.mpc.is_ok();
 
     while !quit {
         loop {
@@ -230,12 +240,19 @@ pub fn simulation_loop(
                         pending.push((OperatorInput::Mode { mode: Mode::Pid }, "keyboard"));
                     }
                     KeyAction::Mpc => match &opts.mpc {
-                        Ok(_) => {
+                        _ if mpc_available => {
                             axes.centre();
                             pending.push((OperatorInput::Mode { mode: Mode::Mpc }, "keyboard"));
                         }
-                        Err(why) => message = format!("MPC unavailable: {why}"),
+                        Err(why) => message = format!("MPC unavailable: {why} (l: learn one)"),
+                        Ok(_) => {}
                     },
+                    KeyAction::Learn => {
+                        message = start_learning(s, &opts, &flown, &mut trainer, learned + 1);
+                        if trainer.is_some() {
+                            learned += 1;
+                        }
+                    }
                     KeyAction::Pause => paused = !paused,
                     KeyAction::Step => {
                         paused = true;
@@ -283,9 +300,15 @@ pub fn simulation_loop(
             if let Some(sticks) = axes.tick(session.runner().steps()) {
                 pending.push((sticks, "keyboard"));
             }
+            if let Some(script) = &opts.script {
+                let (episode, step) = (session.runner().episode(), session.runner().steps());
+                pending.extend(script.at(episode, step).into_iter().map(|i| (i, "script")));
+            }
+            let before = session.runner().sim().true_state();
             let started = Instant::now();
             let report = session.step(&pending)?;
             let planning_ms = started.elapsed().as_secs_f64() * 1e3;
+            flown.push(&before, &report.actions, &report.state);
             pending.clear();
             step_once = false;
             sim_elapsed += s.world.control_dt_s as f64;
@@ -316,11 +339,71 @@ pub fn simulation_loop(
                     summary.final_payload_error_m
                 );
             }
+            flown.end_episode();
             session.next_episode()?;
             axes.centre();
             pending.clear();
             let mut d = dashboard.lock().expect("dashboard lock");
             reset_dashboard(&mut d, session.runner());
+        }
+        if let Some(t) = trainer.as_mut() {
+            while let Some(event) = t.poll() {
+                let mut d = dashboard.lock().expect("dashboard lock");
+                match event {
+                    super::learning::TrainerEvent::Epoch(p) => {
+                        d.learning = format!(
+                            "training {}: epoch {}/{} · validation {:.3} (constant {:.3}) · {} rows",
+                            super::learning::model_name(t.k),
+                            p.epoch,
+                            p.epochs,
+                            p.validation_mse,
+                            p.constant_baseline_mse,
+                            t.rows
+                        );
+                        d.version += 1;
+                    }
+                    super::learning::TrainerEvent::Done(result) => {
+                        drop(d);
+                        let (k, rows) = (t.k, t.rows);
+                        trainer = None;
+                        let text = match result {
+                            Ok(done) => {
+                                let (model, report) = *done;
+                                let name = super::learning::model_name(k);
+                                let path = opts.learning.model_path(k);
+                                let saved = super::learning::save_model(&model, &path);
+                                let mut cfg = opts.learning.planner.clone();
+                                let attachment =
+                                    crate::pets::planner::ModelAttachment::new(&model, &cfg)
+                                        .to_bytes();
+                                cfg.deadline_s = Some(0.8 * s.world.control_dt_s);
+                                let planner =
+                                    crate::pets::planner::MpcController::new(s, model, cfg)?;
+                                session.add_planner(&name, Box::new(planner), &attachment)?;
+                                pending
+                                    .push((OperatorInput::Model { name: name.clone() }, "session"));
+                                mpc_available = true;
+                                message = match saved {
+                                    Ok(()) => format!("{name} saved to {}", path.display()),
+                                    Err(why) => format!("{name} not saved: {why}"),
+                                };
+                                format!(
+                                    "{name} ({rows} rows): validation {:.3} vs constant {:.3} (m: MPC)",
+                                    report.validation_mse, report.constant_baseline_mse
+                                )
+                            }
+                            Err(why) => {
+                                message = format!("learning failed: {why}");
+                                "learning failed (l: again)".into()
+                            }
+                        };
+                        let mut d = dashboard.lock().expect("dashboard lock");
+                        d.learning = text;
+                        d.version += 1;
+                        break;
+                    }
+                }
+            }
         }
         let mut d = dashboard.lock().expect("dashboard lock");
         let changed = d.paused != paused
@@ -338,6 +421,38 @@ pub fn simulation_loop(
         }
     }
     Ok(session.finish("the operator quit")?)
+}
+
+/// Starts learning model `k` on what the session flew; returns what to tell the operator.
+fn start_learning(
+    s: &Scenario,
+    opts: &LiveOptions,
+    flown: &crate::pets::dataset::DatasetBuilder,
+    trainer: &mut Option<super::learning::Trainer>,
+    k: usize,
+) -> String {
+    if let Some(t) = trainer {
+        return format!("already learning {}", super::learning::model_name(t.k));
+    }
+    let data = flown.snapshot();
+    if data.len() < super::learning::MIN_ROWS {
+        return format!(
+            "fly a little more first: {} of {} transitions",
+            data.len(),
+            super::learning::MIN_ROWS
+        );
+    }
+    let rows = data.len();
+    match super::learning::Trainer::start(k, data, s, &opts.learning.train) {
+        Ok(t) => {
+            *trainer = Some(t);
+            format!(
+                "learning {} from {rows} transitions",
+                super::learning::model_name(k)
+            )
+        }
+        Err(e) => format!("cannot start learning: {e}"),
+    }
 }
 
 /// Stops the simulation thread and waits for it (also during a panic's unwinding), so that the

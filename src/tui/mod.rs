@@ -7,6 +7,7 @@ pub mod attached;
 pub mod dashboard;
 pub mod draw;
 pub mod keys;
+pub mod learning;
 pub mod live;
 pub mod replay;
 
