@@ -201,7 +201,7 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
     assert_eq!(dashboard.lock().unwrap().mode, "TELEOP");
     tx.send(SimCommand::Key(KeyAction::Learn)).unwrap();
     wait_until("the learned model", Duration::from_secs(120), || {
-        dashboard.lock().unwrap().learning.contains("model-1 (")
+        dashboard.lock().unwrap().learning.contains("model-1 flies")
     });
     let learned = dashboard.lock().unwrap().learning.clone();
     assert!(learned.contains("validation"), "{learned}");

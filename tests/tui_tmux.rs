@@ -139,6 +139,7 @@ fn the_recording_replans(dir: &Path) -> std::path::PathBuf {
     let recordings: Vec<_> = std::fs::read_dir(dir.join("recordings"))
         .unwrap()
         .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
         .collect();
     assert_eq!(recordings.len(), 1);
     let verify = Command::new(env!("CARGO_BIN_EXE_skyhaul"))
@@ -284,4 +285,73 @@ fn attach_tui_shows_a_remote_session_read_only() {
     tmux.wait_gone("attach");
     let _ = fly.kill();
     let _ = fly.wait();
+}
+
+/// Learning from the keyboard, end to end: the dashboard flies teleop from the scripted
+/// operator, `l` learns a (tiny) model from what it flew, `m` flies it, `q` quits; the model is
+/// saved beside the recording, and the recording replays with `--replan`, the switch included.
+#[test]
+fn the_dashboard_learns_from_a_scripted_teleop_flight_and_flies_it_in_tmux() {
+    if !tmux_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/operator_flight.toml");
+    let tmux = start_dashboard(
+        "learn",
+        dir.path(),
+        &[
+            "--controller",
+            "teleop",
+            "--script",
+            script,
+            "--no-zenoh",
+            "--epochs",
+            "3",
+            "--ensemble",
+            "2",
+            "--layers",
+            "1",
+            "--units",
+            "16",
+            "--sequences",
+            "8",
+            "--horizon",
+            "4",
+            "--particles",
+            "1",
+            "--cem-iterations",
+            "1",
+            "--cem-elites",
+            "2",
+        ],
+    );
+    tmux.wait_for("mode TELEOP", Duration::from_secs(20));
+    // 100 transitions are needed: 5 s at real time. Until then `l` says so.
+    let start = Instant::now();
+    loop {
+        std::thread::sleep(Duration::from_millis(1000));
+        tmux.send("l");
+        std::thread::sleep(Duration::from_millis(300));
+        let screen = tmux.screen();
+        // (Tiny models train in a blink: the screen may already show it done.)
+        if screen.contains("model-1") {
+            break;
+        }
+        assert!(
+            screen.contains("fly a little more first"),
+            "`l` did nothing:\n{screen}"
+        );
+        assert!(start.elapsed() < Duration::from_secs(30), "{screen}");
+    }
+    let screen = tmux.wait_for("model-1 flies MPC", Duration::from_secs(60));
+    assert!(screen.contains("saved to recordings/"), "{screen}");
+    tmux.send("m");
+    tmux.wait_for("mode MPC", Duration::from_secs(5));
+    std::thread::sleep(Duration::from_millis(1500));
+    tmux.send("q");
+    tmux.wait_gone("skyhaul");
+    let file = the_recording_replans(dir.path());
+    let model = file.with_extension("model-1.safetensors");
+    assert!(model.exists(), "{} is missing", model.display());
 }

@@ -355,12 +355,12 @@ fn draw_status(frame: &mut Frame, area: Rect, d: &Dashboard) {
         ]),
         Line::from(format!("{lead}  goal err {goal_err}  swing {swing}  formation {formation}")),
         Line::from(vec![
-            Span::styled("rec ", grey),
+            Span::styled("learning ", grey),
+            Span::raw(d.learning.clone()),
+            Span::styled("  rec ", grey),
             Span::raw(recording),
             Span::styled("  zenoh ", grey),
             Span::raw(d.zenoh.clone()),
-            Span::styled("  learning ", grey),
-            Span::raw(d.learning.clone()),
         ]),
         Line::from(Span::styled(d.message.clone(), Style::default().fg(Color::LightYellow))),
     ];

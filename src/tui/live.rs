@@ -352,7 +352,7 @@ pub fn simulation_loop(
                 match event {
                     super::learning::TrainerEvent::Epoch(p) => {
                         d.learning = format!(
-                            "training {}: epoch {}/{} · validation {:.3} (constant {:.3}) · {} rows",
+                            "training {} · epoch {}/{} · validation {:.3} vs constant {:.3} · {} rows",
                             super::learning::model_name(t.k),
                             p.epoch,
                             p.epochs,
@@ -388,7 +388,7 @@ pub fn simulation_loop(
                                     Err(why) => format!("{name} not saved: {why}"),
                                 };
                                 format!(
-                                    "{name} ({rows} rows): validation {:.3} vs constant {:.3} (m: MPC)",
+                                    "{name} flies MPC (m) · validation {:.3} vs constant {:.3} · {rows} rows",
                                     report.validation_mse, report.constant_baseline_mse
                                 )
                             }
