@@ -27,6 +27,13 @@ pub struct BenchArgs {
     /// `--model` picks the model it flies.
     #[command(flatten)]
     pub planner: PlannerArgs,
+    /// Only the dashboard's real time while `l` trains a model (teleop from the scripted
+    /// operator, then MPC with the shipped model; JSON).
+    #[arg(long, conflicts_with_all = ["mpc_only", "planning_only", "recording_only"])]
+    pub dashboard_training: bool,
+    /// The model `--dashboard-training` trains.
+    #[command(flatten)]
+    pub train: TrainOpts,
     /// Timed planning steps per optimizer (after one warm-up); the median is reported.
     #[arg(long, default_value_t = 5)]
     pub plans: usize,
@@ -62,6 +69,39 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
     if args.recording_only {
         let recording = crate::bench::bench_recording(&base, args.sim_seconds)?;
         let doc = serde_json::json!({ "cpu": crate::pets::kernel::CpuInfo::detect(), "recording": recording });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    if args.dashboard_training {
+        let (model, label) = load_model(args.planner.model.as_ref(), &base)?;
+        let planner = args.planner.config(&base, 1);
+        let learning = crate::tui::learning::LiveLearning {
+            train: args
+                .train
+                .config(1, (crate::pets::planner::default_threads() / 2).max(1))?,
+            planner: planner.clone(),
+            models_prefix: PathBuf::new(),
+        };
+        let mut figures = Vec::new();
+        for mode in [Mode::Teleop, Mode::Mpc] {
+            let mpc = Ok(crate::tui::live::MpcSetup {
+                model: model.clone(),
+                planner: planner.clone(),
+                label: label.clone(),
+            });
+            figures.push(crate::tui::learning::bench_dashboard_training(
+                &base,
+                mode,
+                mpc,
+                learning.clone(),
+                args.sim_seconds,
+            )?);
+        }
+        let doc = serde_json::json!({
+            "cpu": crate::pets::kernel::CpuInfo::detect(),
+            "fma_peak_gflops_1_thread": crate::bench::measure_fma_peak(1, 0.5),
+            "dashboard_training": figures,
+        });
         println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(ExitCode::SUCCESS);
     }

@@ -39,6 +39,8 @@ pub struct Dashboard {
     pub seed: u64,
     /// Simulated time in the episode, s.
     pub sim_time_s: f64,
+    /// Simulated time of the whole session so far, s.
+    pub session_time_s: f64,
     /// Measured simulated seconds per wall second.
     pub realtime_factor: f64,
     /// The speed setting ("1×", "max", ...).
@@ -97,6 +99,7 @@ impl Dashboard {
             paused: false,
             planning_ms: 0.0,
             learning: "off".into(),
+            session_time_s: 0.0,
             recording: "off".into(),
             zenoh: "off".into(),
             cables: Vec::new(),

@@ -320,6 +320,7 @@ pub fn simulation_loop(
             let mut d = dashboard.lock().expect("dashboard lock");
             d.push_report(&report, session.runner().sim().cable_geometry());
             d.planning_ms = planning_ms;
+            d.session_time_s = sim_elapsed;
             d.mode = mode_label(session.mode());
         } else if !runnable {
             std::thread::sleep(Duration::from_millis(10));
