@@ -355,3 +355,45 @@ fn the_dashboard_learns_from_a_scripted_teleop_flight_and_flies_it_in_tmux() {
     let model = file.with_extension("model-1.safetensors");
     assert!(model.exists(), "{} is missing", model.display());
 }
+
+/// A terminal that goes away (tmux killed, an SSH connection dropped) ends the dashboard within
+/// seconds and leaves a finished recording (crossterm's poll would spin forever otherwise:
+/// `src/tui/hangup.rs`).
+#[test]
+fn a_dashboard_whose_terminal_dies_finishes_its_recording_and_exits() {
+    if !tmux_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let tmux = start_dashboard("hangup", dir.path(), &["--no-zenoh"]);
+    tmux.wait_for("mode PID", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(500));
+    let out = tmux
+        .cmd()
+        .args(["display", "-p", "-t", &tmux.session, "#{pane_pid}"])
+        .output()
+        .unwrap();
+    let pid: u32 = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap();
+    let _ = tmux.cmd().arg("kill-server").output();
+    let start = Instant::now();
+    while Path::new(&format!("/proc/{pid}")).exists() {
+        if let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+            if stat.split_whitespace().nth(2) == Some("Z") {
+                break; // exited, not yet reaped
+            }
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(15),
+            "the dashboard outlived its terminal"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let file = the_recording_replans(dir.path());
+    let out = Command::new(env!("CARGO_BIN_EXE_skyhaul"))
+        .args(["inspect", "--json"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(report["damage"].is_null(), "{report}");
+}

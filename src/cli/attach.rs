@@ -57,10 +57,11 @@ pub(super) fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
     };
     if opts.tui {
         require_terminal()?;
+        install_interrupt_handler();
     }
     let stdout = std::io::stdout();
     let dashboard = |session: &zenoh::Session, id: &str, endpoint: &str| {
-        crate::tui::attached::run_attached(session, id, endpoint, &AtomicBool::new(false))
+        crate::tui::attached::run_attached(session, id, endpoint, &INTERRUPTED)
             .map_err(|e| Box::new(e) as Box<dyn std::error::Error + Send + Sync>)
     };
     let code = crate::bus::attach::run_attach(&opts, &mut stdout.lock(), &dashboard)?;

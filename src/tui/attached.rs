@@ -21,8 +21,10 @@ pub fn run_attached(
     session: &Session,
     id: &str,
     endpoint: &str,
-    interrupted: &AtomicBool,
+    interrupted: &'static AtomicBool,
 ) -> Result<(), super::TuiError> {
+    // A terminal that goes away leaves the loop stuck in crossterm: the watchdog ends it.
+    let watchdog = super::hangup::watch(interrupted, || {})?;
     let replies = session
         .get(format!("skyhaul/{id}/scenario"))
         .timeout(Duration::from_secs(3))
@@ -166,6 +168,7 @@ pub fn run_attached(
                     _ => {}
                 }
             }
+            watchdog.heartbeat().beat();
             if event::poll(Duration::from_millis(20))? {
                 if let Event::Key(k) = event::read()? {
                     let quit = k.kind != KeyEventKind::Release

@@ -488,7 +488,7 @@ impl Drop for SimulationGuard {
 /// recording's path.
 pub fn run_live(
     opts: LiveOptions,
-    interrupted: &AtomicBool,
+    interrupted: &'static AtomicBool,
 ) -> Result<Option<PathBuf>, super::TuiError> {
     let first = EpisodeRunner::new(&opts.scenario, 0, episode_seed(opts.seed, 0))?;
     let dashboard = Arc::new(Mutex::new(Dashboard::new(
@@ -499,13 +499,28 @@ pub fn run_live(
     drop(first);
     let (tx, rx) = mpsc::channel();
     let sim_dashboard = dashboard.clone();
+    let finished = Arc::new(AtomicBool::new(false));
+    let sim_finished = finished.clone();
     let handle = std::thread::Builder::new()
         .name("skyhaul-sim".into())
-        .spawn(move || simulation_loop(opts, sim_dashboard, rx))?;
+        .spawn(move || {
+            let result = simulation_loop(opts, sim_dashboard, rx);
+            sim_finished.store(true, Ordering::SeqCst);
+            result
+        })?;
     let mut guard = SimulationGuard {
         commands: tx.clone(),
         handle: Some(handle),
     };
+    // If the terminal goes away the UI loop is stuck: the watchdog finishes the recording.
+    let quit = tx.clone();
+    let watchdog = super::hangup::watch(interrupted, move || {
+        let _ = quit.send(SimCommand::Quit);
+        let started = Instant::now();
+        while !finished.load(Ordering::SeqCst) && started.elapsed() < Duration::from_secs(30) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    })?;
 
     let mut terminal = ratatui::try_init()?;
     let kitty = matches!(
@@ -519,7 +534,15 @@ pub fn run_live(
         );
     }
     let _ = tx.send(SimCommand::ReleasesReported(kitty));
-    let ui = ui_loop(&mut terminal, &dashboard, &tx, interrupted, &guard);
+    let ui = ui_loop(
+        &mut terminal,
+        &dashboard,
+        &tx,
+        interrupted,
+        &guard,
+        watchdog.heartbeat(),
+    );
+    drop(watchdog);
     if kitty {
         let _ = execute!(std::io::stdout(), PopKeyboardEnhancementFlags);
     }
@@ -535,12 +558,14 @@ fn ui_loop(
     tx: &Sender<SimCommand>,
     interrupted: &AtomicBool,
     guard: &SimulationGuard,
+    heartbeat: &super::hangup::Heartbeat,
 ) -> Result<(), super::TuiError> {
     let frame_period = Duration::from_millis(33);
     let mut drawn_version = u64::MAX;
     let mut last_draw = Instant::now() - frame_period;
     let mut force = true;
     loop {
+        heartbeat.beat();
         if interrupted.load(Ordering::SeqCst) {
             return Ok(());
         }

@@ -6,6 +6,7 @@
 pub mod attached;
 pub mod dashboard;
 pub mod draw;
+pub mod hangup;
 pub mod keys;
 pub mod learning;
 pub mod live;

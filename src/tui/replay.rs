@@ -156,9 +156,14 @@ impl Player {
 }
 
 /// Plays a recording in the terminal until the operator quits.
-pub fn run_replay(player: &Player, interrupted: &AtomicBool) -> Result<(), super::TuiError> {
+pub fn run_replay(
+    player: &Player,
+    interrupted: &'static AtomicBool,
+) -> Result<(), super::TuiError> {
+    // A terminal that goes away leaves the loop stuck in crossterm: the watchdog ends it.
+    let watchdog = super::hangup::watch(interrupted, || {})?;
     let mut terminal = ratatui::try_init()?;
-    let result = replay_loop(&mut terminal, player, interrupted);
+    let result = replay_loop(&mut terminal, player, interrupted, watchdog.heartbeat());
     ratatui::restore();
     result
 }
@@ -167,6 +172,7 @@ fn replay_loop(
     terminal: &mut ratatui::DefaultTerminal,
     player: &Player,
     interrupted: &AtomicBool,
+    heartbeat: &super::hangup::Heartbeat,
 ) -> Result<(), super::TuiError> {
     let n = player.frames.len();
     let steps_per_s = 1.0 / player.scenario.world.control_dt_s as f64;
@@ -177,6 +183,7 @@ fn replay_loop(
     let mut shown = usize::MAX;
     let mut force = true;
     loop {
+        heartbeat.beat();
         if interrupted.load(Ordering::SeqCst) {
             return Ok(());
         }
