@@ -254,6 +254,40 @@ fn learn_from_a_recording_without_pid_data() {
         rec.to_str().unwrap(),
     ]);
     assert!(flown.status.success(), "{}", common::text(&flown));
+    // The recording gives the same transitions as flying the script into a dataset, the first
+    // step of each episode included.
+    let from_rec = dir.path().join("from-rec.safetensors");
+    let flown_data = dir.path().join("flown.safetensors");
+    let a = common::run(&[
+        "collect",
+        "--from-recording",
+        rec.to_str().unwrap(),
+        "-o",
+        from_rec.to_str().unwrap(),
+    ]);
+    let b = common::run(&[
+        "collect",
+        "--controller",
+        "teleop",
+        "--script",
+        script.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--duration",
+        "4",
+        "-o",
+        flown_data.to_str().unwrap(),
+    ]);
+    assert!(
+        a.status.success() && b.status.success(),
+        "{}{}",
+        common::text(&a),
+        common::text(&b)
+    );
+    assert_eq!(
+        std::fs::read(&from_rec).unwrap(),
+        std::fs::read(&flown_data).unwrap()
+    );
     let model = dir.path().join("m.safetensors");
     let tiny = [
         "--iterations",
@@ -310,7 +344,7 @@ fn learn_from_a_recording_without_pid_data() {
     assert_eq!(sources(0), vec![format!("recording {}", rec.display())]);
     assert_eq!(sources(1)[1], "mpc 1");
     let teleop_rows = lines[0]["trained_on"][0]["rows"].as_u64().unwrap();
-    assert!(teleop_rows > 50, "4 s of teleop: {teleop_rows} rows");
+    assert_eq!(teleop_rows, 80, "4 s of teleop at 20 Hz");
     assert!(model.exists());
 
     let nothing = common::run(&["learn", "--initial-s", "0", "-o", model.to_str().unwrap()]);
