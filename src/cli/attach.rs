@@ -31,7 +31,7 @@ pub struct AttachArgs {
     pub waypoint: Option<Vec<f64>>,
     /// Switch the session's mode and exit.
     #[arg(long, value_enum)]
-    pub mode: Option<ControllerKind>,
+    pub mode: Option<Mode>,
     /// Show the session in the read-only terminal dashboard.
     #[arg(long, conflicts_with_all = ["json", "list", "count"])]
     pub tui: bool,
@@ -53,7 +53,7 @@ pub(super) fn attach_cmd(args: AttachArgs) -> anyhow::Result<ExitCode> {
         count: args.count,
         wait_s: args.wait,
         waypoint: args.waypoint.map(|v| [v[0], v[1], v[2]]),
-        mode: args.mode.map(ControllerKind::start_mode),
+        mode: args.mode,
     };
     if opts.tui {
         require_terminal()?;

@@ -19,7 +19,7 @@ pub struct CollectArgs {
     pub duration: Option<f32>,
     /// pid, or teleop with --script.
     #[arg(long, value_enum, default_value = "pid")]
-    pub controller: ControllerKind,
+    pub controller: Mode,
     /// Operator inputs for teleop.
     #[arg(long)]
     pub script: Option<PathBuf>,
@@ -77,9 +77,11 @@ pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
             Some(p) => InputScript::from_file(p)?,
             None => InputScript::default(),
         };
-        let mode = args
-            .controller
-            .mode("collect flies pid or teleop; MPC data comes from `learn` or recordings")?;
+        let mode = args.controller;
+        anyhow::ensure!(
+            mode != Mode::Mpc,
+            "collect flies pid or teleop; MPC data comes from `learn` or recordings"
+        );
         let modal = ModalController::new(&scenario, mode);
         let base = args.seed.unwrap_or(scenario.seeds.base);
         let mut controller =

@@ -10,7 +10,7 @@ pub struct FlyArgs {
     pub scenario: Option<PathBuf>,
     /// Controller (the mode the session starts in).
     #[arg(long, value_enum, default_value = "pid")]
-    pub controller: ControllerKind,
+    pub controller: Mode,
     /// Number of episodes.
     #[arg(long, default_value_t = 1)]
     pub episodes: u64,
@@ -59,9 +59,9 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
     let base_seed = args.seed.unwrap_or(scenario.seeds.base);
     let mut attachment: Option<Vec<u8>> = None;
     let (controller, mode_name) = match args.controller {
-        ControllerKind::Pid => (ModalController::new(&scenario, Mode::Pid), "pid"),
-        ControllerKind::Teleop => (ModalController::new(&scenario, Mode::Teleop), "teleop"),
-        ControllerKind::Mpc => {
+        Mode::Pid => (ModalController::new(&scenario, Mode::Pid), "pid"),
+        Mode::Teleop => (ModalController::new(&scenario, Mode::Teleop), "teleop"),
+        Mode::Mpc => {
             // Paced flight plans within the control period (80 % of it, the rest for physics,
             // recording and publishing); flat-out flight keeps the fixed budget.
             let deadline = args

@@ -13,7 +13,7 @@ use crate::record::{
 };
 use crate::scenario::Scenario;
 use crate::session::{Pacer, Session, SessionParts};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -36,8 +36,7 @@ use data::*;
 use fly::*;
 use learn::*;
 pub use options::{
-    load_model, mpc_planner, ControllerKind, PlannerArgs, PlannerWithAttachment, TrainOpts,
-    ZenohArgs,
+    load_model, mpc_planner, PlannerArgs, PlannerWithAttachment, TrainOpts, ZenohArgs,
 };
 use recording::*;
 use tui::*;

@@ -3,41 +3,11 @@
 
 use super::*;
 
-/// Which controller flies.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ControllerKind {
-    /// Leader PID to the waypoint, followers in formation.
-    Pid,
-    /// The leader flies by operator input (from `--script`), followers in formation.
-    Teleop,
-    /// The leader flies by the PETS model-predictive controller (`--model`), followers in formation.
-    Mpc,
-}
-
-impl ControllerKind {
-    /// The flight mode this controller starts in.
-    pub fn start_mode(self) -> Mode {
-        match self {
-            ControllerKind::Pid => Mode::Pid,
-            ControllerKind::Teleop => Mode::Teleop,
-            ControllerKind::Mpc => Mode::Mpc,
-        }
-    }
-
-    /// The flight mode of a PID or teleop controller (`what` says why MPC is refused here).
-    pub fn mode(self, what: &str) -> anyhow::Result<Mode> {
-        match self {
-            ControllerKind::Pid => Ok(Mode::Pid),
-            ControllerKind::Teleop => Ok(Mode::Teleop),
-            ControllerKind::Mpc => anyhow::bail!("{what}"),
-        }
-    }
-}
-
 /// Planner options of `--controller mpc`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct PlannerArgs {
-    /// The learned model (default: the shipped model of the scenario, `assets/models/<scenario>.json`).
+    /// The learned model (default: the scenario's shipped model: built in, `models/` beside the
+    /// binary, then the user's data directory).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Plan with the simulator itself as the model instead of a learned one: a check of the

@@ -13,7 +13,7 @@ pub struct TuiArgs {
     pub seed: Option<u64>,
     /// The mode to start in.
     #[arg(long, value_enum, default_value = "pid")]
-    pub controller: ControllerKind,
+    pub controller: Mode,
     /// Record to this file (default: `recordings/<UTC time>-<scenario>-<seed>.mcap`).
     #[arg(long, conflicts_with = "no_record")]
     pub record: Option<PathBuf>,
@@ -77,7 +77,7 @@ pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
             })
             .map_err(|e| e.to_string())
     };
-    if let (ControllerKind::Mpc, Err(why)) = (args.controller, &mpc) {
+    if let (Mode::Mpc, Err(why)) = (args.controller, &mpc) {
         anyhow::bail!("--controller mpc: {why}");
     }
     let script = match &args.script {
@@ -104,7 +104,7 @@ pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
         scenario,
         seed,
         record,
-        mode: args.controller.start_mode(),
+        mode: args.controller,
         mpc,
         learning,
         script,

@@ -42,8 +42,10 @@ pub trait Controller {
     fn follow_recorded(&mut self, _diagnostics: &serde_json::Value) {}
 }
 
-/// Flight modes an operator can switch between.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+/// Flight modes an operator can switch between (also the `--controller` values).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema, clap::ValueEnum,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
     /// The operator flies the leader.
