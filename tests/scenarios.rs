@@ -65,7 +65,20 @@ fn embedded_default_is_the_shipped_default() {
 
 #[test]
 fn defaults_equal_the_default_file() {
-    // A file that sets only the name gets the same values as default.toml.
+    // Defaults are written only in default.toml: a file that sets only the name gets its values,
+    // a partial section keeps the rest of default.toml's section, and a `[goal]` section
+    // replaces the default goal as a whole.
+    let partial = Scenario::from_toml_str(
+        "name = \"p\"\n[drone]\nmass_kg = 1.5\n[goal]\nwaypoints_m = [[1.0, 2.0, 3.0]]\n",
+        "mem",
+    )
+    .unwrap();
+    let full = Scenario::embedded_default();
+    assert_eq!(partial.drone.mass_kg, 1.5);
+    assert_eq!(partial.drone.arm_length_m, full.drone.arm_length_m);
+    assert_eq!(partial.goal.waypoints_m, vec![[1.0, 2.0, 3.0]]);
+    assert_eq!(partial.goal.box_min_m, None);
+    assert_eq!(partial.description, "");
     let mut minimal =
         Scenario::from_toml_str("name = \"default\"\ndescription = \"x\"\n", "mem").unwrap();
     let mut full = Scenario::embedded_default();

@@ -59,56 +59,42 @@ pub enum ScenarioError {
 pub struct Scenario {
     /// Short name, used in recording file names.
     pub name: String,
-    /// One line for humans.
+    /// One line for humans (none when left out).
     #[serde(default)]
     pub description: String,
     /// Team size, leader, formation and start.
-    #[serde(default)]
     pub team: TeamConfig,
     /// One quadrotor's body, rotors and onboard attitude controller.
-    #[serde(default)]
     pub drone: DroneConfig,
     /// The carried payload.
-    #[serde(default)]
     pub payload: PayloadConfig,
     /// The cables between drones and payload.
-    #[serde(default)]
     pub cable: CableConfig,
     /// Gravity, time steps, bounds.
-    #[serde(default)]
     pub world: WorldConfig,
     /// Seeded wind gusts.
-    #[serde(default)]
     pub wind: WindConfig,
     /// Noise added to what controllers observe.
-    #[serde(default)]
     pub sensor_noise: SensorNoiseConfig,
     /// Optional per-episode randomization of physical parameters.
-    #[serde(default)]
     pub randomization: RandomizationConfig,
     /// Episode length and success rule.
-    #[serde(default)]
     pub episode: EpisodeConfig,
     /// Where the payload is to be carried.
-    #[serde(default)]
     pub goal: GoalConfig,
     /// Seeds of the random streams.
-    #[serde(default)]
     pub seeds: SeedConfig,
     /// Reward function and weights.
-    #[serde(default)]
     pub reward: RewardConfig,
     /// PID gains of the leader (or single drone).
-    #[serde(default)]
     pub pid: PidConfig,
     /// Leader–follower formation law gains.
-    #[serde(default)]
     pub formation: FormationConfig,
 }
 
 /// Team size, leader, formation and start.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct TeamConfig {
     /// Number of drones, 1 to 8.
     pub drones: usize,
@@ -125,7 +111,7 @@ pub struct TeamConfig {
 
 /// One quadrotor: body, rotors and the onboard attitude controller behind the stick input.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct DroneConfig {
     /// Mass, kg.
     pub mass_kg: f32,
@@ -159,7 +145,7 @@ pub struct DroneConfig {
 
 /// The carried payload: a box hanging from the cables.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct PayloadConfig {
     /// Whether there is a payload at all.
     pub enabled: bool,
@@ -176,7 +162,7 @@ pub struct PayloadConfig {
 
 /// The cables: rope joints, taut when stretched to their length, slack otherwise.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct CableConfig {
     /// Cable length, m.
     pub length_m: f32,
@@ -186,7 +172,7 @@ pub struct CableConfig {
 
 /// Gravity, time steps, bounds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct WorldConfig {
     /// Gravitational acceleration, m/s² (pointing down, −z).
     pub gravity_m_s2: f32,
@@ -206,7 +192,7 @@ pub struct WorldConfig {
 
 /// Wind: a mean plus an Ornstein–Uhlenbeck gust per axis, uniform in space.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct WindConfig {
     /// Whether there is wind.
     pub enabled: bool,
@@ -220,7 +206,7 @@ pub struct WindConfig {
 
 /// Gaussian noise on what the controllers observe (the truth is kept for metrics).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct SensorNoiseConfig {
     /// Whether observations are noisy.
     pub enabled: bool,
@@ -236,7 +222,7 @@ pub struct SensorNoiseConfig {
 
 /// Per-episode randomization of physical parameters (uniform, ± fraction of nominal).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RandomizationConfig {
     /// Whether parameters are randomized.
     pub enabled: bool,
@@ -250,7 +236,7 @@ pub struct RandomizationConfig {
 
 /// Episode length and success rule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct EpisodeConfig {
     /// Episode length in simulated seconds.
     pub duration_s: f32,
@@ -280,7 +266,7 @@ pub struct GoalConfig {
 
 /// Seeds. Episode k of a run with seed S uses seed S + k for all its streams.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct SeedConfig {
     /// Base seed (overridden by `--seed`).
     pub base: u64,
@@ -300,7 +286,7 @@ pub enum RewardKind {
 
 /// Reward function and weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RewardConfig {
     /// Which reward.
     pub kind: RewardKind,
@@ -349,7 +335,7 @@ pub struct PidGains {
 
 /// PID controller of the leader (or the single drone), per axis in the drone's yaw frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct PidConfig {
     /// Forward and lateral axes: error in m → desired acceleration in m/s².
     pub horizontal: PidGains,
@@ -386,7 +372,7 @@ pub struct PidConfig {
 /// Leader–follower formation: followers track `p*_i = p_leader + offset_i` with
 /// `u_i = kp (p*_i − p_i)` read as a desired velocity (thesis table 2.3), flown by a velocity loop.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct FormationConfig {
     /// Position gain of the formation law, 1/s.
     pub kp: f32,
@@ -401,221 +387,46 @@ pub struct FormationConfig {
     pub max_accel_m_s2: f32,
 }
 
+/// The embedded default scenario, parsed once: the one source of every default.
+fn defaults() -> &'static Scenario {
+    static DEFAULTS: std::sync::OnceLock<Scenario> = std::sync::OnceLock::new();
+    DEFAULTS.get_or_init(Scenario::embedded_default)
+}
+
 impl Default for Scenario {
+    /// The embedded default scenario (`scenarios/default.toml`).
     fn default() -> Self {
-        Scenario {
-            name: "unnamed".into(),
-            description: String::new(),
-            team: TeamConfig::default(),
-            drone: DroneConfig::default(),
-            payload: PayloadConfig::default(),
-            cable: CableConfig::default(),
-            world: WorldConfig::default(),
-            wind: WindConfig::default(),
-            sensor_noise: SensorNoiseConfig::default(),
-            randomization: RandomizationConfig::default(),
-            episode: EpisodeConfig::default(),
-            goal: GoalConfig::default(),
-            seeds: SeedConfig::default(),
-            reward: RewardConfig::default(),
-            pid: PidConfig::default(),
-            formation: FormationConfig::default(),
-        }
+        defaults().clone()
     }
 }
 
-impl Default for TeamConfig {
-    fn default() -> Self {
-        TeamConfig {
-            drones: 3,
-            leader: 0,
-            formation_offsets_m: vec![[0.0, 0.0, 0.0], [-0.975, 0.563, 0.0], [-0.975, -0.563, 0.0]],
-            formation_radius_m: 0.65,
-            start_position_m: [0.0, 0.0, 2.0],
-        }
-    }
+/// Each section's defaults are the embedded `default.toml`'s.
+macro_rules! defaults_from_embedded {
+    ($($section:ty => $field:ident),* $(,)?) => {
+        $(impl Default for $section {
+            fn default() -> Self {
+                defaults().$field.clone()
+            }
+        })*
+    };
 }
 
-impl Default for DroneConfig {
-    fn default() -> Self {
-        DroneConfig {
-            mass_kg: 1.0,
-            arm_length_m: 0.2,
-            inertia_kg_m2: [0.011, 0.011, 0.02],
-            rotor_max_thrust_n: 7.0,
-            rotor_min_thrust_n: 0.1,
-            motor_time_constant_s: 0.03,
-            yaw_moment_per_thrust_m: 0.016,
-            drag_n_s_per_m: 0.15,
-            collision_radius_m: 0.25,
-            max_tilt_deg: 30.0,
-            max_yaw_rate_deg_s: 90.0,
-            attitude_kp: 150.0,
-            attitude_kd: 24.0,
-            yaw_rate_kp: 8.0,
-        }
-    }
-}
-
-impl Default for PayloadConfig {
-    fn default() -> Self {
-        PayloadConfig {
-            enabled: true,
-            mass_kg: 0.9,
-            size_m: [0.4, 0.4, 0.2],
-            drag_n_s_per_m: 0.1,
-            attachment_points_m: Vec::new(),
-        }
-    }
-}
-
-impl Default for CableConfig {
-    fn default() -> Self {
-        CableConfig {
-            length_m: 2.0,
-            drone_attachment_m: [0.0, 0.0, -0.05],
-        }
-    }
-}
-
-impl Default for WorldConfig {
-    fn default() -> Self {
-        WorldConfig {
-            gravity_m_s2: 9.81,
-            physics_dt_s: 0.005,
-            control_dt_s: 0.05,
-            bounds_min_m: [-12.0, -12.0, 0.0],
-            bounds_max_m: [12.0, 12.0, 10.0],
-            crash_speed_m_s: 1.0,
-            solver_iterations: 4,
-        }
-    }
-}
-
-impl Default for WindConfig {
-    fn default() -> Self {
-        WindConfig {
-            enabled: true,
-            mean_m_s: [1.0, 0.5, 0.0],
-            gust_std_m_s: 0.8,
-            correlation_time_s: 2.0,
-        }
-    }
-}
-
-impl Default for SensorNoiseConfig {
-    fn default() -> Self {
-        SensorNoiseConfig {
-            enabled: true,
-            position_std_m: 0.01,
-            velocity_std_m_s: 0.02,
-            attitude_std_deg: 0.2,
-            rate_std_deg_s: 0.5,
-        }
-    }
-}
-
-impl Default for RandomizationConfig {
-    fn default() -> Self {
-        RandomizationConfig {
-            enabled: false,
-            drone_mass_fraction: 0.05,
-            payload_mass_fraction: 0.1,
-            cable_length_fraction: 0.05,
-        }
-    }
-}
-
-impl Default for EpisodeConfig {
-    fn default() -> Self {
-        EpisodeConfig {
-            duration_s: 25.0,
-            success_radius_m: 0.5,
-            success_hold_s: 2.0,
-            stop_on_success: false,
-        }
-    }
-}
-
-impl Default for GoalConfig {
-    fn default() -> Self {
-        GoalConfig {
-            waypoints_m: Vec::new(),
-            box_min_m: Some([-5.0, -5.0, 1.5]),
-            box_max_m: Some([5.0, 5.0, 4.0]),
-        }
-    }
-}
-
-impl Default for SeedConfig {
-    fn default() -> Self {
-        SeedConfig { base: 1 }
-    }
-}
-
-impl Default for RewardConfig {
-    fn default() -> Self {
-        RewardConfig {
-            kind: RewardKind::Team,
-            distance_weight: 2.0,
-            velocity_weight: 0.1,
-            action_weight: 0.001,
-            swing_weight: 0.5,
-            formation_weight: 0.5,
-            proximity_weight: 1.0,
-            leader_weight: 1.0,
-            precision_weight: 1.0,
-            precision_radius_m: 1.0,
-            position_scale_m: 5.0,
-            velocity_scale_m_s: 2.0,
-        }
-    }
-}
-
-impl Default for PidConfig {
-    fn default() -> Self {
-        PidConfig {
-            horizontal: PidGains {
-                kp: 2.5,
-                ki: 0.05,
-                kd: 3.0,
-            },
-            vertical: PidGains {
-                kp: 3.0,
-                ki: 0.8,
-                kd: 2.5,
-            },
-            yaw: PidGains {
-                kp: 1.5,
-                ki: 0.0,
-                kd: 0.0,
-            },
-            max_position_error_m: 1.5,
-            max_vertical_error_m: 0.75,
-            max_horizontal_accel_m_s2: 1.5,
-            max_vertical_accel_m_s2: 3.0,
-            integral_limit_m_s2: 1.0,
-            yaw_setpoint_deg: 0.0,
-            payload_ki: 0.15,
-            payload_correction_limit_m: 1.0,
-            swing_damping: 0.0,
-            reference_speed_m_s: 1.0,
-            reference_accel_m_s2: 0.4,
-        }
-    }
-}
-
-impl Default for FormationConfig {
-    fn default() -> Self {
-        FormationConfig {
-            kp: 1.5,
-            leader_velocity_feedforward: true,
-            velocity_gain: 2.5,
-            max_speed_m_s: 3.0,
-            max_accel_m_s2: 3.0,
-        }
-    }
-}
+defaults_from_embedded!(
+    TeamConfig => team,
+    DroneConfig => drone,
+    PayloadConfig => payload,
+    CableConfig => cable,
+    WorldConfig => world,
+    WindConfig => wind,
+    SensorNoiseConfig => sensor_noise,
+    RandomizationConfig => randomization,
+    EpisodeConfig => episode,
+    GoalConfig => goal,
+    SeedConfig => seeds,
+    RewardConfig => reward,
+    PidConfig => pid,
+    FormationConfig => formation,
+);
 
 impl Scenario {
     /// The embedded default scenario (`scenarios/default.toml`).
@@ -635,19 +446,61 @@ impl Scenario {
         Scenario::from_toml_str(&text, &file)
     }
 
-    /// Parses and validates scenario text; `file` names it in errors.
+    /// Parses and validates scenario text; `file` names it in errors. What the text leaves out
+    /// comes from the embedded `default.toml` (the only place defaults are written): the text's
+    /// tables are laid over the default file's, field by field, except `name` (required),
+    /// `description` and a `[goal]` section, which replaces the default goal as a whole (it
+    /// gives waypoints or a box).
     pub fn from_toml_str(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
-        let scenario: Scenario = toml::from_str(text).map_err(|e| {
+        let parse_error = |line: usize, column: usize, message: String| ScenarioError::Parse {
+            file: file.to_string(),
+            line,
+            column,
+            message,
+        };
+        let user: toml::Table = text.parse().map_err(|e: toml::de::Error| {
             let (line, column) = e
                 .span()
                 .map(|span| line_column(text, span.start))
                 .unwrap_or((1, 1));
-            ScenarioError::Parse {
-                file: file.to_string(),
-                line,
-                column,
-                message: e.message().trim().to_string(),
+            parse_error(line, column, e.message().trim().to_string())
+        })?;
+        let scenario: Scenario = if text == DEFAULT_SCENARIO_TOML {
+            toml::Value::Table(user).try_into()
+        } else {
+            let mut merged = default_table().clone();
+            merged.remove("name");
+            merged.remove("description");
+            if user.contains_key("goal") {
+                merged.remove("goal");
             }
+            lay_over(&mut merged, user);
+            toml::Value::Table(merged).try_into()
+        }
+        .map_err(|e: toml::de::Error| {
+            // The error's path (its text ends "in `team.drones`"), with the field an
+            // `unknown field` error is about.
+            let shown = e.to_string();
+            let mut path: Vec<String> = shown
+                .rsplit_once("\nin `")
+                .and_then(|(_, p)| p.trim().strip_suffix('`'))
+                .map(|p| p.split('.').map(str::to_string).collect())
+                .unwrap_or_default();
+            let message = e.message().trim().to_string();
+            if let Some(field) = message
+                .strip_prefix("unknown field `")
+                .and_then(|m| m.split('`').next())
+            {
+                path.push(field.to_string());
+            }
+            let field = path.join(".");
+            let line = find_field_line(text, &field).max(1);
+            let message = if field.is_empty() {
+                message
+            } else {
+                format!("`{field}`: {message}")
+            };
+            parse_error(line, 1, message)
         })?;
         scenario
             .validate()
@@ -1068,6 +921,28 @@ pub fn polygon_offsets(drones: usize, leader: usize, radius_m: f32) -> Vec<[f32;
         .iter()
         .map(|p| [p[0] - lead[0], p[1] - lead[1], 0.0])
         .collect()
+}
+
+/// The embedded default scenario as a TOML table, parsed once.
+fn default_table() -> &'static toml::Table {
+    static TABLE: std::sync::OnceLock<toml::Table> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        DEFAULT_SCENARIO_TOML
+            .parse()
+            .expect("the embedded default scenario is valid TOML")
+    })
+}
+
+/// Lays `top` over `base`: tables merge key by key, anything else replaces.
+fn lay_over(base: &mut toml::Table, top: toml::Table) {
+    for (key, value) in top {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(t)) => lay_over(b, t),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
 }
 
 /// 1-based line and column of a byte offset.
