@@ -215,13 +215,25 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
         Duration::from_secs(120),
         || dashboard.lock().unwrap().episode >= episode + 2,
     );
+    // `l` again: a second model from everything, the MPC's flight included, flown at once.
+    tx.send(SimCommand::Key(KeyAction::Learn)).unwrap();
+    wait_until("the second model", Duration::from_secs(120), || {
+        dashboard.lock().unwrap().learning.contains("model-2 flies")
+    });
+    let episode = dashboard.lock().unwrap().episode;
+    wait_until(
+        "an episode of the second model",
+        Duration::from_secs(120),
+        || dashboard.lock().unwrap().episode > episode,
+    );
     tx.send(SimCommand::Quit).unwrap();
     sim.join().unwrap().unwrap();
 
     assert!(dir.path().join("learn.model-1.safetensors").exists());
+    assert!(dir.path().join("learn.model-2.safetensors").exists());
     let rec = skyhaul::record::Recording::read(&record).unwrap();
     let names: Vec<&str> = rec.attachments.iter().map(|a| a.name.as_str()).collect();
-    assert_eq!(names, ["model-1"]);
+    assert_eq!(names, ["model-1", "model-2"]);
     let outcome = skyhaul::record::replay(&rec, "learn.mcap", true).unwrap();
     assert!(
         outcome.first_difference.is_none(),
