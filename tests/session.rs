@@ -3,10 +3,9 @@
 //! into the next episode; and the recording, with the held mode, replays bit for bit.
 
 use skyhaul::control::Mode;
-use skyhaul::tui::dashboard::Dashboard;
 use skyhaul::tui::keys::KeyAction;
-use skyhaul::tui::live::{simulation_loop, LiveOptions, SimCommand, SPEEDS};
-use std::sync::{mpsc, Arc, Mutex};
+use skyhaul::tui::live::{spawn_simulation, LiveOptions, SimCommand, SimulationThread, SPEEDS};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -89,15 +88,12 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
         learning: learning(&scenario, &dir.path().join("dashboard")),
         script: None,
     };
-    let first = skyhaul::episode::EpisodeRunner::new(&scenario, 0, 1).unwrap();
-    let dashboard = Arc::new(Mutex::new(Dashboard::new(
-        &scenario,
-        first.sim().true_state(),
-        first.goal_m(),
-    )));
-    let (tx, rx) = mpsc::channel();
-    let sim_dashboard = dashboard.clone();
-    let sim = std::thread::spawn(move || simulation_loop(opts, sim_dashboard, rx));
+    let SimulationThread {
+        dashboard,
+        commands: tx,
+        handle: sim,
+        ..
+    } = spawn_simulation(opts).unwrap();
 
     // Pause, switch to teleop, and let the episode end in that mode.
     tx.send(SimCommand::Key(KeyAction::Pause)).unwrap();
@@ -183,15 +179,12 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
         learning: learning(&scenario, &dir.path().join("learn")),
         script: Some(script),
     };
-    let first = skyhaul::episode::EpisodeRunner::new(&scenario, 0, 5).unwrap();
-    let dashboard = Arc::new(Mutex::new(Dashboard::new(
-        &scenario,
-        first.sim().true_state(),
-        first.goal_m(),
-    )));
-    let (tx, rx) = mpsc::channel();
-    let sim_dashboard = dashboard.clone();
-    let sim = std::thread::spawn(move || simulation_loop(opts, sim_dashboard, rx));
+    let SimulationThread {
+        dashboard,
+        commands: tx,
+        handle: sim,
+        ..
+    } = spawn_simulation(opts).unwrap();
 
     // MPC is refused before there is a model.
     tx.send(SimCommand::Key(KeyAction::Mpc)).unwrap();

@@ -91,6 +91,17 @@ pub enum LearnProgress<'a> {
     Iteration(&'a IterationReport),
 }
 
+impl DataSource {
+    /// The rows of `d`, from `source`.
+    fn of(source: String, d: &Dataset) -> DataSource {
+        DataSource {
+            source,
+            rows: d.len(),
+            sim_time_s: d.header.sim_time_s,
+        }
+    }
+}
+
 /// Appends `d` to the training data, noting its source.
 fn add(
     data: &mut Option<Dataset>,
@@ -98,11 +109,7 @@ fn add(
     source: String,
     d: &Dataset,
 ) -> super::Result<()> {
-    sources.push(DataSource {
-        source,
-        rows: d.len(),
-        sim_time_s: d.header.sim_time_s,
-    });
+    sources.push(DataSource::of(source, d));
     match data.as_mut() {
         Some(all) => all.extend(d),
         None => {
@@ -202,11 +209,7 @@ pub fn learn(
         });
         let trained_on = sources.clone();
         let fresh = fresh.finish();
-        sources.push(DataSource {
-            source: format!("mpc {k}"),
-            rows: fresh.len(),
-            sim_time_s: fresh.header.sim_time_s,
-        });
+        sources.push(DataSource::of(format!("mpc {k}"), &fresh));
         data.extend(&fresh)?;
         let share = |n: usize| n as f64 / summaries.len().max(1) as f64;
         let iteration = IterationReport {

@@ -163,7 +163,7 @@ pub fn bench_dashboard_training(
     flown_before_s: f64,
 ) -> Result<TrainingRealtime, super::TuiError> {
     use super::keys::KeyAction;
-    use super::live::{simulation_loop, LiveOptions, SimCommand, REAL_TIME, SPEEDS};
+    use super::live::{LiveOptions, SimCommand, REAL_TIME, SPEEDS};
     use std::time::{Duration, Instant};
     let dir = std::env::temp_dir().join(format!("skyhaul-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
@@ -187,15 +187,12 @@ pub fn bench_dashboard_training(
         },
         script: Some(operator_flight()),
     };
-    let first = crate::episode::EpisodeRunner::new(s, 0, 1)?;
-    let dashboard = std::sync::Arc::new(std::sync::Mutex::new(super::Dashboard::new(
-        s,
-        first.sim().true_state(),
-        first.goal_m(),
-    )));
-    let (tx, rx) = mpsc::channel();
-    let sim_dashboard = dashboard.clone();
-    let sim = std::thread::spawn(move || simulation_loop(opts, sim_dashboard, rx));
+    let super::live::SimulationThread {
+        dashboard,
+        commands: tx,
+        handle: sim,
+        ..
+    } = super::live::spawn_simulation(opts)?;
     let send = |k: KeyAction| {
         let _ = tx.send(SimCommand::Key(k));
     };

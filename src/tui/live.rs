@@ -484,12 +484,20 @@ impl Drop for SimulationGuard {
     }
 }
 
-/// Runs the live dashboard until the operator quits (or `interrupted` is set). Returns the
-/// recording's path.
-pub fn run_live(
-    opts: LiveOptions,
-    interrupted: &'static AtomicBool,
-) -> Result<Option<PathBuf>, super::TuiError> {
+/// A live session's simulation thread and what it shares.
+pub struct SimulationThread {
+    /// What it draws into (the UI and the bench read it).
+    pub dashboard: Arc<Mutex<Dashboard>>,
+    /// Where keys and `Quit` go.
+    pub commands: Sender<SimCommand>,
+    /// Set when the thread has finished (its recording is closed).
+    pub finished: Arc<AtomicBool>,
+    /// The thread; it returns the recording's path.
+    pub handle: JoinHandle<Result<Option<PathBuf>, super::TuiError>>,
+}
+
+/// Starts [`simulation_loop`] in its own thread, with a dashboard showing the first episode.
+pub fn spawn_simulation(opts: LiveOptions) -> Result<SimulationThread, super::TuiError> {
     let first = EpisodeRunner::new(&opts.scenario, 0, episode_seed(opts.seed, 0))?;
     let dashboard = Arc::new(Mutex::new(Dashboard::new(
         &opts.scenario,
@@ -497,7 +505,7 @@ pub fn run_live(
         first.goal_m(),
     )));
     drop(first);
-    let (tx, rx) = mpsc::channel();
+    let (commands, rx) = mpsc::channel();
     let sim_dashboard = dashboard.clone();
     let finished = Arc::new(AtomicBool::new(false));
     let sim_finished = finished.clone();
@@ -508,6 +516,26 @@ pub fn run_live(
             sim_finished.store(true, Ordering::SeqCst);
             result
         })?;
+    Ok(SimulationThread {
+        dashboard,
+        commands,
+        finished,
+        handle,
+    })
+}
+
+/// Runs the live dashboard until the operator quits (or `interrupted` is set). Returns the
+/// recording's path.
+pub fn run_live(
+    opts: LiveOptions,
+    interrupted: &'static AtomicBool,
+) -> Result<Option<PathBuf>, super::TuiError> {
+    let SimulationThread {
+        dashboard,
+        commands: tx,
+        finished,
+        handle,
+    } = spawn_simulation(opts)?;
     let mut guard = SimulationGuard {
         commands: tx.clone(),
         handle: Some(handle),
