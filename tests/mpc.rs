@@ -68,10 +68,17 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
     let dir = tempfile::tempdir().unwrap();
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
     tiny_model(&p("d.safetensors"), &p("m.safetensors"));
-    // The third flight scores its plans against a moving reference with integral action
-    // (controller state that replay must rebuild).
-    for (optimizer, reference) in [("cem", None), ("random", None), ("cem", Some("1.0"))] {
-        let file = p(&format!("mpc-{optimizer}-{}.mcap", reference.is_some()));
+    // The default plans corrections of the PID law (whose integrators and reference replay
+    // must rebuild); the third flight also scores against a moving reference with integral
+    // action, the fourth plans the leader's stick itself.
+    let cases: [(&str, &[&str]); 4] = [
+        ("cem", &["--residual-tilt", "0.3"]),
+        ("random", &[]),
+        ("cem", &["--reference-speed", "1.0", "--payload-ki", "0.3"]),
+        ("cem", &["--residual-tilt", "0"]),
+    ];
+    for (k, (optimizer, flags)) in cases.into_iter().enumerate() {
+        let file = p(&format!("mpc-{k}.mcap"));
         let mut extra = vec![
             "--optimizer",
             optimizer,
@@ -80,9 +87,7 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
             "--duration",
             "1.5",
         ];
-        if let Some(speed) = reference {
-            extra.extend(["--reference-speed", speed, "--payload-ki", "0.3"]);
-        }
+        extra.extend_from_slice(flags);
         let fly = fly_tiny_mpc(&p("m.safetensors"), &file, &extra);
         assert!(fly.status.success(), "{}", text(&fly));
         let summary = last_json_line(&fly);
@@ -242,6 +247,89 @@ fn the_shipped_model_carries_the_payload() {
         episode["final_payload_error_m"].as_f64().unwrap() < 0.5,
         "{episode}"
     );
+}
+
+/// The default model and planner in conditions the model never saw (`tests/fixtures/`: a
+/// stronger, gustier wind; a 1.7× payload with randomized masses) hold the goal at the end of
+/// every episode and end within 2× the PID team's error on the same seeds (issue 11; the full
+/// 20-episode figures are in the README).
+#[test]
+fn the_shipped_model_holds_where_it_was_not_trained() {
+    let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let model =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/default.safetensors");
+    for fixture in ["windy.toml", "heavy.toml"] {
+        let scenario = fixtures.join(fixture);
+        let fly = |controller: &str| {
+            let out = run(&[
+                "fly",
+                "--no-zenoh",
+                "--no-record",
+                "--scenario",
+                scenario.to_str().unwrap(),
+                "--model",
+                model.to_str().unwrap(),
+                "--controller",
+                controller,
+                "--episodes",
+                "2",
+                "--seed",
+                "9001",
+                "--json",
+            ]);
+            assert!(out.status.success(), "{}", text(&out));
+            let episodes: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+                .lines()
+                .map(|l| serde_json::from_str(l).unwrap())
+                .collect();
+            assert_eq!(episodes.len(), 2);
+            episodes
+        };
+        let mean_error = |e: &[serde_json::Value]| {
+            e.iter()
+                .map(|e| e["final_payload_error_m"].as_f64().unwrap())
+                .sum::<f64>()
+                / e.len() as f64
+        };
+        let (mpc, pid) = (fly("mpc"), fly("pid"));
+        for e in &mpc {
+            assert_eq!(e["held_at_end"], true, "{fixture}: {e}");
+        }
+        assert!(
+            mean_error(&mpc) <= 2.0 * mean_error(&pid),
+            "{fixture}: MPC {} m against PID {} m",
+            mean_error(&mpc),
+            mean_error(&pid)
+        );
+    }
+}
+
+/// The model shipped for `single_payload.toml` flies without `--model` and holds the goal.
+#[test]
+fn the_single_payload_model_is_shipped() {
+    let scenario =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/single_payload.toml");
+    let fly = run(&[
+        "fly",
+        "--no-zenoh",
+        "--no-record",
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--controller",
+        "mpc",
+        "--seed",
+        "424242",
+        "--json",
+    ]);
+    assert!(fly.status.success(), "{}", text(&fly));
+    assert!(
+        String::from_utf8_lossy(&fly.stderr).contains("using the shipped model `single_payload`"),
+        "{}",
+        text(&fly)
+    );
+    let episode = &last_json_line(&fly);
+    assert_eq!(episode["success"], true, "{episode}");
+    assert_eq!(episode["held_at_end"], true, "{episode}");
 }
 
 /// `--oracle` plans with the simulator as the model (the check that separates planner and reward

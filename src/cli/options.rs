@@ -35,6 +35,10 @@ pub struct PlannerArgs {
     /// CEM iterations.
     #[arg(id = "cem_iterations", long = "cem-iterations", default_value_t = DEFAULT_PLANNER.iterations)]
     pub iterations: usize,
+    /// CEM smoothing α: each iteration's new mean and spread are α × the old plus (1 − α) ×
+    /// the elites'.
+    #[arg(id = "cem_alpha", long = "cem-alpha", default_value_t = DEFAULT_PLANNER.alpha)]
+    pub alpha: f32,
     /// Threads the planner's rollouts are split over (default: every core). The plans are the
     /// same bits for any count.
     #[arg(long)]
@@ -57,6 +61,14 @@ pub struct PlannerArgs {
     /// bf16 on AMX (faster; needs a CPU with AMX to make or re-make the plans).
     #[arg(long, value_enum, default_value_t = DEFAULT_PLANNER.precision)]
     pub precision: crate::pets::planner::Precision,
+    /// Plan corrections on top of the PID team's leader law (its integrators held, its
+    /// reference continued), starting with this spread of roll and pitch, stick units
+    /// (default: the library's, 0.01); 0 plans the leader's stick itself.
+    #[arg(long)]
+    pub residual_tilt: Option<f32>,
+    /// The starting spread of the throttle correction (default: the library's, 0.01).
+    #[arg(long)]
+    pub residual_throttle: Option<f32>,
 }
 
 /// The library's planner defaults, which the flags' defaults are.
@@ -83,6 +95,7 @@ impl PlannerArgs {
             propagation: self.propagation,
             elites: self.elites,
             iterations: self.iterations,
+            alpha: self.alpha,
             threads: self.threads.unwrap_or(0),
             reference: match (self.reference_speed, base.reference) {
                 (Some(v), _) if v <= 0.0 => None,
@@ -102,6 +115,18 @@ impl PlannerArgs {
                 _ => None,
             },
             precision: self.precision,
+            residual: match (self.residual_tilt, base.residual) {
+                (Some(v), _) if v <= 0.0 => None,
+                (tilt, Some(r)) => Some(crate::pets::planner::ResidualSpread {
+                    tilt: tilt.unwrap_or(r.tilt),
+                    throttle: self.residual_throttle.unwrap_or(r.throttle),
+                }),
+                (Some(tilt), None) => Some(crate::pets::planner::ResidualSpread {
+                    tilt,
+                    throttle: self.residual_throttle.unwrap_or(tilt),
+                }),
+                (None, None) => None,
+            },
             ..base
         }
     }

@@ -37,6 +37,11 @@ impl AxisPid {
     pub fn reset(&mut self) {
         self.integral = 0.0;
     }
+
+    /// The integral term of the output now (`ki` × the integral).
+    pub fn integral_term(&self) -> f32 {
+        self.gains.ki * self.integral
+    }
 }
 
 /// Flies one drone to a target position and holds a yaw: forward, lateral and vertical PID loops
@@ -70,6 +75,25 @@ impl PositionPid {
         self.lateral.reset();
         self.vertical.reset();
         self.yaw.reset();
+    }
+
+    /// Gains and limits.
+    pub fn config(&self) -> &PidConfig {
+        &self.cfg
+    }
+
+    /// The map from acceleration to stick.
+    pub fn mapper(&self) -> &StickMapper {
+        &self.mapper
+    }
+
+    /// The integral terms of the forward, lateral and vertical loops now, m/s².
+    pub fn integral_terms(&self) -> [f32; 3] {
+        [
+            self.forward.integral_term(),
+            self.lateral.integral_term(),
+            self.vertical.integral_term(),
+        ]
     }
 
     /// The stick that moves `drone` toward `target_m`, after `dt_s` since the last call.

@@ -91,6 +91,70 @@ impl TeamController {
     }
 }
 
+/// The leader's PID law as it stands after a step, with its integrators held: what a planner
+/// applies to imagined states to search corrections on top of the team's own feedback
+/// (`PlannerConfig::residual`).
+#[derive(Debug, Clone)]
+pub struct LeaderLaw {
+    /// Gains and limits.
+    pub pid: crate::scenario::PidConfig,
+    /// The forward, lateral and vertical loops' integral terms, held, m/s².
+    pub integral_terms_m_s2: [f32; 3],
+    /// The leader's acceleration per m/s of payload velocity relative to it, 1/s.
+    pub swing_damping: f32,
+    /// The leader's map from acceleration to stick.
+    pub mapper: StickMapper,
+    /// The leader's reference after this step.
+    pub reference: Reference,
+    /// Where the reference goes, m.
+    pub target_m: Vec3,
+    /// The reference's limits and step.
+    pub reference_speed_m_s: f32,
+    pub reference_accel_m_s2: f32,
+    pub dt_s: f32,
+}
+
+impl LeaderLaw {
+    /// The reference at each of the next `steps` control steps, the present one first.
+    pub fn references(&self, steps: usize) -> Vec<Reference> {
+        let mut r = self.reference;
+        (0..steps)
+            .map(|t| {
+                if t > 0 {
+                    r.advance(
+                        self.target_m,
+                        self.reference_speed_m_s,
+                        self.reference_accel_m_s2,
+                        self.dt_s,
+                    );
+                }
+                r
+            })
+            .collect()
+    }
+}
+
+impl TeamController {
+    /// The leader's law after the last [`Controller::act`] (`None` before the first).
+    pub fn leader_law(&self, goal_m: Vec3) -> Option<LeaderLaw> {
+        Some(LeaderLaw {
+            pid: self.leader_pid.config().clone(),
+            integral_terms_m_s2: self.leader_pid.integral_terms(),
+            swing_damping: if self.has_payload {
+                self.swing_damping
+            } else {
+                0.0
+            },
+            mapper: *self.leader_pid.mapper(),
+            reference: self.reference?,
+            target_m: self.leader_target_m(goal_m),
+            reference_speed_m_s: self.reference_speed_m_s,
+            reference_accel_m_s2: self.reference_accel_m_s2,
+            dt_s: self.dt_s,
+        })
+    }
+}
+
 impl Controller for TeamController {
     fn name(&self) -> &'static str {
         "pid"

@@ -11,7 +11,9 @@
 
 use super::fastmath::{acos, atan2, exp, sin_cos, wrap_angle};
 use crate::control::formation::FormationLaw;
+use crate::control::pid::Reference;
 use crate::control::stick::StickMapper;
+use crate::control::team::LeaderLaw;
 use crate::reward::RewardModel;
 use crate::scenario::RewardKind;
 use crate::sim::state::DRONE_STATE_DIM;
@@ -76,10 +78,31 @@ impl ImaginedTeam {
     /// The joint action of every row: the leader's planned roll, pitch and throttle
     /// (`plan[0..3]`) with its heading held, the followers' formation law. `sticks[4·d + k]` is
     /// value k (roll, pitch, yaw rate, throttle) of drone d's stick.
+    /// With `base`, the leader's stick is its PID law (held integrators, the reference of this
+    /// step) plus the plan as a correction.
     #[inline(always)]
-    pub fn joint_actions(&self, state: &[Lane], plan: &[Lane; 3], sticks: &mut [Lane]) {
+    pub fn joint_actions(
+        &self,
+        state: &[Lane],
+        plan: &[Lane; 3],
+        base: Option<(&LeaderLaw, &Reference)>,
+        sticks: &mut [Lane],
+    ) {
         let (lead_pos, lead_vel, lead_att) = Self::body(state, DRONE_STATE_DIM * self.leader);
-        {
+        if let Some((law, reference)) = base {
+            let payload = self
+                .payload
+                .then(|| Self::body(state, DRONE_STATE_DIM * self.drones).1);
+            let out = &mut sticks[4 * self.leader..4 * self.leader + 4];
+            leader_sticks(law, reference, lead_pos, lead_vel, lead_att, payload, out);
+            let (yaw_set, kp) = (self.yaw_setpoint_rad, self.yaw_kp);
+            for i in 0..LANES {
+                out[0][i] = (out[0][i] + plan[0][i]).clamp(-1.0, 1.0);
+                out[1][i] = (out[1][i] + plan[1][i]).clamp(-1.0, 1.0);
+                out[2][i] = (kp * wrap_angle(yaw_set - lead_att.0[2][i])).clamp(-1.0, 1.0);
+                out[3][i] = (out[3][i] + plan[2][i]).clamp(-1.0, 1.0);
+            }
+        } else {
             let out = &mut sticks[4 * self.leader..4 * self.leader + 4];
             let (yaw_set, kp) = (self.yaw_setpoint_rad, self.yaw_kp);
             for i in 0..LANES {
@@ -272,6 +295,82 @@ fn clamp_length(x: f32, y: f32, z: f32, max: f32) -> (f32, f32, f32) {
     }
 }
 
+/// `PositionPid::stick_tracking` of the team's leader (`TeamController::act`: the reference,
+/// the swing damping as feed-forward) with its integrators held, and `StickMapper::stick`, over
+/// the lanes. The yaw stick is left for the caller.
+#[inline(always)]
+fn leader_sticks(
+    law: &LeaderLaw,
+    reference: &Reference,
+    pos: Lanes3,
+    vel: Lanes3,
+    att: Lanes3,
+    payload_vel: Option<Lanes3>,
+    out: &mut [Lane],
+) {
+    let c = &law.pid;
+    let (h, v) = (c.horizontal, c.vertical);
+    let [i_fwd, i_left, i_up] = law.integral_terms_m_s2;
+    let (target, target_v) = (reference.position_m, reference.velocity_m_s);
+    let damping = if payload_vel.is_some() {
+        law.swing_damping
+    } else {
+        0.0
+    };
+    let StickMapper {
+        carried_mass_kg,
+        gravity_m_s2,
+        max_tilt_rad,
+        max_thrust_n,
+    } = law.mapper;
+    let [ro, po, _, to] = out else {
+        unreachable!("a stick has four values")
+    };
+    for i in 0..LANES {
+        let (ex, ey, _) = clamp_length(
+            target.x - pos.0[0][i],
+            target.y - pos.0[1][i],
+            0.0,
+            c.max_position_error_m,
+        );
+        let ez = (target.z - pos.0[2][i]).clamp(-c.max_vertical_error_m, c.max_vertical_error_m);
+        let (vx, vy, vz) = (
+            vel.0[0][i] - target_v.x,
+            vel.0[1][i] - target_v.y,
+            vel.0[2][i] - target_v.z,
+        );
+        let (fx, fy) = match payload_vel {
+            Some(p) => (
+                (p.0[0][i] - vel.0[0][i]) * damping,
+                (p.0[1][i] - vel.0[1][i]) * damping,
+            ),
+            None => (0.0, 0.0),
+        };
+        let (sin_yaw, cos_yaw) = sin_cos(att.0[2][i]);
+        let body = |x: f32, y: f32| (cos_yaw * x + sin_yaw * y, -sin_yaw * x + cos_yaw * y);
+        let (e_f, e_l) = body(ex, ey);
+        let (v_f, v_l) = body(vx, vy);
+        let (ff_f, ff_l) = body(fx, fy);
+        let (forward, left, _) = clamp_length(
+            h.kp * e_f + i_fwd - h.kd * v_f + ff_f,
+            h.kp * e_l + i_left - h.kd * v_l + ff_l,
+            0.0,
+            c.max_horizontal_accel_m_s2,
+        );
+        let az = (v.kp * ez + i_up - v.kd * vz)
+            .clamp(-c.max_vertical_accel_m_s2, c.max_vertical_accel_m_s2);
+        // The mapper's yaw frame is the drone's own, where the law's output already is.
+        let lift = (gravity_m_s2 + az).max(0.2 * gravity_m_s2);
+        let pitch = atan2(forward, lift);
+        let roll = atan2(-left * sin_cos(pitch).1, lift);
+        let tilt_cos = (sin_cos(att.0[0][i]).1 * sin_cos(att.0[1][i]).1).max(0.5);
+        let thrust_n = carried_mass_kg * lift / tilt_cos;
+        ro[i] = (roll / max_tilt_rad).clamp(-1.0, 1.0);
+        po[i] = (pitch / max_tilt_rad).clamp(-1.0, 1.0);
+        to[i] = (2.0 * thrust_n / max_thrust_n - 1.0).clamp(-1.0, 1.0);
+    }
+}
+
 /// `FormationLaw::stick` and `StickMapper::stick` over the lanes.
 #[inline(always)]
 fn follower_sticks(
@@ -387,6 +486,65 @@ mod tests {
         (a - b).abs() <= 2e-5 * (1.0 + b.abs())
     }
 
+    /// The leader's PID law in lanes is `PositionPid::stick_tracking` (integral terms off,
+    /// which the lanes hold and the scalar loop would advance) with the swing damping.
+    #[test]
+    fn the_leader_law_in_lanes_agrees_with_the_scalar_pid() {
+        for file in ["default.toml", "quad.toml", "single.toml"] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("scenarios")
+                .join(file);
+            let mut s = Scenario::from_file(&path).unwrap();
+            s.pid.horizontal.ki = 0.0;
+            s.pid.vertical.ki = 0.0;
+            s.pid.swing_damping = 0.4;
+            let (team, states) = rows(&s);
+            let lanes = lanes_of(&states);
+            let mut pid = crate::control::team::TeamController::new(&s);
+            let goal = Vec3::new(3.0, -2.0, 2.5);
+            let first = TeamState::from_vector(&states[0], s.team.drones, s.payload.enabled);
+            let mut first = first.unwrap();
+            let mut sticks = vec![Stick::from_array([0.0; 4]); s.team.drones];
+            use crate::control::Controller;
+            pid.act(&first, goal, &mut sticks);
+            let law = pid.leader_law(goal).unwrap();
+            // A reference further on, moving.
+            let reference = law.references(6)[5];
+            assert!(reference.velocity_m_s.length() > 0.0);
+            let zero = [[0.0f32; LANES]; 3];
+            let mut lane_sticks = vec![[0.0f32; LANES]; 4 * s.team.drones];
+            team.joint_actions(&lanes, &zero, Some((&law, &reference)), &mut lane_sticks);
+            let leader = s.team.leader;
+            let mapper = crate::control::team::stick_mappers(&s)[leader];
+            for (i, st) in states.iter().enumerate() {
+                first.fill_from_vector(st);
+                let lead = first.drones[leader];
+                let damping = match &first.payload {
+                    Some(p) => ((p.velocity_m_s - lead.velocity_m_s) * 0.4)
+                        .truncate()
+                        .extend(0.0),
+                    None => Vec3::ZERO,
+                };
+                let want = crate::control::pid::PositionPid::new(&s.pid, mapper)
+                    .stick_tracking(
+                        &lead,
+                        reference.position_m,
+                        reference.velocity_m_s,
+                        damping,
+                        s.world.control_dt_s,
+                    )
+                    .to_array();
+                for k in [0, 1, 3] {
+                    let got = lane_sticks[4 * leader + k][i];
+                    assert!(
+                        close(got, want[k]),
+                        "{file} row {i} stick {k}: {got} vs {want:?}"
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn lanes_agree_with_the_scalar_law_and_reward() {
         let base = Scenario::embedded_default();
@@ -416,7 +574,7 @@ mod tests {
                 std::array::from_fn(|i| ((i * 7 + k * 13) % 23) as f32 / 11.0 - 1.0)
             });
             let mut sticks = vec![[0.0f32; LANES]; 4 * s.team.drones];
-            team.joint_actions(&lanes, &plan, &mut sticks);
+            team.joint_actions(&lanes, &plan, None, &mut sticks);
             let mut total = [0.0f32; LANES];
             team.add_rewards(&lanes, &sticks, Vec3::new(3.0, -2.0, 2.5), &mut total);
             let laws = formation_laws(&s);

@@ -16,10 +16,16 @@ use std::path::Path;
 pub const MODEL_FORMAT: &str = "skyhaul-ensemble-3";
 
 /// The models embedded in the binary, by scenario name.
-const SHIPPED: &[(&str, &[u8])] = &[(
-    "default",
-    include_bytes!("../../assets/models/default.safetensors"),
-)];
+const SHIPPED: &[(&str, &[u8])] = &[
+    (
+        "default",
+        include_bytes!("../../assets/models/default.safetensors"),
+    ),
+    (
+        "single_payload",
+        include_bytes!("../../assets/models/single_payload.safetensors"),
+    ),
+];
 
 /// The training loss.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

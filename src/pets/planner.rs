@@ -17,7 +17,7 @@ use super::kernel::{self, KernelPath, PackedMember};
 use super::model::Ensemble;
 use super::{fastmath, streams};
 use crate::control::formation::FormationLaw;
-use crate::control::team::formation_laws;
+use crate::control::team::{formation_laws, LeaderLaw, TeamController};
 use crate::control::{Controller, Stick};
 use crate::reward::RewardModel;
 use crate::scenario::Scenario;
@@ -100,6 +100,29 @@ pub struct PlannerConfig {
     /// `None`: none.
     #[serde(default)]
     pub integral: Option<IntegralGain>,
+    /// Plan corrections on top of the PID team's leader law instead of the leader's stick
+    /// itself: in every imagined step the leader flies its PID law (`TeamController`, the
+    /// integrators held at their present values, the reference continued) plus the planned
+    /// correction, and the real leader flies the real PID plus the plan's first correction.
+    /// The values are CEM's starting spread of the corrections. `None`: the stick itself.
+    #[serde(default)]
+    pub residual: Option<ResidualSpread>,
+}
+
+/// The default planner's spread of corrections (docs/experiments.md, 2026-12-16: 0.01 to 0.2
+/// tried; the larger, the more the CEM's sampling noise shows in the flight).
+pub const DEFAULT_RESIDUAL: ResidualSpread = ResidualSpread {
+    tilt: 0.01,
+    throttle: 0.01,
+};
+
+/// The starting spread of [`PlannerConfig::residual`]'s corrections, stick units.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ResidualSpread {
+    /// Roll and pitch.
+    pub tilt: f32,
+    /// Throttle.
+    pub throttle: f32,
 }
 
 /// Gain and limit of [`PlannerConfig::integral`].
@@ -163,16 +186,19 @@ impl Default for PlannerConfig {
             reference: None,
             precision: Precision::F32,
             integral: None,
+            residual: None,
         }
     }
 }
 
 impl PlannerConfig {
     /// The default planner for a scenario: [`Default`] scored against a reference that moves
-    /// as the scenario's PID reference does (`pid.reference_speed_m_s`, `reference_accel_m_s2`).
+    /// as the scenario's PID reference does (`pid.reference_speed_m_s`, `reference_accel_m_s2`),
+    /// planning corrections of the PID team's leader law ([`DEFAULT_RESIDUAL`]).
     pub fn for_scenario(s: &Scenario, seed: u64) -> PlannerConfig {
         PlannerConfig {
             seed,
+            residual: Some(DEFAULT_RESIDUAL),
             reference: Some(ReferenceLimits {
                 speed_m_s: s.pid.reference_speed_m_s,
                 accel_m_s2: s.pid.reference_accel_m_s2,
@@ -295,6 +321,14 @@ pub struct MpcController {
     reference: Option<crate::control::pid::Reference>,
     /// The integral correction of the aim point, m (zero without integral action).
     correction_m: Vec3,
+    /// The PID team whose leader law the plans correct (`residual`), its state before the
+    /// present step (the oracle's rollouts fly copies of it), and its leader law after it
+    /// with the reference at each step of the horizon.
+    base: Option<TeamController>,
+    base_before: Option<TeamController>,
+    law: Option<LeaderLaw>,
+    base_goal_m: Vec3,
+    law_references: Vec<crate::control::pid::Reference>,
     plans: u64,
     last_best_return: f32,
     /// CEM iterations the last plan ran.
@@ -369,7 +403,12 @@ impl MpcController {
             attitude_rad: Vec3::ZERO,
             body_rates_rad_s: Vec3::ZERO,
         };
-        let hover = mapper.stick(Vec3::ZERO, 0.0, &level).to_array();
+        let residual_base = cfg.residual.map(|_| TeamController::new(s));
+        // Corrections start at none; the stick itself at hover.
+        let hover = match cfg.residual {
+            Some(_) => [0.0; 4],
+            None => mapper.stick(Vec3::ZERO, 0.0, &level).to_array(),
+        };
         let laws = formation_laws(s);
         let yaw_setpoint_rad = s.pid.yaw_setpoint_deg.to_radians();
         let imagined = ImaginedTeam::new(
@@ -421,6 +460,11 @@ impl MpcController {
             dt_s: s.world.control_dt_s,
             reference: None,
             correction_m: Vec3::ZERO,
+            base: residual_base,
+            base_before: None,
+            law: None,
+            base_goal_m: Vec3::ZERO,
+            law_references: Vec::new(),
             plans: 0,
             last_best_return: 0.0,
             last_iterations: 0,
@@ -546,9 +590,22 @@ impl MpcController {
                         return f32::NEG_INFINITY;
                     };
                     sim.set_state(&start);
+                    // With `residual`, the team's PID as it was before this step, flying on.
+                    let mut team = self.base_before.clone();
                     for t in 0..h {
                         let now = sim.true_state();
-                        self.joint_action(&now, seqs[c * h + t], &mut sticks);
+                        let a = seqs[c * h + t];
+                        match &mut team {
+                            Some(team) => {
+                                sticks.resize(now.drones.len(), Stick::from_array([0.0; 4]));
+                                team.act(&now, self.base_goal_m, &mut sticks);
+                                let lead = &mut sticks[self.leader];
+                                lead.roll = (lead.roll + a[0]).clamp(-1.0, 1.0);
+                                lead.pitch = (lead.pitch + a[1]).clamp(-1.0, 1.0);
+                                lead.throttle = (lead.throttle + a[3]).clamp(-1.0, 1.0);
+                            }
+                            None => self.joint_action(&now, a, &mut sticks),
+                        }
                         match sim.step_control(&sticks) {
                             Ok(None) => {
                                 let r = self.rewards.reward(&sim.true_state(), &sticks, targets[t]);
@@ -637,6 +694,10 @@ impl MpcController {
         let h = self.cfg.horizon;
         let current = state.to_vector();
         let targets = self.targets(state, goal);
+        self.law_references = match &self.law {
+            Some(law) => law.references(h),
+            None => Vec::new(),
+        };
         match self.cfg.optimizer {
             Optimizer::Random => {
                 let n = self.cfg.sequences;
@@ -656,7 +717,13 @@ impl MpcController {
                 self.mean.rotate_left(1);
                 self.mean[h - 1] = self.hover;
                 // Roll, pitch, yaw rate, throttle: start near hover, search modestly.
-                let mut std = vec![[0.25f32, 0.25, 0.0, 0.15]; h];
+                let mut std = vec![
+                    match self.cfg.residual {
+                        Some(r) => [r.tilt, r.tilt, 0.0, r.throttle],
+                        None => [0.25f32, 0.25, 0.0, 0.15],
+                    };
+                    h
+                ];
                 let n = self.cfg.sequences;
                 let elites = self.cfg.elites.clamp(1, n);
                 // The one reading of the wall clock in a controller: live flight's deadline. What
@@ -845,7 +912,8 @@ impl Rollouts<'_> {
                 let a = self.seqs[(r / p) * h + t];
                 (plan[0][i], plan[1][i], plan[2][i]) = (a[0], a[1], a[3]);
             }
-            mpc.imagined.joint_actions(lanes, plan, sticks);
+            let base = mpc.law.as_ref().map(|l| (l, &mpc.law_references[t]));
+            mpc.imagined.joint_actions(lanes, plan, base, sticks);
             // Members and the network's normalized inputs.
             let (sn, an) = (&model.state_norm, &model.action_norm);
             for (i, &r) in rows.iter().enumerate() {
@@ -937,11 +1005,28 @@ impl Controller for MpcController {
         self.plans = 0;
         self.reference = None;
         self.correction_m = Vec3::ZERO;
+        if let Some(team) = &mut self.base {
+            team.reset();
+        }
+        self.base_before = None;
+        self.law = None;
         // A recorded iteration count is kept: a replayed switch into MPC resets the planner
         // after the count for that very step was given.
     }
 
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
+        if let Some(team) = &mut self.base {
+            self.base_before = Some(team.clone());
+            self.base_goal_m = goal_m;
+            team.act(state, goal_m, actions);
+            self.law = team.leader_law(goal_m);
+            let c = self.plan(state, goal_m);
+            let lead = &mut actions[self.leader];
+            lead.roll = (lead.roll + c[0]).clamp(-1.0, 1.0);
+            lead.pitch = (lead.pitch + c[1]).clamp(-1.0, 1.0);
+            lead.throttle = (lead.throttle + c[3]).clamp(-1.0, 1.0);
+            return;
+        }
         let leader = self.plan(state, goal_m);
         let mut joint = Vec::new();
         self.joint_action(state, leader, &mut joint);
@@ -1006,6 +1091,53 @@ mod tests {
             out.push(mpc.last_best_return().to_bits());
         }
         out
+    }
+
+    /// With no spread the corrections stay zero, so the MPC on the PID base flies the PID
+    /// team's sticks exactly, step after step (integrators, reference and all); with a spread
+    /// it flies something else.
+    #[test]
+    fn corrections_with_no_spread_fly_the_pid_team_exactly() {
+        let s = Scenario::embedded_default();
+        let model = Ensemble::random(45, 12, 3, true, &[32], 2, 4);
+        let fly = |tilt: f32| {
+            let cfg = PlannerConfig {
+                residual: Some(ResidualSpread {
+                    tilt,
+                    throttle: tilt,
+                }),
+                sequences: 8,
+                elites: 2,
+                particles: 2,
+                ..PlannerConfig::for_scenario(&s, 7)
+            };
+            let mpc = MpcController::new(&s, model.clone(), cfg).unwrap();
+            let pid = TeamController::new(&s);
+            let mut sims = [
+                crate::sim::Simulation::new(&s, 11).unwrap(),
+                crate::sim::Simulation::new(&s, 11).unwrap(),
+            ];
+            let mut controllers: [Box<dyn Controller>; 2] = [Box::new(mpc), Box::new(pid)];
+            let goal = Vec3::new(2.0, -1.0, 2.5);
+            let mut sticks = vec![vec![Stick::from_array([0.0; 4]); 3]; 2];
+            let mut same = true;
+            for _ in 0..40 {
+                for k in 0..2 {
+                    let state = sims[k].true_state();
+                    controllers[k].act(&state, goal, &mut sticks[k]);
+                    sims[k].step_control(&sticks[k]).unwrap();
+                }
+                let bits = |v: &[Stick]| -> Vec<u32> {
+                    v.iter()
+                        .flat_map(|s| s.to_array().map(f32::to_bits))
+                        .collect()
+                };
+                same &= bits(&sticks[0]) == bits(&sticks[1]);
+            }
+            same
+        };
+        assert!(fly(0.0), "no spread: the PID team's sticks");
+        assert!(!fly(0.1), "a spread: corrections");
     }
 
     #[test]
