@@ -186,7 +186,7 @@ fn the_shipped_model_flies_from_any_directory() {
         serde_json::from_slice(out.stdout.split(|b| *b == b'\n').next().unwrap()).unwrap();
     assert_eq!(summary["controller"], "mpc", "{summary}");
     // A scenario with no shipped model is a clear error that says where it looked.
-    let single = format!("{}/scenarios/single.toml", env!("CARGO_MANIFEST_DIR"));
+    let quad = format!("{}/scenarios/quad.toml", env!("CARGO_MANIFEST_DIR"));
     let out = skyhaul()
         .current_dir(dir.path())
         .args([
@@ -198,7 +198,7 @@ fn the_shipped_model_flies_from_any_directory() {
             "--no-record",
             "--no-zenoh",
             "--scenario",
-            &single,
+            &quad,
         ])
         .env("XDG_DATA_HOME", dir.path())
         .output()
@@ -206,7 +206,7 @@ fn the_shipped_model_flies_from_any_directory() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("none is shipped") && err.contains("skyhaul/models/single.safetensors"),
+        err.contains("none is shipped") && err.contains("skyhaul/models/quad.safetensors"),
         "{err}"
     );
 }

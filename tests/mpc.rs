@@ -304,32 +304,35 @@ fn the_shipped_model_holds_where_it_was_not_trained() {
     }
 }
 
-/// The model shipped for `single_payload.toml` flies without `--model` and holds the goal.
+/// The models shipped for the single-drone scenarios fly without `--model` and hold the goal.
 #[test]
-fn the_single_payload_model_is_shipped() {
-    let scenario =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/single_payload.toml");
-    let fly = run(&[
-        "fly",
-        "--no-zenoh",
-        "--no-record",
-        "--scenario",
-        scenario.to_str().unwrap(),
-        "--controller",
-        "mpc",
-        "--seed",
-        "424242",
-        "--json",
-    ]);
-    assert!(fly.status.success(), "{}", text(&fly));
-    assert!(
-        String::from_utf8_lossy(&fly.stderr).contains("using the shipped model `single_payload`"),
-        "{}",
-        text(&fly)
-    );
-    let episode = &last_json_line(&fly);
-    assert_eq!(episode["success"], true, "{episode}");
-    assert_eq!(episode["held_at_end"], true, "{episode}");
+fn the_single_drone_models_are_shipped() {
+    for name in ["single_payload", "single"] {
+        let scenario =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenarios/{name}.toml"));
+        let fly = run(&[
+            "fly",
+            "--no-zenoh",
+            "--no-record",
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--controller",
+            "mpc",
+            "--seed",
+            "424242",
+            "--json",
+        ]);
+        assert!(fly.status.success(), "{}", text(&fly));
+        assert!(
+            String::from_utf8_lossy(&fly.stderr)
+                .contains(&format!("using the shipped model `{name}`")),
+            "{}",
+            text(&fly)
+        );
+        let episode = &last_json_line(&fly);
+        assert_eq!(episode["success"], true, "{name}: {episode}");
+        assert_eq!(episode["held_at_end"], true, "{name}: {episode}");
+    }
 }
 
 /// `--oracle` plans with the simulator as the model (the check that separates planner and reward

@@ -25,6 +25,10 @@ const SHIPPED: &[(&str, &[u8])] = &[
         "single_payload",
         include_bytes!("../../assets/models/single_payload.safetensors"),
     ),
+    (
+        "single",
+        include_bytes!("../../assets/models/single.safetensors"),
+    ),
 ];
 
 /// The training loss.
