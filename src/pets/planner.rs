@@ -310,7 +310,7 @@ pub struct MpcController {
     tiles: Vec<TileScratch>,
     /// The state values that are angles (wrapped after each imagined step).
     angle_indices: Vec<usize>,
-    /// The leader's hover stick: where CEM's search starts.
+    /// Where CEM's search starts: the leader's hover stick, or no correction (`residual`).
     hover: [f32; 4],
     /// Heading the leader holds, rad, and the gain that holds it.
     yaw_setpoint_rad: f32,
