@@ -219,28 +219,34 @@ fn a_model_for_another_team_is_refused() {
     );
 }
 
+/// One episode of `fly --controller mpc` from seed 424242 without `--model`, on the scenario
+/// file `scenarios/NAME.toml` (`None`: the embedded default, `default`); it must say it uses
+/// the shipped model of that name. Returns the episode's summary.
+fn fly_the_shipped_model(name: Option<&str>) -> serde_json::Value {
+    let scenario = name.map(|n| format!("{}/scenarios/{n}.toml", env!("CARGO_MANIFEST_DIR")));
+    let mut args = vec!["fly", "--no-zenoh", "--no-record"];
+    if let Some(file) = &scenario {
+        args.extend(["--scenario", file]);
+    }
+    args.extend(["--controller", "mpc", "--seed", "424242", "--json"]);
+    let fly = run(&args);
+    assert!(fly.status.success(), "{}", text(&fly));
+    let model = name.unwrap_or("default");
+    assert!(
+        String::from_utf8_lossy(&fly.stderr)
+            .contains(&format!("using the shipped model `{model}`")),
+        "{}",
+        text(&fly)
+    );
+    last_json_line(&fly)
+}
+
 /// The model shipped for `default.toml` (assets/models/default.safetensors, made by `skyhaul learn`,
 /// command in the README) flies at once without `--model`: on a seed never used in training the
 /// team carries the payload to its goal and holds it there.
 #[test]
 fn the_shipped_model_carries_the_payload() {
-    let fly = run(&[
-        "fly",
-        "--no-zenoh",
-        "--no-record",
-        "--controller",
-        "mpc",
-        "--seed",
-        "424242",
-        "--json",
-    ]);
-    assert!(fly.status.success(), "{}", text(&fly));
-    assert!(
-        String::from_utf8_lossy(&fly.stderr).contains("using the shipped model"),
-        "{}",
-        text(&fly)
-    );
-    let episode = &last_json_line(&fly);
+    let episode = &fly_the_shipped_model(None);
     assert_eq!(episode["termination"], "timeout", "{episode}");
     assert_eq!(episode["success"], true, "{episode}");
     assert!(
@@ -308,28 +314,7 @@ fn the_shipped_model_holds_where_it_was_not_trained() {
 #[test]
 fn the_single_drone_models_are_shipped() {
     for name in ["single_payload", "single"] {
-        let scenario =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenarios/{name}.toml"));
-        let fly = run(&[
-            "fly",
-            "--no-zenoh",
-            "--no-record",
-            "--scenario",
-            scenario.to_str().unwrap(),
-            "--controller",
-            "mpc",
-            "--seed",
-            "424242",
-            "--json",
-        ]);
-        assert!(fly.status.success(), "{}", text(&fly));
-        assert!(
-            String::from_utf8_lossy(&fly.stderr)
-                .contains(&format!("using the shipped model `{name}`")),
-            "{}",
-            text(&fly)
-        );
-        let episode = &last_json_line(&fly);
+        let episode = &fly_the_shipped_model(Some(name));
         assert_eq!(episode["success"], true, "{name}: {episode}");
         assert_eq!(episode["held_at_end"], true, "{name}: {episode}");
     }

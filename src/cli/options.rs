@@ -115,17 +115,12 @@ impl PlannerArgs {
                 _ => None,
             },
             precision: self.precision,
-            residual: match (self.residual_tilt, base.residual) {
-                (Some(v), _) if v <= 0.0 => None,
-                (tilt, Some(r)) => Some(crate::pets::planner::ResidualSpread {
+            residual: match self.residual_tilt {
+                Some(v) if v <= 0.0 => None,
+                tilt => base.residual.map(|r| crate::pets::planner::ResidualSpread {
                     tilt: tilt.unwrap_or(r.tilt),
                     throttle: self.residual_throttle.unwrap_or(r.throttle),
                 }),
-                (Some(tilt), None) => Some(crate::pets::planner::ResidualSpread {
-                    tilt,
-                    throttle: self.residual_throttle.unwrap_or(tilt),
-                }),
-                (None, None) => None,
             },
             ..base
         }

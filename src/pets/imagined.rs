@@ -89,27 +89,29 @@ impl ImaginedTeam {
         sticks: &mut [Lane],
     ) {
         let (lead_pos, lead_vel, lead_att) = Self::body(state, DRONE_STATE_DIM * self.leader);
-        if let Some((law, reference)) = base {
-            let payload = self
-                .payload
-                .then(|| Self::body(state, DRONE_STATE_DIM * self.drones).1);
+        {
             let out = &mut sticks[4 * self.leader..4 * self.leader + 4];
-            leader_sticks(law, reference, lead_pos, lead_vel, lead_att, payload, out);
-            let (yaw_set, kp) = (self.yaw_setpoint_rad, self.yaw_kp);
-            for i in 0..LANES {
-                out[0][i] = (out[0][i] + plan[0][i]).clamp(-1.0, 1.0);
-                out[1][i] = (out[1][i] + plan[1][i]).clamp(-1.0, 1.0);
-                out[2][i] = (kp * wrap_angle(yaw_set - lead_att.0[2][i])).clamp(-1.0, 1.0);
-                out[3][i] = (out[3][i] + plan[2][i]).clamp(-1.0, 1.0);
+            // Roll, pitch and throttle: the plan, or the PID law plus the plan.
+            if let Some((law, reference)) = base {
+                let payload = self
+                    .payload
+                    .then(|| Self::body(state, DRONE_STATE_DIM * self.drones).1);
+                leader_sticks(law, reference, lead_pos, lead_vel, lead_att, payload, out);
+                for (k, p) in [(0, 0), (1, 1), (3, 2)] {
+                    for i in 0..LANES {
+                        out[k][i] = (out[k][i] + plan[p][i]).clamp(-1.0, 1.0);
+                    }
+                }
+            } else {
+                for (k, p) in [(0, 0), (1, 1), (3, 2)] {
+                    for i in 0..LANES {
+                        out[k][i] = plan[p][i].clamp(-1.0, 1.0);
+                    }
+                }
             }
-        } else {
-            let out = &mut sticks[4 * self.leader..4 * self.leader + 4];
             let (yaw_set, kp) = (self.yaw_setpoint_rad, self.yaw_kp);
             for i in 0..LANES {
-                out[0][i] = plan[0][i].clamp(-1.0, 1.0);
-                out[1][i] = plan[1][i].clamp(-1.0, 1.0);
                 out[2][i] = (kp * wrap_angle(yaw_set - lead_att.0[2][i])).clamp(-1.0, 1.0);
-                out[3][i] = plan[2][i].clamp(-1.0, 1.0);
             }
         }
         for (d, law) in &self.followers {
@@ -295,6 +297,29 @@ fn clamp_length(x: f32, y: f32, z: f32, max: f32) -> (f32, f32, f32) {
     }
 }
 
+/// `StickMapper::stick` of row `i` for an acceleration already in the drone's yaw frame
+/// (forward, left, up): roll, pitch and throttle.
+#[inline(always)]
+fn mapped_stick(
+    m: &StickMapper,
+    forward: f32,
+    left: f32,
+    up: f32,
+    att: Lanes3,
+    i: usize,
+) -> [f32; 3] {
+    let lift = (m.gravity_m_s2 + up).max(0.2 * m.gravity_m_s2);
+    let pitch = atan2(forward, lift);
+    let roll = atan2(-left * sin_cos(pitch).1, lift);
+    let tilt_cos = (sin_cos(att.0[0][i]).1 * sin_cos(att.0[1][i]).1).max(0.5);
+    let thrust_n = m.carried_mass_kg * lift / tilt_cos;
+    [
+        (roll / m.max_tilt_rad).clamp(-1.0, 1.0),
+        (pitch / m.max_tilt_rad).clamp(-1.0, 1.0),
+        (2.0 * thrust_n / m.max_thrust_n - 1.0).clamp(-1.0, 1.0),
+    ]
+}
+
 /// `PositionPid::stick_tracking` of the team's leader (`TeamController::act`: the reference,
 /// the swing damping as feed-forward) with its integrators held, and `StickMapper::stick`, over
 /// the lanes. The yaw stick is left for the caller.
@@ -317,12 +342,6 @@ fn leader_sticks(
     } else {
         0.0
     };
-    let StickMapper {
-        carried_mass_kg,
-        gravity_m_s2,
-        max_tilt_rad,
-        max_thrust_n,
-    } = law.mapper;
     let [ro, po, _, to] = out else {
         unreachable!("a stick has four values")
     };
@@ -360,14 +379,7 @@ fn leader_sticks(
         let az = (v.kp * ez + i_up - v.kd * vz)
             .clamp(-c.max_vertical_accel_m_s2, c.max_vertical_accel_m_s2);
         // The mapper's yaw frame is the drone's own, where the law's output already is.
-        let lift = (gravity_m_s2 + az).max(0.2 * gravity_m_s2);
-        let pitch = atan2(forward, lift);
-        let roll = atan2(-left * sin_cos(pitch).1, lift);
-        let tilt_cos = (sin_cos(att.0[0][i]).1 * sin_cos(att.0[1][i]).1).max(0.5);
-        let thrust_n = carried_mass_kg * lift / tilt_cos;
-        ro[i] = (roll / max_tilt_rad).clamp(-1.0, 1.0);
-        po[i] = (pitch / max_tilt_rad).clamp(-1.0, 1.0);
-        to[i] = (2.0 * thrust_n / max_thrust_n - 1.0).clamp(-1.0, 1.0);
+        [ro[i], po[i], to[i]] = mapped_stick(&law.mapper, forward, left, az, att, i);
     }
 }
 
@@ -383,12 +395,6 @@ fn follower_sticks(
     out: &mut [Lane],
 ) {
     let cfg = &law.cfg;
-    let StickMapper {
-        carried_mass_kg,
-        gravity_m_s2,
-        max_tilt_rad,
-        max_thrust_n,
-    } = law.mapper;
     let ff = if cfg.leader_velocity_feedforward {
         1.0
     } else {
@@ -414,15 +420,8 @@ fn follower_sticks(
         let (sin_yaw, cos_yaw) = sin_cos(yaw);
         let forward = cos_yaw * ax + sin_yaw * ay;
         let left = -sin_yaw * ax + cos_yaw * ay;
-        let lift = (gravity_m_s2 + az).max(0.2 * gravity_m_s2);
-        let pitch = atan2(forward, lift);
-        let roll = atan2(-left * sin_cos(pitch).1, lift);
-        let tilt_cos = (sin_cos(att.0[0][i]).1 * sin_cos(att.0[1][i]).1).max(0.5);
-        let thrust_n = carried_mass_kg * lift / tilt_cos;
-        ro[i] = (roll / max_tilt_rad).clamp(-1.0, 1.0);
-        po[i] = (pitch / max_tilt_rad).clamp(-1.0, 1.0);
+        [ro[i], po[i], to[i]] = mapped_stick(&law.mapper, forward, left, az, att, i);
         yo[i] = yaw_stick;
-        to[i] = (2.0 * thrust_n / max_thrust_n - 1.0).clamp(-1.0, 1.0);
     }
 }
 

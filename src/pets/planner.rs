@@ -321,14 +321,10 @@ pub struct MpcController {
     reference: Option<crate::control::pid::Reference>,
     /// The integral correction of the aim point, m (zero without integral action).
     correction_m: Vec3,
-    /// The PID team whose leader law the plans correct (`residual`), its state before the
-    /// present step (the oracle's rollouts fly copies of it), and its leader law after it
-    /// with the reference at each step of the horizon.
+    /// The PID team whose leader law the plans correct (`residual`), and what the present
+    /// plan's rollouts fly of it.
     base: Option<TeamController>,
-    base_before: Option<TeamController>,
-    law: Option<LeaderLaw>,
-    base_goal_m: Vec3,
-    law_references: Vec<crate::control::pid::Reference>,
+    base_step: Option<BaseStep>,
     plans: u64,
     last_best_return: f32,
     /// CEM iterations the last plan ran.
@@ -461,10 +457,7 @@ impl MpcController {
             reference: None,
             correction_m: Vec3::ZERO,
             base: residual_base,
-            base_before: None,
-            law: None,
-            base_goal_m: Vec3::ZERO,
-            law_references: Vec::new(),
+            base_step: None,
             plans: 0,
             last_best_return: 0.0,
             last_iterations: 0,
@@ -591,18 +584,18 @@ impl MpcController {
                     };
                     sim.set_state(&start);
                     // With `residual`, the team's PID as it was before this step, flying on.
-                    let mut team = self.base_before.clone();
+                    let mut team = self
+                        .base_step
+                        .as_ref()
+                        .map(|b| (b.before.clone(), b.goal_m));
                     for t in 0..h {
                         let now = sim.true_state();
                         let a = seqs[c * h + t];
                         match &mut team {
-                            Some(team) => {
+                            Some((team, goal)) => {
                                 sticks.resize(now.drones.len(), Stick::from_array([0.0; 4]));
-                                team.act(&now, self.base_goal_m, &mut sticks);
-                                let lead = &mut sticks[self.leader];
-                                lead.roll = (lead.roll + a[0]).clamp(-1.0, 1.0);
-                                lead.pitch = (lead.pitch + a[1]).clamp(-1.0, 1.0);
-                                lead.throttle = (lead.throttle + a[3]).clamp(-1.0, 1.0);
+                                team.act(&now, *goal, &mut sticks);
+                                correct(&mut sticks[self.leader], a);
                             }
                             None => self.joint_action(&now, a, &mut sticks),
                         }
@@ -694,10 +687,6 @@ impl MpcController {
         let h = self.cfg.horizon;
         let current = state.to_vector();
         let targets = self.targets(state, goal);
-        self.law_references = match &self.law {
-            Some(law) => law.references(h),
-            None => Vec::new(),
-        };
         match self.cfg.optimizer {
             Optimizer::Random => {
                 let n = self.cfg.sequences;
@@ -781,6 +770,24 @@ impl MpcController {
             }
         }
     }
+}
+
+/// What a plan's rollouts fly of the PID team with `residual`: its leader law after the
+/// present step and that law's reference at each step of the horizon (the learned model's
+/// rollouts), and the team as it was before the step with the goal (the oracle's, which fly
+/// copies of it).
+struct BaseStep {
+    law: LeaderLaw,
+    references: Vec<crate::control::pid::Reference>,
+    before: TeamController,
+    goal_m: Vec3,
+}
+
+/// Adds a planned correction (roll, pitch, —, throttle) to a stick, within the stick's range.
+fn correct(stick: &mut Stick, c: [f32; 4]) {
+    stick.roll = (stick.roll + c[0]).clamp(-1.0, 1.0);
+    stick.pitch = (stick.pitch + c[1]).clamp(-1.0, 1.0);
+    stick.throttle = (stick.throttle + c[3]).clamp(-1.0, 1.0);
 }
 
 /// Rows per tile: a tile's states, inputs and activations stay in cache through all H steps.
@@ -912,7 +919,7 @@ impl Rollouts<'_> {
                 let a = self.seqs[(r / p) * h + t];
                 (plan[0][i], plan[1][i], plan[2][i]) = (a[0], a[1], a[3]);
             }
-            let base = mpc.law.as_ref().map(|l| (l, &mpc.law_references[t]));
+            let base = mpc.base_step.as_ref().map(|b| (&b.law, &b.references[t]));
             mpc.imagined.joint_actions(lanes, plan, base, sticks);
             // Members and the network's normalized inputs.
             let (sn, an) = (&model.state_norm, &model.action_norm);
@@ -1008,23 +1015,26 @@ impl Controller for MpcController {
         if let Some(team) = &mut self.base {
             team.reset();
         }
-        self.base_before = None;
-        self.law = None;
+        self.base_step = None;
         // A recorded iteration count is kept: a replayed switch into MPC resets the planner
         // after the count for that very step was given.
     }
 
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
         if let Some(team) = &mut self.base {
-            self.base_before = Some(team.clone());
-            self.base_goal_m = goal_m;
+            let before = team.clone();
             team.act(state, goal_m, actions);
-            self.law = team.leader_law(goal_m);
+            let law = team
+                .leader_law(goal_m)
+                .expect("the PID team has a reference once it has acted");
+            self.base_step = Some(BaseStep {
+                references: law.references(self.cfg.horizon),
+                law,
+                before,
+                goal_m,
+            });
             let c = self.plan(state, goal_m);
-            let lead = &mut actions[self.leader];
-            lead.roll = (lead.roll + c[0]).clamp(-1.0, 1.0);
-            lead.pitch = (lead.pitch + c[1]).clamp(-1.0, 1.0);
-            lead.throttle = (lead.throttle + c[3]).clamp(-1.0, 1.0);
+            correct(&mut actions[self.leader], c);
             return;
         }
         let leader = self.plan(state, goal_m);
