@@ -25,7 +25,7 @@ pub enum BenchError {
     Read(#[from] crate::record::reader::ReadError),
     /// A recording did not replay.
     #[error(transparent)]
-    Replay(#[from] crate::record::replay::ReplayError),
+    Replay(#[from] crate::record::RecordingError),
     /// The planner or the training failed.
     #[error(transparent)]
     Pets(#[from] crate::pets::PetsError),
@@ -138,7 +138,8 @@ pub fn bench_recording(
 ) -> Result<RecordingBenchResult, BenchError> {
     use crate::control::modal::ModalController;
     use crate::control::Mode;
-    use crate::record::{replay, Recorder, Recording, SessionInfo};
+    use crate::record::{Recorder, Recording, SessionInfo};
+    use crate::session::replay;
     use crate::session::{Session, SessionParts};
     let s = base.clone();
     let episodes = (sim_seconds / s.episode.duration_s as f64).ceil().max(1.0) as u64;

@@ -71,7 +71,8 @@ fn golden_recordings_replay_bit_for_bit() {
 #[test]
 fn replay_names_the_first_differing_step_and_field() {
     use skyhaul::record::messages::StateMsg;
-    use skyhaul::record::{replay, Recording};
+    use skyhaul::record::Recording;
+    use skyhaul::session::replay;
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("a.mcap");
     let fly = run(&[

@@ -6,8 +6,9 @@ use skyhaul::control::modal::ModalController;
 use skyhaul::control::{Controller, Mode};
 use skyhaul::episode::EpisodeRunner;
 use skyhaul::record::messages::F32;
-use skyhaul::record::{inspect, replay, Recorder, Recording, SessionInfo};
+use skyhaul::record::{inspect, Recorder, Recording, SessionInfo};
 use skyhaul::scenario::Scenario;
+use skyhaul::session::replay;
 use std::sync::OnceLock;
 
 /// A small, valid recording (two short episodes), made once.

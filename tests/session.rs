@@ -48,6 +48,7 @@ fn learning(
         },
         planner,
         models_prefix: prefix.to_path_buf(),
+        window_s: 3600.0,
     }
 }
 
@@ -143,7 +144,7 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
     assert_eq!(seen.last().map(|e| e.0.as_str()), Some("end"), "{seen:?}");
 
     let rec = skyhaul::record::Recording::read(&record).unwrap();
-    let outcome = skyhaul::record::replay(&rec, "dashboard.mcap", true).unwrap();
+    let outcome = skyhaul::session::replay(&rec, "dashboard.mcap", true).unwrap();
     assert!(outcome.episodes >= 2, "{outcome:?}");
     assert!(
         outcome.first_difference.is_none(),
@@ -193,11 +194,18 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
     });
     assert_eq!(dashboard.lock().unwrap().mode, "TELEOP");
     tx.send(SimCommand::Key(KeyAction::Learn)).unwrap();
+    // `l` while it trains changes nothing: the next model is still model-2 (regression: it
+    // used to count the refused `l` and name the next one model-3).
+    tx.send(SimCommand::Key(KeyAction::Learn)).unwrap();
     wait_until("the learned model", Duration::from_secs(120), || {
         dashboard.lock().unwrap().learning.contains("model-1 flies")
     });
     let learned = dashboard.lock().unwrap().learning.clone();
     assert!(learned.contains("validation"), "{learned}");
+    match dashboard.lock().unwrap().learned.clone() {
+        Some(Ok((name, rows))) => assert!(name == "model-1" && rows > 0, "{name} {rows}"),
+        other => panic!("the dashboard does not say what was learned: {other:?}"),
+    }
     tx.send(SimCommand::Key(KeyAction::Mpc)).unwrap();
     wait_until("MPC", Duration::from_secs(30), || {
         dashboard.lock().unwrap().mode == "MPC"
@@ -227,7 +235,7 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
     let rec = skyhaul::record::Recording::read(&record).unwrap();
     let names: Vec<&str> = rec.attachments.iter().map(|a| a.name.as_str()).collect();
     assert_eq!(names, ["model-1", "model-2"]);
-    let outcome = skyhaul::record::replay(&rec, "learn.mcap", true).unwrap();
+    let outcome = skyhaul::session::replay(&rec, "learn.mcap", true).unwrap();
     assert!(
         outcome.first_difference.is_none(),
         "{:?}",

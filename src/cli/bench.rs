@@ -81,6 +81,7 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
                 .config(1, (crate::pets::planner::default_threads() / 2).max(1))?,
             planner: planner.clone(),
             models_prefix: PathBuf::new(),
+            window_s: TuiArgs::default().learn_window_s,
         };
         let mut figures = Vec::new();
         for mode in [Mode::Teleop, Mode::Mpc] {

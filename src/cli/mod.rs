@@ -8,11 +8,9 @@ use crate::control::{Controller, Mode, OperatorInput};
 use crate::episode::EpisodeSummary;
 use crate::pets::planner::PlannerConfig;
 use crate::record::reader::Inspection;
-use crate::record::{
-    default_recording_path, inspect, recover, replay, Recorder, Recording, SessionInfo,
-};
+use crate::record::{default_recording_path, inspect, recover, Recorder, Recording, SessionInfo};
 use crate::scenario::Scenario;
-use crate::session::{Pacer, Session, SessionParts};
+use crate::session::{replay, Pacer, Session, SessionParts};
 use clap::{Parser, Subcommand};
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -33,6 +33,14 @@ pub struct TuiArgs {
     /// The models `l` learns (trained on half the cores, at the lowest priority).
     #[command(flatten, next_help_heading = "Learning in the dashboard (l)")]
     pub train: TrainOpts,
+    /// `l` trains on the latest this many simulated seconds of the session (older flight is
+    /// let go: memory and training time stay bounded).
+    #[arg(
+        long,
+        default_value_t = 3600.0,
+        help_heading = "Learning in the dashboard (l)"
+    )]
+    pub learn_window_s: f64,
 }
 
 impl Default for TuiArgs {
@@ -97,6 +105,7 @@ pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
             Err(_) => args.planner.config(&scenario, seed),
         },
         models_prefix,
+        window_s: args.learn_window_s,
     };
     install_interrupt_handler();
     let scenario_for_bus = scenario.clone();

@@ -163,6 +163,10 @@ pub struct DatasetBuilder {
     dt_s: f64,
     /// Rows dropped by the filter.
     pub dropped: usize,
+    /// The most rows kept (the oldest go first), if bounded.
+    max_rows: Option<usize>,
+    /// Rows let go to stay within `max_rows`.
+    pub forgotten: usize,
 }
 
 impl DatasetBuilder {
@@ -194,7 +198,16 @@ impl DatasetBuilder {
             episode: Vec::new(),
             dt_s: s.world.control_dt_s as f64,
             dropped: 0,
+            max_rows: None,
+            forgotten: 0,
         }
+    }
+
+    /// Keeps only the latest `max_rows` rows (a window of the latest flight), so that a long
+    /// session's data and training time stay bounded. Rows go when an episode ends.
+    pub fn keeping_latest(mut self, max_rows: usize) -> DatasetBuilder {
+        self.max_rows = Some(max_rows);
+        self
     }
 
     fn plausible(&self, state: &[f32], action: &[f32], delta: &[f32]) -> bool {
@@ -261,6 +274,16 @@ impl DatasetBuilder {
             self.data.deltas.extend(d);
             self.data.header.rows += 1;
             self.data.header.sim_time_s += self.dt_s;
+        }
+        if let Some(max) = self.max_rows.filter(|m| self.data.header.rows > *m) {
+            let h = &mut self.data.header;
+            let extra = h.rows - max;
+            self.data.states.drain(..extra * h.state_dim);
+            self.data.actions.drain(..extra * h.action_dim);
+            self.data.deltas.drain(..extra * h.state_dim);
+            h.rows = max;
+            h.sim_time_s = max as f64 * self.dt_s;
+            self.forgotten += extra;
         }
     }
 
@@ -438,5 +461,31 @@ mod tests {
         let mut heavier = s.clone();
         heavier.payload.mass_kg += 0.1;
         assert_ne!(scenario_hash(&s), scenario_hash(&heavier));
+    }
+
+    #[test]
+    fn a_bounded_builder_keeps_the_latest_rows() {
+        let mut s = Scenario::default();
+        s.episode.duration_s = 1.5;
+        let fly = |builder: &mut DatasetBuilder| {
+            let mut pid = crate::control::team::TeamController::new(&s);
+            builder
+                .fly(&s, &mut pid, 1..4, &|_, _| Vec::new(), &mut || {})
+                .unwrap();
+        };
+        let mut all = DatasetBuilder::new(&s);
+        fly(&mut all);
+        let all = all.finish();
+        let mut window = DatasetBuilder::new(&s).keeping_latest(50);
+        fly(&mut window);
+        let forgotten = window.forgotten;
+        let window = window.finish();
+        assert!(all.len() > 80, "{} rows", all.len());
+        assert_eq!((window.len(), forgotten), (50, all.len() - 50));
+        let tail = |v: &[f32], width: usize| v[v.len() - 50 * width..].to_vec();
+        let (sd, ad) = (all.header.state_dim, all.header.action_dim);
+        assert_eq!(window.states, tail(&all.states, sd));
+        assert_eq!(window.actions, tail(&all.actions, ad));
+        assert_eq!(window.deltas, tail(&all.deltas, sd));
     }
 }

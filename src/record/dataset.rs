@@ -1,7 +1,7 @@
 //! Flight data for learning from a recording: the transitions of its states and actions.
 
 use super::messages::{ActionMsg, EpisodeEventMsg, StateMsg};
-use super::replay::ReplayError;
+use super::reader::RecordingError;
 use super::{schema, Recording};
 use crate::pets::dataset::{Dataset, DatasetBuilder};
 use crate::scenario::Scenario;
@@ -10,21 +10,21 @@ use crate::scenario::Scenario;
 /// A recording that cannot be read, or holds no usable scenario, is an error saying so. The
 /// state before an episode's first step is not recorded; it is rebuilt from the recorded
 /// scenario and the episode's seed (the simulation starts the same way every time).
-pub fn dataset_from_recording(rec: &Recording, name: &str) -> Result<Dataset, ReplayError> {
+pub fn dataset_from_recording(rec: &Recording, name: &str) -> Result<Dataset, RecordingError> {
     let session = rec.session(name)?;
     let scenario = Scenario::from_recorded_toml(&session.scenario_toml, name)
-        .map_err(|e| ReplayError::Invalid(e.to_string()))?;
+        .map_err(|e| RecordingError::Invalid(e.to_string()))?;
     let states: Vec<StateMsg> = rec
         .decode(schema::STATE.name)
-        .map_err(ReplayError::Invalid)?;
+        .map_err(RecordingError::Invalid)?;
     let actions: Vec<ActionMsg> = rec
         .decode(schema::ACTION.name)
-        .map_err(ReplayError::Invalid)?;
+        .map_err(RecordingError::Invalid)?;
     let actions: std::collections::BTreeMap<(u64, u64), &ActionMsg> =
         actions.iter().map(|a| ((a.episode, a.step), a)).collect();
     let events: Vec<EpisodeEventMsg> = rec
         .decode(schema::EPISODE.name)
-        .map_err(ReplayError::Invalid)?;
+        .map_err(RecordingError::Invalid)?;
     let seeds: std::collections::BTreeMap<u64, u64> = events
         .iter()
         .filter(|e| e.event == "start")
@@ -40,7 +40,9 @@ pub fn dataset_from_recording(rec: &Recording, name: &str) -> Result<Dataset, Re
             _ if s.step == 0 => match seeds.get(&s.episode) {
                 Some(&seed) => Some(
                     crate::episode::EpisodeRunner::new(&scenario, s.episode, seed)
-                        .map_err(|e| ReplayError::Invalid(format!("episode {}: {e}", s.episode)))?
+                        .map_err(|e| {
+                            RecordingError::Invalid(format!("episode {}: {e}", s.episode))
+                        })?
                         .sim()
                         .true_state(),
                 ),

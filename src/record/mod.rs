@@ -1,14 +1,13 @@
-//! Recording and replay: every session written to MCAP (JSON messages with JSON Schemas, zstd
-//! chunks, Foxglove scene topics), read back whole or damaged, replayed bit for bit.
+//! Recordings as files: every session written to MCAP (JSON messages with JSON Schemas, zstd
+//! chunks, Foxglove scene topics) and read back whole or damaged. Pure I/O: replaying a
+//! recording is the session's job ([`crate::session::replay`]).
 
 pub mod dataset;
 pub mod messages;
 pub mod reader;
-pub mod replay;
 pub mod schema;
 pub mod writer;
 
 pub use dataset::dataset_from_recording;
-pub use reader::{inspect, recover, Recording};
-pub use replay::{replay, ReplayOutcome};
+pub use reader::{inspect, recover, Recording, RecordingError};
 pub use writer::{default_recording_path, RecordError, Recorder, SessionInfo};

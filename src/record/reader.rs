@@ -40,6 +40,17 @@ pub enum ReadError {
     },
 }
 
+/// A recording whose contents cannot be used (replayed, or turned into a dataset).
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    /// The file is not a usable recording.
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    /// The recording's contents do not make sense.
+    #[error("{0}")]
+    Invalid(String),
+}
+
 /// A channel of a recording.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ChannelInfo {

@@ -51,6 +51,9 @@ pub struct Dashboard {
     pub planning_ms: f64,
     /// Learning progress (or why there is none).
     pub learning: String,
+    /// How the last `l` ended, for programs watching the dashboard (the bench): the model's
+    /// name and the transitions it trained on, or why it failed.
+    pub learned: Option<Result<(String, usize), String>>,
     /// Recording file (or "off").
     pub recording: String,
     /// Zenoh endpoint (or "off").
@@ -99,6 +102,7 @@ impl Dashboard {
             paused: false,
             planning_ms: 0.0,
             learning: "off".into(),
+            learned: None,
             session_time_s: 0.0,
             recording: "off".into(),
             zenoh: "off".into(),

@@ -25,6 +25,9 @@ pub struct LiveLearning {
     /// Learned model `k` is saved as `<prefix>.model-<k>.safetensors` (the prefix is the
     /// recording's path without `.mcap`).
     pub models_prefix: PathBuf,
+    /// `l` trains on the latest this many simulated seconds of the session (older flight is let
+    /// go, so memory and training time stay bounded in a long session).
+    pub window_s: f64,
 }
 
 impl LiveLearning {
@@ -223,17 +226,15 @@ pub fn bench_dashboard_training(
     send(KeyAction::Learn);
     let started = Instant::now();
     let mut samples = vec![(started, now())];
-    let rows = loop {
+    let rows: Result<usize, String> = loop {
         std::thread::sleep(Duration::from_millis(100));
         samples.push((Instant::now(), now()));
         let d = dashboard.lock().expect("dashboard lock");
-        if d.learning.contains("flies MPC") || d.learning.contains("failed") || stopped() {
-            break d
-                .learning
-                .rsplit(" · ")
-                .next()
-                .and_then(|r| r.trim_end_matches(" rows").parse().ok())
-                .unwrap_or(0);
+        match &d.learned {
+            Some(Ok((_, rows))) => break Ok(*rows),
+            Some(Err(why)) => break Err(format!("learning failed: {why}")),
+            None if stopped() => break Ok(0),
+            None => {}
         }
     };
     let training_wall_s = started.elapsed().as_secs_f64();
@@ -243,6 +244,7 @@ pub fn bench_dashboard_training(
         .map_err(|_| super::TuiError::Other("the simulation thread panicked".into()))?;
     let _ = std::fs::remove_dir_all(&dir);
     result?;
+    let rows = rows.map_err(super::TuiError::Other)?;
     let last = samples.last().expect("a sample");
     let mut worst = f64::INFINITY;
     for (i, a) in samples.iter().enumerate() {

@@ -187,7 +187,8 @@ pub fn simulation_loop(
     let mut sim_elapsed = 0.0f64;
     let mut quit = false;
     // What `l` learns from: every transition flown in the session.
-    let mut flown = crate::pets::dataset::DatasetBuilder::new(s);
+    let window_rows = (opts.learning.window_s / s.world.control_dt_s as f64).ceil() as usize;
+    let mut flown = crate::pets::dataset::DatasetBuilder::new(s).keeping_latest(window_rows);
     let mut trainer: Option<super::learning::Trainer> = None;
     let mut learned = 0usize;
     let mut mpc_available = opts.mpc.is_ok();
@@ -248,9 +249,13 @@ pub fn simulation_loop(
                         Ok(_) => {}
                     },
                     KeyAction::Learn => {
+                        let was_learning = trainer.is_some();
                         message = start_learning(s, &opts, &flown, &mut trainer, learned + 1);
-                        if trainer.is_some() {
+                        // `l` while a model trains changes nothing (the next model keeps its
+                        // number).
+                        if !was_learning && trainer.is_some() {
                             learned += 1;
+                            dashboard.lock().expect("dashboard lock").learned = None;
                         }
                     }
                     KeyAction::Pause => paused = !paused,
@@ -388,18 +393,19 @@ pub fn simulation_loop(
                                     Ok(()) => format!("{name} saved to {}", path.display()),
                                     Err(why) => format!("{name} not saved: {why}"),
                                 };
-                                format!(
+                                let text = format!(
                                     "{name} flies MPC (m) · validation {:.3} vs constant {:.3} · {rows} rows",
                                     report.validation_mse, report.constant_baseline_mse
-                                )
+                                );
+                                (text, Ok((name, rows)))
                             }
                             Err(why) => {
                                 message = format!("learning failed: {why}");
-                                "learning failed (l: again)".into()
+                                ("learning failed (l: again)".into(), Err(why.to_string()))
                             }
                         };
                         let mut d = dashboard.lock().expect("dashboard lock");
-                        d.learning = text;
+                        (d.learning, d.learned) = (text.0, Some(text.1));
                         d.version += 1;
                         break;
                     }

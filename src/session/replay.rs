@@ -2,12 +2,12 @@
 //! recorded operator inputs at their steps and the recorded actions, and compare every state bit
 //! for bit. With `replan`, the controllers are re-run too and their actions compared.
 
-use super::messages::{ActionMsg, ControllerMsg, EpisodeEventMsg, InputMsg, StateMsg};
-use super::reader::{ReadError, Recording};
-use super::schema;
+use super::{Session, SessionError, SessionParts};
 use crate::control::modal::ModalController;
 use crate::control::{Controller, Mode, OperatorInput};
-use crate::episode::{EpisodeRunner, EpisodeSummary};
+use crate::episode::EpisodeSummary;
+use crate::record::messages::{ActionMsg, ControllerMsg, EpisodeEventMsg, InputMsg, StateMsg};
+use crate::record::{schema, Recording, RecordingError};
 use crate::scenario::Scenario;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -57,14 +57,10 @@ pub struct ReplayOutcome {
 }
 
 /// A recording that cannot be replayed.
-#[derive(Debug, thiserror::Error)]
-pub enum ReplayError {
-    /// The file is not a usable recording.
-    #[error(transparent)]
-    Read(#[from] ReadError),
-    /// The recording's contents do not make sense.
-    #[error("{0}")]
-    Invalid(String),
+pub type ReplayError = RecordingError;
+
+fn sim_error(e: SessionError) -> ReplayError {
+    ReplayError::Invalid(e.to_string())
 }
 
 fn bits_equal(recorded: f32, replayed: f32) -> bool {
@@ -84,7 +80,7 @@ pub fn session_controller(
     scenario: &Scenario,
     name: &str,
     rec: &Recording,
-) -> Result<Box<dyn Controller>, String> {
+) -> Result<ModalController, String> {
     let mode = match name {
         "pid" => Mode::Pid,
         "teleop" => Mode::Teleop,
@@ -114,17 +110,15 @@ pub fn session_controller(
     for (name, planner) in planners {
         controller.add_planner(&name, planner);
     }
-    Ok(Box::new(controller))
+    Ok(controller)
 }
 
-/// Replays a recording. `path` names it in errors.
+/// Replays a recording through a [`Session`] (no recorder, no bus). `path` names it in errors.
 pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome, ReplayError> {
-    let session = rec.session(path)?;
-    let scenario = Scenario::from_recorded_toml(
-        &session.scenario_toml,
-        &format!("{path} (recorded scenario)"),
-    )
-    .map_err(|e| ReplayError::Invalid(e.to_string()))?;
+    let info = rec.session(path)?;
+    let scenario =
+        Scenario::from_recorded_toml(&info.scenario_toml, &format!("{path} (recorded scenario)"))
+            .map_err(|e| ReplayError::Invalid(e.to_string()))?;
     let invalid = ReplayError::Invalid;
     let events: Vec<EpisodeEventMsg> = rec.decode(schema::EPISODE.name).map_err(invalid)?;
     let actions: Vec<ActionMsg> = rec.decode(schema::ACTION.name).map_err(invalid)?;
@@ -143,17 +137,18 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
     for s in &states {
         states_at.insert((s.episode, s.step), s);
     }
-    let mut inputs_at: BTreeMap<(u64, u64), Vec<OperatorInput>> = BTreeMap::new();
+    let mut inputs_at: BTreeMap<(u64, u64), Vec<(OperatorInput, &'static str)>> = BTreeMap::new();
     for i in &inputs {
         inputs_at
             .entry((i.episode, i.step))
             .or_default()
-            .push(i.input.clone());
+            .push((i.input.clone(), "recording"));
     }
-    let mut controller = if replan {
-        Some(session_controller(&scenario, &session.controller, rec).map_err(invalid)?)
+    // Without --replan the controller is never consulted: the recorded actions fly.
+    let controller = if replan {
+        session_controller(&scenario, &info.controller, rec).map_err(invalid)?
     } else {
-        None
+        ModalController::with_planner(&scenario, Mode::Pid, None)
     };
 
     let mut outcome = ReplayOutcome {
@@ -164,88 +159,57 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
         summaries: Vec::new(),
         damage: rec.damage.clone(),
     };
+    let mut parts = Some(SessionParts {
+        scenario,
+        base_seed: 0,
+        controller,
+        recorder: None,
+        bus: None,
+        hold_mode: false,
+    });
+    let mut session: Option<Session> = None;
     for start in events.iter().filter(|e| e.event == "start") {
         let episode = start.episode;
-        let mut runner = EpisodeRunner::new(&scenario, episode, start.seed)
-            .map_err(|e| ReplayError::Invalid(format!("episode {episode}: {e}")))?;
-        if let Some(c) = controller.as_mut() {
-            c.reset();
-        }
+        let started = match (session.as_mut(), parts.take()) {
+            (Some(s), _) => s.next_episode_at(episode, start.seed),
+            (None, Some(p)) => Session::start_at(p, episode, start.seed).map(|s| {
+                session = Some(s);
+            }),
+            (None, None) => unreachable!("the session starts with the first episode"),
+        };
+        started.map_err(|e| ReplayError::Invalid(format!("episode {episode}: {e}")))?;
+        let session = session.as_mut().expect("started above");
         outcome.episodes += 1;
         let mut step = 0u64;
         while let Some(recorded_action) = actions_at.get(&(episode, step)) {
-            if runner.is_done() {
+            if session.episode_done() {
                 return Err(ReplayError::Invalid(format!(
                     "episode {episode}: the replay ended at step {step} but the recording goes on"
                 )));
             }
-            let step_inputs = inputs_at.get(&(episode, step)).cloned().unwrap_or_default();
-            let recorded_sticks = recorded_action.to_sticks();
-            let report = match controller.as_mut() {
-                Some(c) => {
-                    if let Some(d) = diagnostics_at.get(&(episode, step)) {
-                        c.follow_recorded(d);
-                    }
-                    let report = runner
-                        .step(c.as_mut(), &step_inputs)
-                        .map_err(|e| ReplayError::Invalid(e.to_string()))?;
-                    let replanned = ActionMsg::new(episode, step, 0.0, c.name(), &report.actions);
-                    for (d, (rec_stick, new_stick)) in recorded_action
-                        .sticks
-                        .iter()
-                        .zip(&replanned.sticks)
-                        .enumerate()
-                    {
-                        for (k, name) in
-                            ["roll", "pitch", "yaw_rate", "throttle"].iter().enumerate()
-                        {
-                            if !bits_equal(rec_stick[k].0, new_stick[k].0) {
-                                outcome.first_difference = Some(Difference {
-                                    episode,
-                                    step,
-                                    channel: schema::ACTION.name.into(),
-                                    field: format!("sticks[{d}].{name}"),
-                                    recorded: show(rec_stick[k].0),
-                                    replayed: show(new_stick[k].0),
-                                });
-                                return Ok(outcome);
-                            }
-                        }
-                    }
-                    report
+            let step_inputs = inputs_at.get(&(episode, step)).map_or(&[][..], |v| v);
+            let report = if replan {
+                if let Some(d) = diagnostics_at.get(&(episode, step)) {
+                    session.follow_recorded(d);
                 }
-                None => runner
-                    .step_replayed(&step_inputs, recorded_sticks)
-                    .map_err(|e| ReplayError::Invalid(e.to_string()))?,
+                let report = session.step(step_inputs).map_err(sim_error)?;
+                let replanned = ActionMsg::new(episode, step, 0.0, "", &report.actions);
+                if let Some(d) = first_stick_difference(recorded_action, &replanned) {
+                    outcome.first_difference = Some(d);
+                    return Ok(outcome);
+                }
+                report
+            } else {
+                session
+                    .step_recorded(step_inputs, recorded_action.to_sticks())
+                    .map_err(sim_error)?
             };
             outcome.steps += 1;
             if let Some(recorded_state) = states_at.get(&(episode, step)) {
                 let replayed = StateMsg::new(episode, step, report.time_s, &report.state);
-                let want = recorded_state.named_values();
-                let got = replayed.named_values();
-                if want.len() != got.len() {
-                    outcome.first_difference = Some(Difference {
-                        episode,
-                        step,
-                        channel: schema::STATE.name.into(),
-                        field: "(number of values)".into(),
-                        recorded: want.len().to_string(),
-                        replayed: got.len().to_string(),
-                    });
+                if let Some(d) = first_state_difference(recorded_state, &replayed) {
+                    outcome.first_difference = Some(d);
                     return Ok(outcome);
-                }
-                for ((name, w), (_, g)) in want.iter().zip(&got) {
-                    if !bits_equal(*w, *g) {
-                        outcome.first_difference = Some(Difference {
-                            episode,
-                            step,
-                            channel: schema::STATE.name.into(),
-                            field: name.clone(),
-                            recorded: show(*w),
-                            replayed: show(*g),
-                        });
-                        return Ok(outcome);
-                    }
                 }
             }
             step += 1;
@@ -255,7 +219,7 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
             .iter()
             .find(|e| e.event == "end" && e.episode == episode)
             .and_then(|e| e.summary.clone());
-        let summary = runner.summary();
+        let summary = session.runner().summary();
         if let Some(end) = recorded_end {
             let interrupted = end.termination == "interrupted";
             if !interrupted && end.termination != summary.termination {
@@ -273,4 +237,49 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
         outcome.summaries.push(summary);
     }
     Ok(outcome)
+}
+
+/// The first stick whose bits differ between the recorded and the re-run action.
+fn first_stick_difference(recorded: &ActionMsg, replanned: &ActionMsg) -> Option<Difference> {
+    for (d, (rec_stick, new_stick)) in recorded.sticks.iter().zip(&replanned.sticks).enumerate() {
+        for (k, name) in ["roll", "pitch", "yaw_rate", "throttle"].iter().enumerate() {
+            if !bits_equal(rec_stick[k].0, new_stick[k].0) {
+                return Some(Difference {
+                    episode: recorded.episode,
+                    step: recorded.step,
+                    channel: schema::ACTION.name.into(),
+                    field: format!("sticks[{d}].{name}"),
+                    recorded: show(rec_stick[k].0),
+                    replayed: show(new_stick[k].0),
+                });
+            }
+        }
+    }
+    None
+}
+
+/// The first state value whose bits differ between the recording and the replay.
+fn first_state_difference(recorded: &StateMsg, replayed: &StateMsg) -> Option<Difference> {
+    let (episode, step) = (recorded.episode, recorded.step);
+    let difference = |field: String, recorded: String, replayed: String| Difference {
+        episode,
+        step,
+        channel: schema::STATE.name.into(),
+        field,
+        recorded,
+        replayed,
+    };
+    let want = recorded.named_values();
+    let got = replayed.named_values();
+    if want.len() != got.len() {
+        return Some(difference(
+            "(number of values)".into(),
+            want.len().to_string(),
+            got.len().to_string(),
+        ));
+    }
+    want.iter()
+        .zip(&got)
+        .find(|((_, w), (_, g))| !bits_equal(*w, *g))
+        .map(|((name, w), (_, g))| difference(name.clone(), show(*w), show(*g)))
 }

@@ -1,6 +1,6 @@
 //! A flight session: the one loop that flies episodes and hands every step to the recorder and
-//! the bus. `fly`, the dashboard and the bench's recording figure all fly through it, so a
-//! session records, publishes and ends episodes the same way wherever it runs.
+//! the bus. `fly`, the dashboard, [`replay`] and the bench's recording figure all fly through
+//! it, so a session records, publishes, ends and replays episodes the same way wherever it runs.
 //!
 //! What a session does not own: where inputs come from (an input script, the keyboard, remote
 //! commands) and pacing policy; the caller passes inputs to [`Session::step`] and paces with a
@@ -8,7 +8,7 @@
 
 use crate::bus::Bus;
 use crate::control::modal::ModalController;
-use crate::control::{Controller, Mode, OperatorInput};
+use crate::control::{Controller, Mode, OperatorInput, Stick};
 use crate::episode::{episode_seed, EpisodeRunner, EpisodeSummary, StepReport};
 use crate::record::messages::{EpisodeEventMsg, F32};
 use crate::record::{RecordError, Recorder};
@@ -18,6 +18,9 @@ use std::panic::AssertUnwindSafe;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+pub mod replay;
+pub use replay::{replay, ReplayOutcome};
 
 /// What can end a session early.
 #[derive(Debug, thiserror::Error)]
@@ -70,7 +73,14 @@ pub struct Session {
 impl Session {
     /// Starts the session's first episode.
     pub fn start(parts: SessionParts) -> Result<Session, SessionError> {
-        let runner = new_runner(&parts.scenario, parts.base_seed, 0)?;
+        let seed = episode_seed(parts.base_seed, 0);
+        Session::start_at(parts, 0, seed)
+    }
+
+    /// Starts the session at episode `episode` flown from `seed` (a replay starts where the
+    /// recording did).
+    pub fn start_at(parts: SessionParts, episode: u64, seed: u64) -> Result<Session, SessionError> {
+        let runner = new_runner(&parts.scenario, episode, seed)?;
         let mut session = Session {
             scenario: parts.scenario,
             base_seed: parts.base_seed,
@@ -144,14 +154,40 @@ impl Session {
         &mut self,
         inputs: &[(OperatorInput, &'static str)],
     ) -> Result<StepReport, SessionError> {
+        self.fly(inputs, None)
+    }
+
+    /// Flies one control step with recorded actions (a replay without `--replan`): the
+    /// controller is not consulted and no observation is drawn.
+    pub fn step_recorded(
+        &mut self,
+        inputs: &[(OperatorInput, &'static str)],
+        actions: Vec<Stick>,
+    ) -> Result<StepReport, SessionError> {
+        self.fly(inputs, Some(actions))
+    }
+
+    /// Brings the controller to where a recorded step's diagnostics say it was (how far a
+    /// deadline-limited plan got), so that re-running it reproduces the step.
+    pub fn follow_recorded(&mut self, diagnostics: &serde_json::Value) {
+        self.controller.follow_recorded(diagnostics);
+    }
+
+    fn fly(
+        &mut self,
+        inputs: &[(OperatorInput, &'static str)],
+        recorded: Option<Vec<Stick>>,
+    ) -> Result<StepReport, SessionError> {
         let mut all: Vec<(OperatorInput, &'static str)> = std::mem::take(&mut self.carried);
         all.extend(inputs.iter().cloned());
         let (inputs, sources): (Vec<OperatorInput>, Vec<&str>) = all.into_iter().unzip();
         let episode = self.runner.episode();
         let runner = &mut self.runner;
         let controller = &mut self.controller;
-        let stepped =
-            std::panic::catch_unwind(AssertUnwindSafe(|| runner.step(controller, &inputs)));
+        let stepped = std::panic::catch_unwind(AssertUnwindSafe(|| match recorded {
+            Some(actions) => runner.step_replayed(&inputs, actions),
+            None => runner.step(controller, &inputs),
+        }));
         let report = match stepped {
             Ok(r) => r.map_err(|source| SessionError::Sim { episode, source })?,
             Err(panic) => {
@@ -196,11 +232,9 @@ impl Session {
 
     /// Ends the current episode if it has not ended and starts the next one.
     pub fn next_episode(&mut self) -> Result<(), SessionError> {
-        self.end_episode()?;
+        let next = self.runner.episode() + 1;
         let held = self.controller.mode();
-        self.runner = new_runner(&self.scenario, self.base_seed, self.runner.episode() + 1)?;
-        self.ended = false;
-        self.begin_episode()?;
+        self.next_episode_at(next, episode_seed(self.base_seed, next))?;
         // The reset went back to the start mode; the operator's choice is an input of the new
         // episode's first step, so the recording (and its replay) holds it too.
         if self.hold_mode && held != self.controller.mode() {
@@ -208,6 +242,15 @@ impl Session {
                 .push((OperatorInput::Mode { mode: held }, "session"));
         }
         Ok(())
+    }
+
+    /// Ends the current episode if it has not ended and starts episode `episode` flown from
+    /// `seed` (a replay follows the recorded episodes and seeds).
+    pub fn next_episode_at(&mut self, episode: u64, seed: u64) -> Result<(), SessionError> {
+        self.end_episode()?;
+        self.runner = new_runner(&self.scenario, episode, seed)?;
+        self.ended = false;
+        self.begin_episode()
     }
 
     /// The mode the next step flies in (the held mode where one is carried over).
@@ -267,9 +310,8 @@ impl Session {
     }
 }
 
-fn new_runner(s: &Scenario, base_seed: u64, episode: u64) -> Result<EpisodeRunner, SessionError> {
-    EpisodeRunner::new(s, episode, episode_seed(base_seed, episode))
-        .map_err(|source| SessionError::Sim { episode, source })
+fn new_runner(s: &Scenario, episode: u64, seed: u64) -> Result<EpisodeRunner, SessionError> {
+    EpisodeRunner::new(s, episode, seed).map_err(|source| SessionError::Sim { episode, source })
 }
 
 /// Paces control steps to the wall clock at a (changeable) multiple of real time. A pacer that
