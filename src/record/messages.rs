@@ -3,7 +3,7 @@
 //! bit for bit; a non-finite value is written as `null` and read back as NaN.
 
 use crate::control::{OperatorInput, Stick};
-use crate::episode::{EpisodeSummary, StepReport};
+use crate::episode::{EpisodeRunner, EpisodeSummary, StepReport};
 use crate::sim::state::{DroneState, PayloadState, TeamState};
 use crate::sim::EpisodeParams;
 use rapier3d::glamx::Vec3;
@@ -343,6 +343,30 @@ pub struct EpisodeEventMsg {
     pub params: Option<EpisodeParams>,
     /// The summary (end events).
     pub summary: Option<EpisodeSummary>,
+}
+
+impl EpisodeEventMsg {
+    /// The `start` (no summary) or `end` event of `runner`'s episode as it stands now, flown by
+    /// `controller`: the one builder of episode events, for the recording and the bus.
+    pub fn of_runner(
+        runner: &EpisodeRunner,
+        controller: &str,
+        summary: Option<EpisodeSummary>,
+    ) -> EpisodeEventMsg {
+        let start = summary.is_none();
+        EpisodeEventMsg {
+            event: if start { "start" } else { "end" }.into(),
+            episode: runner.episode(),
+            seed: runner.seed(),
+            time_s: runner.sim().time_s(),
+            goal_m: runner.goal_m().to_array().map(F32),
+            controller: summary
+                .as_ref()
+                .map_or_else(|| controller.to_string(), |s| s.controller.clone()),
+            params: start.then(|| runner.sim().params().clone()),
+            summary,
+        }
+    }
 }
 
 /// `/skyhaul/controller`.

@@ -727,16 +727,7 @@ impl Recorder {
         runner: &EpisodeRunner,
         controller: &str,
     ) -> Result<(), RecordError> {
-        let msg = EpisodeEventMsg {
-            event: "start".into(),
-            episode: runner.episode(),
-            seed: runner.seed(),
-            time_s: 0.0,
-            goal_m: runner.goal_m().to_array().map(F32),
-            controller: controller.to_string(),
-            params: Some(runner.sim().params().clone()),
-            summary: None,
-        };
+        let msg = EpisodeEventMsg::of_runner(runner, controller, None);
         let start = Box::new((msg, runner.sim().true_state()));
         self.push(Event::EpisodeStart(start), false)
     }

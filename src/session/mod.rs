@@ -10,7 +10,7 @@ use crate::bus::Bus;
 use crate::control::modal::ModalController;
 use crate::control::{Controller, Mode, OperatorInput, Stick};
 use crate::episode::{episode_seed, EpisodeRunner, EpisodeSummary, StepReport};
-use crate::record::messages::{EpisodeEventMsg, F32};
+use crate::record::messages::EpisodeEventMsg;
 use crate::record::{RecordError, Recorder};
 use crate::scenario::Scenario;
 use crate::sim::SimError;
@@ -224,7 +224,7 @@ impl Session {
                 r.episode_end(&summary)?;
             }
             if let Some(b) = &self.bus {
-                b.publish_event(&self.event("end", Some(summary.clone())));
+                b.publish_event(&self.event(Some(summary.clone())));
             }
         }
         Ok(summary)
@@ -286,27 +286,14 @@ impl Session {
             r.episode_start(&self.runner, self.controller.name())?;
         }
         if let Some(b) = &self.bus {
-            b.publish_event(&self.event("start", None));
+            b.publish_event(&self.event(None));
         }
         Ok(())
     }
 
     /// The episode event for the bus (the bus also answers queries for the latest `start`).
-    fn event(&self, event: &str, summary: Option<EpisodeSummary>) -> EpisodeEventMsg {
-        let r = &self.runner;
-        EpisodeEventMsg {
-            event: event.into(),
-            episode: r.episode(),
-            seed: r.seed(),
-            time_s: r.sim().time_s(),
-            goal_m: r.goal_m().to_array().map(F32),
-            controller: summary
-                .as_ref()
-                .map(|s| s.controller.clone())
-                .unwrap_or_else(|| self.controller.name().to_string()),
-            params: (event == "start").then(|| r.sim().params().clone()),
-            summary,
-        }
+    fn event(&self, summary: Option<EpisodeSummary>) -> EpisodeEventMsg {
+        EpisodeEventMsg::of_runner(&self.runner, self.controller.name(), summary)
     }
 }
 
