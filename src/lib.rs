@@ -2,7 +2,8 @@
 //!
 //! Data flows one way: [`scenario`] → [`sim`] → [`control`] → [`episode`] → [`pets`] (learned
 //! models and the MPC) and [`record`] / [`bus`] (which only observe) → [`session`] (the one
-//! flight loop) → [`tui`] (observes a session, sends operator inputs) → [`cli`]. No module imports
+//! flight loop) → [`tui`] (observes a session, sends operator inputs) and [`sweep`] (runs many
+//! skyhaul jobs as processes) → [`cli`]. No module imports
 //! one that imports it back (`cargo test --test architecture` checks it).
 
 /// Returns `Err(make(message))` from the function unless the condition holds: the typed-error
@@ -28,6 +29,7 @@ pub mod reward;
 pub mod scenario;
 pub mod session;
 pub mod sim;
+pub mod sweep;
 pub mod tui;
 
 /// The skyhaul version, stored in recordings.

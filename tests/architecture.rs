@@ -85,6 +85,8 @@ fn no_module_imports_one_that_imports_it_back() {
         ("episode", "session"),
         ("record", "session"),
         ("session", "tui"),
+        ("session", "sweep"),
+        ("sweep", "cli"),
         ("tui", "cli"),
     ] {
         assert!(

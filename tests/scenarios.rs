@@ -125,7 +125,7 @@ fn invalid_fixtures_are_refused_with_the_field_and_line() {
                     ScenarioError::Parse { line, .. } | ScenarioError::Invalid { line, .. } => {
                         *line
                     }
-                    ScenarioError::Io { .. } => 0,
+                    ScenarioError::Io { .. } | ScenarioError::Override { .. } => 0,
                 };
                 assert_eq!(
                     got,

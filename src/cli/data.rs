@@ -8,6 +8,9 @@ pub struct CollectArgs {
     /// Scenario file; default: the embedded default.
     #[arg(long)]
     pub scenario: Option<PathBuf>,
+    /// Override a scenario field, `FIELD=VALUE` (`--set reward.swing_weight=0.8`; repeatable).
+    #[arg(long = "set", value_name = "FIELD=VALUE")]
+    pub set: Vec<String>,
     /// Episodes to fly.
     #[arg(long, default_value_t = 5)]
     pub episodes: u64,
@@ -59,8 +62,12 @@ pub struct TrainArgs {
 }
 
 pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
-    let scenario =
-        load_scenario_with_duration(args.scenario.as_ref(), args.duration, "--duration")?;
+    let scenario = load_scenario_with_duration(
+        args.scenario.as_ref(),
+        &args.set,
+        args.duration,
+        "--duration",
+    )?;
     let data = if !args.from_recording.is_empty() {
         let mut all: Option<crate::pets::dataset::Dataset> = None;
         for f in &args.from_recording {

@@ -1,6 +1,8 @@
 //! `skyhaul fly`: episodes headless, one summary per episode, through the session loop.
 
 use super::*;
+use crate::episode::episode_seed;
+use crate::record::digest::TraceDigest;
 
 /// Arguments of `skyhaul fly`.
 #[derive(Debug, Clone, clap::Args)]
@@ -8,6 +10,9 @@ pub struct FlyArgs {
     /// Scenario file (TOML); default: the embedded default scenario.
     #[arg(long)]
     pub scenario: Option<PathBuf>,
+    /// Override a scenario field, `FIELD=VALUE` (`--set reward.swing_weight=0.8`; repeatable).
+    #[arg(long = "set", value_name = "FIELD=VALUE")]
+    pub set: Vec<String>,
     /// Controller (the mode the session starts in).
     #[arg(long, value_enum, default_value = "pid")]
     pub controller: Mode,
@@ -17,6 +22,10 @@ pub struct FlyArgs {
     /// Base seed (episode k uses seed + k); default: the scenario's `seeds.base`.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The first episode's index: `--first-episode K --episodes 1` flies episode K of the run
+    /// alone, exactly as the whole run flies it (a sweep's job).
+    #[arg(long, default_value_t = 0)]
+    pub first_episode: u64,
     /// Episode length in simulated seconds (overrides the scenario's `episode.duration_s`).
     #[arg(long)]
     pub duration: Option<f32>,
@@ -44,8 +53,12 @@ pub struct FlyArgs {
 }
 
 pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
-    let scenario =
-        load_scenario_with_duration(args.scenario.as_ref(), args.duration, "--duration")?;
+    let scenario = load_scenario_with_duration(
+        args.scenario.as_ref(),
+        &args.set,
+        args.duration,
+        "--duration",
+    )?;
     if let Some(f) = args.realtime {
         anyhow::ensure!(
             f.is_finite() && f > 0.0,
@@ -109,20 +122,23 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
         writeln!(out, "{}", table_header())?;
     }
     let mut pacer = Pacer::new(scenario.world.control_dt_s);
-    let mut session = Session::start(SessionParts {
+    let first = args.first_episode;
+    let parts = SessionParts {
         scenario,
         base_seed,
         controller,
         recorder,
         bus: bus.map(std::sync::Arc::new),
         hold_mode: false,
-    })?;
+    };
+    let mut session = Session::start_at(parts, first, episode_seed(base_seed, first))?;
     let mut summaries = Vec::new();
     let mut interrupted = false;
-    for episode in 0..args.episodes {
-        if episode > 0 {
+    for episode in first..first.saturating_add(args.episodes) {
+        if episode > first {
             session.next_episode()?;
         }
+        let mut trace = TraceDigest::new();
         while !session.episode_done() {
             if INTERRUPTED.load(Ordering::SeqCst) {
                 session.interrupt("interrupted by signal (Ctrl-C or SIGTERM)");
@@ -148,11 +164,16 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
                     RemoteCommand::Rejected(why) => eprintln!("remote command rejected: {why}"),
                 }
             }
-            session.step(&inputs)?;
+            let report = session.step(&inputs)?;
+            trace.add_report(episode, step, &report);
         }
         let summary = session.end_episode()?;
         if args.json {
-            writeln!(out, "{}", serde_json::to_string(&summary)?)?;
+            let line = FlyJson {
+                summary: &summary,
+                trace_sha256: trace.hex(),
+            };
+            writeln!(out, "{}", serde_json::to_string(&line)?)?;
         } else {
             writeln!(out, "{}", table_row(&summary))?;
         }
@@ -174,6 +195,15 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// One line of `fly --json`: the episode's summary and the fingerprint of its steps.
+#[derive(serde::Serialize)]
+struct FlyJson<'a> {
+    #[serde(flatten)]
+    summary: &'a EpisodeSummary,
+    /// [`TraceDigest`] of the episode (the same from its recording).
+    trace_sha256: String,
 }
 
 pub(super) fn totals(summaries: &[EpisodeSummary]) -> String {

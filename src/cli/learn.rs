@@ -8,6 +8,9 @@ pub struct LearnArgs {
     /// Scenario file; default: the embedded default.
     #[arg(long)]
     pub scenario: Option<PathBuf>,
+    /// Override a scenario field, `FIELD=VALUE` (`--set reward.swing_weight=0.8`; repeatable).
+    #[arg(long = "set", value_name = "FIELD=VALUE")]
+    pub set: Vec<String>,
     /// Seed of data collection, training and planning.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -46,8 +49,12 @@ pub struct LearnArgs {
 
 pub(super) fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
     use crate::pets::learn::{learn, LearnPlan, LearnProgress};
-    let scenario =
-        load_scenario_with_duration(args.scenario.as_ref(), args.episode_s, "--episode-s")?;
+    let scenario = load_scenario_with_duration(
+        args.scenario.as_ref(),
+        &args.set,
+        args.episode_s,
+        "--episode-s",
+    )?;
     let per_episode = scenario.episode.duration_s as f64;
     anyhow::ensure!(
         args.initial_s >= 0.0 && args.initial_s.is_finite(),

@@ -25,6 +25,7 @@ mod fly;
 mod learn;
 mod options;
 mod recording;
+mod sweep;
 mod tui;
 
 use attach::*;
@@ -37,6 +38,7 @@ pub use options::{
     load_model, mpc_planner, PlannerArgs, PlannerWithAttachment, TrainOpts, ZenohArgs,
 };
 use recording::*;
+use sweep::*;
 use tui::*;
 
 /// skyhaul: a team of quadrotors carries a cable-suspended payload.
@@ -91,6 +93,8 @@ pub enum Command {
     Learn(LearnArgs),
     /// Measure simulation speed (steps per second, real-time factor) for 1, 3 and 8 drones.
     Bench(BenchArgs),
+    /// Run a sweep (a grid of fly or learn jobs) on local workers or a Ray cluster; resumable.
+    Sweep(SweepArgs),
     /// Check scenario files and report the first problem of each.
     Check {
         /// Scenario files.
@@ -138,6 +142,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Collect(args)) => collect_cmd(args),
         Some(Command::Train(args)) => train_cmd(args),
         Some(Command::Learn(args)) => learn_cmd(args),
+        Some(Command::Sweep(args)) => sweep_cmd(args),
         Some(Command::Bench(args)) => bench_cmd(args),
         Some(Command::Check { files }) => check_cmd(&files),
     }
@@ -146,10 +151,14 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
 /// Loads a scenario and applies an episode-length override (`flag` names it in errors).
 fn load_scenario_with_duration(
     path: Option<&PathBuf>,
+    set: &[String],
     duration_s: Option<f32>,
     flag: &str,
 ) -> anyhow::Result<Scenario> {
     let mut scenario = load_scenario(path)?;
+    if !set.is_empty() {
+        scenario = scenario.with_overrides(set)?;
+    }
     if let Some(d) = duration_s {
         scenario.episode.duration_s = d;
         scenario

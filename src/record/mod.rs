@@ -3,6 +3,7 @@
 //! recording is the session's job ([`crate::session::replay`]).
 
 pub mod dataset;
+pub mod digest;
 pub mod messages;
 pub mod reader;
 pub mod schema;

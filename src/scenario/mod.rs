@@ -51,6 +51,14 @@ pub enum ScenarioError {
         /// What is wrong with it.
         message: String,
     },
+    /// A `--set FIELD=VALUE` override that does not fit the scenario.
+    #[error("--set {assignment}: {message}")]
+    Override {
+        /// The override as given.
+        assignment: String,
+        /// What is wrong with it.
+        message: String,
+    },
 }
 
 /// A whole scenario. See `scenarios/default.toml` for every field with its meaning.
@@ -542,6 +550,61 @@ impl Scenario {
         Scenario::from_toml_str(&table.to_string(), file)
     }
 
+    /// The scenario with fields overridden, each `FIELD=VALUE` with a dotted field
+    /// (`reward.swing_weight=0.8`, `team.drones=4`) and a TOML value (a bare word is a string):
+    /// what `--set` does on the command line, and how a sweep varies reward or physics settings.
+    /// The result is validated like a file; an error names the override.
+    pub fn with_overrides(&self, assignments: &[String]) -> Result<Scenario, ScenarioError> {
+        if assignments.is_empty() {
+            return Ok(self.clone());
+        }
+        let mut table = toml::Table::try_from(self).expect("a scenario always serializes");
+        for assignment in assignments {
+            let error = |message: String| ScenarioError::Override {
+                assignment: assignment.clone(),
+                message,
+            };
+            let (field, raw) = assignment
+                .split_once('=')
+                .ok_or_else(|| error("write FIELD=VALUE".into()))?;
+            let (field, raw) = (field.trim(), raw.trim());
+            let value = match format!("v = {raw}").parse::<toml::Table>() {
+                Ok(mut t) => t.remove("v").expect("parsed"),
+                Err(_) => toml::Value::String(raw.to_string()),
+            };
+            let mut parts: Vec<&str> = field.split('.').collect();
+            let last = parts.pop().filter(|p| !p.is_empty());
+            let last = last.ok_or_else(|| error("no field named".into()))?;
+            let mut t = &mut table;
+            for (i, part) in parts.iter().enumerate() {
+                t = match t.get_mut(*part) {
+                    Some(toml::Value::Table(inner)) => inner,
+                    _ => {
+                        return Err(error(format!(
+                            "`{}` is not a section of the scenario",
+                            parts[..=i].join(".")
+                        )))
+                    }
+                };
+            }
+            t.insert(last.to_string(), value);
+        }
+        let scenario: Scenario =
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| ScenarioError::Override {
+                    assignment: assignments.join(" "),
+                    message: e.to_string().trim().replace('\n', " "),
+                })?;
+        scenario
+            .validate()
+            .map_err(|(field, message)| ScenarioError::Override {
+                assignment: assignments.join(" "),
+                message: format!("field `{field}`: {message}"),
+            })?;
+        Ok(scenario)
+    }
+
     /// The scenario as TOML text (what recordings store).
     pub fn to_toml_string(&self) -> String {
         toml::to_string(self).expect("a scenario always serializes")
@@ -946,7 +1009,7 @@ fn lay_over(base: &mut toml::Table, top: toml::Table) {
 }
 
 /// 1-based line and column of a byte offset.
-fn line_column(text: &str, offset: usize) -> (usize, usize) {
+pub(crate) fn line_column(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
     let line = before.matches('\n').count() + 1;
     let column = before
@@ -961,13 +1024,19 @@ fn line_column(text: &str, offset: usize) -> (usize, usize) {
 /// The line where a dotted field (`drone.mass_kg`, or `pid.horizontal.kp`) is set, from the TOML
 /// parser's spans (headers, dotted keys and inline tables alike). A field left at its default
 /// gets the line of the nearest enclosing table the file sets, or 0 when there is none.
-fn find_field_line(text: &str, field: &str) -> usize {
+pub(crate) fn find_field_line(text: &str, field: &str) -> usize {
+    find_path_line(text, &field.split('.').collect::<Vec<_>>())
+}
+
+/// The line where the key path `parts` is set (a key may hold dots: `["grid", "set.a.b"]`), as
+/// [`find_field_line`].
+pub(crate) fn find_path_line(text: &str, parts: &[&str]) -> usize {
     let Ok(root) = toml::de::DeTable::parse(text) else {
         return 0;
     };
     let mut table = root.get_ref();
     let mut line = 0;
-    for part in field.split('.') {
+    for part in parts {
         // `team.formation_offsets_m[1]`: the array's line.
         let part = part.split('[').next().unwrap_or(part);
         let Some((key, value)) = table.iter().find(|(k, _)| &**k.get_ref() == part) else {
@@ -991,6 +1060,30 @@ mod tests {
         let o = polygon_offsets(3, 0, 1.0);
         assert_eq!(o[0], [0.0, 0.0, 0.0]);
         assert!((o[1][0] + 1.5).abs() < 1e-5);
+    }
+
+    #[test]
+    fn overrides_set_fields_and_name_what_does_not_fit() {
+        let s = Scenario::default();
+        let o = s
+            .with_overrides(&["reward.swing_weight=0.8".into(), "payload.mass_kg = 1.2".into()])
+            .unwrap();
+        assert_eq!((o.reward.swing_weight, o.payload.mass_kg), (0.8, 1.2));
+        assert_eq!(s.with_overrides(&[]).unwrap(), s);
+        let e = |a: &str| s.with_overrides(&[a.to_string()]).unwrap_err().to_string();
+        assert!(
+            e("reward.nope=1").contains("unknown field `nope`"),
+            "{}",
+            e("reward.nope=1")
+        );
+        assert!(e("rewards.swing_weight=1").contains("`rewards` is not a section"));
+        assert!(
+            e("drone.mass_kg=-1").contains("field `drone.mass_kg`"),
+            "{}",
+            e("drone.mass_kg=-1")
+        );
+        assert!(e("reward.swing_weight=high").starts_with("--set reward.swing_weight=high: "));
+        assert!(e("reward.swing_weight").contains("FIELD=VALUE"));
     }
 
     #[test]
