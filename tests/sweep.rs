@@ -283,3 +283,54 @@ fn a_sweep_varies_scenario_fields_with_set() {
         .unwrap();
     assert_eq!(five["result"], hand);
 }
+
+#[test]
+fn learn_jobs_give_the_same_model_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("l.toml");
+    std::fs::write(
+        &spec,
+        r#"
+name = "l"
+command = "learn"
+seeds = [1, 2]
+[fixed]
+initial-s = 4
+iterations = 1
+iteration-s = 2
+episode-s = 2
+epochs = 2
+units = 8
+layers = 1
+ensemble = 2
+sequences = 8
+horizon = 4
+particles = 1
+"#,
+    )
+    .unwrap();
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    for (out, workers) in [(&a, "2"), (&b, "1")] {
+        let o = sweep(&spec, out, workers);
+        assert!(o.status.success(), "{}", text(&o));
+    }
+    let rs = results(&a);
+    assert_eq!(rs.len(), 2);
+    assert!(rs.iter().all(|r| r["result"]["iteration"] == 1), "{rs:?}");
+    assert_ne!(rs[0]["sha256"], rs[1]["sha256"], "two seeds, two models");
+    for args in [
+        vec![a.to_str().unwrap()],
+        vec![a.to_str().unwrap(), b.to_str().unwrap()],
+    ] {
+        let v = run(&[&["sweep", "verify"][..], &args[..]].concat());
+        assert!(v.status.success(), "{}", text(&v));
+    }
+    std::fs::write(
+        a.join("models")
+            .join(format!("{}.safetensors", rs[0]["job"].as_str().unwrap())),
+        b"x",
+    )
+    .unwrap();
+    let v = run(&["sweep", "verify", a.to_str().unwrap()]);
+    assert_eq!(v.status.code(), Some(1), "{}", text(&v));
+}

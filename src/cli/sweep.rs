@@ -257,7 +257,7 @@ fn verify_cmd(dirs: &[PathBuf]) -> anyhow::Result<ExitCode> {
         eprintln!("{p}");
     }
     let what = if dirs.len() == 1 {
-        "recordings give their hashes back and replay bit for bit"
+        "recordings and models give their hashes back, the recordings replay bit for bit"
     } else {
         "jobs have the same hashes in both"
     };

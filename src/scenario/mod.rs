@@ -1066,7 +1066,10 @@ mod tests {
     fn overrides_set_fields_and_name_what_does_not_fit() {
         let s = Scenario::default();
         let o = s
-            .with_overrides(&["reward.swing_weight=0.8".into(), "payload.mass_kg = 1.2".into()])
+            .with_overrides(&[
+                "reward.swing_weight=0.8".into(),
+                "payload.mass_kg = 1.2".into(),
+            ])
             .unwrap();
         assert_eq!((o.reward.swing_weight, o.payload.mass_kg), (0.8, 1.2));
         assert_eq!(s.with_overrides(&[]).unwrap(), s);
