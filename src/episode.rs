@@ -2,10 +2,11 @@
 //! episode. [`EpisodeRunner`] is the loop one step at a time (for the UI, replay and recording);
 //! [`run_episode`] runs it to the end.
 
-use crate::control::{Controller, OperatorInput, Stick};
+use crate::control::{Controller, OperatorInput, Stick, TeamDecision};
 use crate::metrics::{step_metrics, StepMetrics};
 use crate::reward::RewardModel;
 use crate::scenario::Scenario;
+use crate::sim::fault::{Fault, FaultKind};
 use crate::sim::rng::{stream, uniform, Stream};
 use crate::sim::state::TeamState;
 use crate::sim::{SimError, Simulation, Termination};
@@ -54,6 +55,44 @@ pub struct EpisodeSummary {
     /// The goal of the carried point at the end, m.
     #[schemars(with = "[Option<f32>; 3]")]
     pub goal_m: [f32; 3],
+    /// The failures of the episode, each with when the controller detected it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<FaultOutcome>,
+    /// Time from the first failure to its detection, s (None: no failure, or not detected).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detected_after_s: Option<f64>,
+    /// Drones declared failed that had not failed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub false_detections: Vec<usize>,
+    /// Whether the payload touched the ground (then the episode did not succeed).
+    #[serde(default)]
+    pub payload_touched_ground: bool,
+}
+
+/// A failure and its detection.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct FaultOutcome {
+    /// The failure.
+    #[serde(flatten)]
+    pub fault: Fault,
+    /// When the controller declared the drone failed, s (None: never).
+    pub detected_at_s: Option<f64>,
+    /// Detection delay, s.
+    pub detected_after_s: Option<f64>,
+}
+
+/// Something that happened to the team in a step: a failure, a released cable, a detection, the
+/// team re-formed. Recorded on `/skyhaul/episode` and published as an `event`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct TeamEvent {
+    /// `fault`, `released`, `detected` or `reformed`.
+    pub event: String,
+    /// Simulated time, s.
+    pub time_s: f64,
+    /// The drone it is about (None for `reformed`).
+    pub drone: Option<usize>,
+    /// Details: the fault, the cause of a detection, the new team.
+    pub detail: serde_json::Value,
 }
 
 /// What one control step did (for recording, publishing, drawing).
@@ -91,6 +130,11 @@ pub struct StepReport {
     pub diagnostics: serde_json::Value,
     /// Set when the episode ended in this step.
     pub termination: Option<Termination>,
+    /// Drones that let go of their cable at the start of this step (the controller's
+    /// command; recorded with the action so that replay repeats it).
+    pub releases: Vec<usize>,
+    /// Failures, releases, detections and re-formations of this step.
+    pub events: Vec<TeamEvent>,
 }
 
 /// The seed of episode `episode` in a run with base seed `base`.
@@ -141,6 +185,13 @@ pub struct EpisodeRunner {
     final_error_m: f32,
     termination: Option<Termination>,
     controller_name: String,
+    faults: Vec<FaultOutcome>,
+    false_detections: Vec<usize>,
+    /// The leader and the drones in formation, as the controller last re-formed the team
+    /// (metrics follow it: a lost drone's distance from its slot or a released cable's angle
+    /// says nothing about the flight).
+    team_leader: usize,
+    flying: Vec<bool>,
 }
 
 impl EpisodeRunner {
@@ -168,6 +219,10 @@ impl EpisodeRunner {
             final_error_m,
             termination: None,
             controller_name: String::new(),
+            faults: Vec::new(),
+            false_detections: Vec::new(),
+            team_leader: s.team.leader,
+            flying: vec![true; s.team.drones],
             sim,
         })
     }
@@ -232,7 +287,80 @@ impl EpisodeRunner {
         controller.act(&observation, self.goal_m, &mut actions);
         self.controller_name = controller.name().to_string();
         let diagnostics = controller.diagnostics();
-        self.step_with_actions(inputs.to_vec(), observation, actions, diagnostics)
+        let decisions = controller.take_decisions();
+        let releases = decisions
+            .iter()
+            .filter_map(|d| match d {
+                TeamDecision::Release { drone } => Some(*drone),
+                _ => None,
+            })
+            .collect();
+        let events = self.decided(&decisions);
+        self.step_with_actions(
+            inputs.to_vec(),
+            observation,
+            actions,
+            releases,
+            events,
+            diagnostics,
+        )
+    }
+
+    /// The controller's decisions as events; detections are matched with the failures.
+    fn decided(&mut self, decisions: &[TeamDecision]) -> Vec<TeamEvent> {
+        let now = self.sim.time_s();
+        let mut events = Vec::new();
+        for d in decisions {
+            match d {
+                TeamDecision::Detected { drone, cause } => {
+                    match self
+                        .faults
+                        .iter_mut()
+                        .find(|f| f.fault.drone == *drone && f.detected_at_s.is_none())
+                    {
+                        Some(f) => {
+                            f.detected_at_s = Some(now);
+                            f.detected_after_s = Some(now - f.fault.at_s);
+                        }
+                        None => self.false_detections.push(*drone),
+                    }
+                    events.push(TeamEvent {
+                        event: "detected".into(),
+                        time_s: now,
+                        drone: Some(*drone),
+                        detail: serde_json::json!({ "cause": cause }),
+                    });
+                }
+                TeamDecision::Release { .. } => {}
+                TeamDecision::Reformed {
+                    flying,
+                    carrying,
+                    leader,
+                    shares_kg,
+                } => {
+                    let base = self.scenario.formation_offsets();
+                    let lead = Vec3::from_array(base[*leader]);
+                    self.offsets_m = base
+                        .iter()
+                        .map(|o| (Vec3::from_array(*o) - lead).to_array())
+                        .collect();
+                    self.team_leader = *leader;
+                    self.flying = (0..self.flying.len())
+                        .map(|i| flying.contains(&i))
+                        .collect();
+                    events.push(TeamEvent {
+                        event: "reformed".into(),
+                        time_s: now,
+                        drone: None,
+                        detail: serde_json::json!({
+                            "flying": flying, "carrying": carrying, "leader": leader,
+                            "shares_kg": shares_kg,
+                        }),
+                    })
+                }
+            }
+        }
+        events
     }
 
     /// One control step with given actions (replaying a recording): no controller is consulted
@@ -241,6 +369,7 @@ impl EpisodeRunner {
         &mut self,
         inputs: &[OperatorInput],
         actions: Vec<Stick>,
+        releases: Vec<usize>,
     ) -> Result<StepReport, SimError> {
         self.apply_goal_inputs(inputs);
         let observation = self.sim.true_state();
@@ -248,15 +377,25 @@ impl EpisodeRunner {
             inputs.to_vec(),
             observation,
             actions,
+            releases,
+            Vec::new(),
             serde_json::Value::Null,
         )
     }
 
-    /// The episode's own part of operator inputs: a waypoint moves the goal.
+    /// The episode's own part of operator inputs: a waypoint moves the goal, a fault happens.
     fn apply_goal_inputs(&mut self, inputs: &[OperatorInput]) {
         for input in inputs {
-            if let OperatorInput::Waypoint { goal_m } = input {
-                self.goal_m = Vec3::new(goal_m[0] as f32, goal_m[1] as f32, goal_m[2] as f32);
+            match input {
+                OperatorInput::Waypoint { goal_m } => {
+                    self.goal_m = Vec3::new(goal_m[0] as f32, goal_m[1] as f32, goal_m[2] as f32);
+                }
+                OperatorInput::Fault { drone, fault } => {
+                    if let Some(kind) = FaultKind::from_name(fault) {
+                        self.sim.inject(*drone, kind);
+                    }
+                }
+                _ => {}
             }
         }
     }
@@ -266,23 +405,62 @@ impl EpisodeRunner {
         inputs: Vec<OperatorInput>,
         observation: TeamState,
         actions: Vec<Stick>,
+        releases: Vec<usize>,
+        decided: Vec<TeamEvent>,
         diagnostics: serde_json::Value,
     ) -> Result<StepReport, SimError> {
-        let leader = self.scenario.team.leader;
+        let leader = self.team_leader;
         let start_time_s = self.sim.time_s();
+        for &d in &releases {
+            self.sim.release(d);
+        }
         let ended = if self.termination.is_some() {
             self.termination.clone()
         } else {
             self.sim.step_control(&actions)?
         };
+        // What happened to the team: the simulation's failures and releases, then the
+        // controller's detections and re-formations.
+        let mut events: Vec<TeamEvent> = Vec::new();
+        for e in self.sim.take_events() {
+            if let (Some(kind), "fault") = (e.fault, e.event.as_str()) {
+                self.faults.push(FaultOutcome {
+                    fault: Fault {
+                        drone: e.drone,
+                        at_s: e.time_s,
+                        kind,
+                    },
+                    detected_at_s: None,
+                    detected_after_s: None,
+                });
+            }
+            events.push(TeamEvent {
+                event: e.event.clone(),
+                time_s: e.time_s,
+                drone: Some(e.drone),
+                detail: serde_json::to_value(e.fault).unwrap_or_default(),
+            });
+        }
+        events.extend(decided);
         let state = self.sim.true_state();
-        let metrics = step_metrics(
+        let mut metrics = step_metrics(
             &state,
             self.sim.cable_geometry(),
             &self.offsets_m,
             leader,
             self.goal_m,
         );
+        let intact = self.flying.iter().all(|f| *f);
+        for (i, swing) in metrics.swing_deg.iter_mut().enumerate() {
+            if !self.sim.is_attached(i) {
+                *swing = 0.0;
+            }
+        }
+        for (i, e) in metrics.formation_error_m.iter_mut().enumerate() {
+            if !self.flying[i] {
+                *e = 0.0;
+            }
+        }
         let reward = if state.is_finite() {
             self.rewards.reward(&state, &actions, self.goal_m)
         } else {
@@ -291,7 +469,20 @@ impl EpisodeRunner {
         if metrics.goal_error_m.is_finite() {
             self.final_error_m = metrics.goal_error_m;
             self.max_swing_deg = self.max_swing_deg.max(metrics.max_swing_deg());
-            self.formation_sum += metrics.mean_follower_error_m(leader) as f64;
+            self.formation_sum += if intact {
+                metrics.mean_follower_error_m(leader) as f64
+            } else {
+                // Over the followers still in formation.
+                let followers = (0..self.flying.len()).filter(|i| self.flying[*i] && *i != leader);
+                let (sum, count) = followers.fold((0.0f64, 0usize), |(s, c), i| {
+                    (s + metrics.formation_error_m[i] as f64, c + 1)
+                });
+                if count > 0 {
+                    sum / count as f64
+                } else {
+                    0.0
+                }
+            };
         }
         if reward.is_finite() {
             self.return_ += reward as f64;
@@ -329,6 +520,8 @@ impl EpisodeRunner {
             controller: self.controller_name.clone(),
             diagnostics,
             termination: self.termination.clone(),
+            releases,
+            events,
         })
     }
 
@@ -340,7 +533,9 @@ impl EpisodeRunner {
             episode: self.episode,
             seed: self.seed,
             controller: self.controller_name.clone(),
-            success: self.succeeded && !termination.is_failure(),
+            success: self.succeeded
+                && !termination.is_failure()
+                && !self.sim.payload_touched_ground(),
             held_at_end: self.steps > 0
                 && !termination.is_failure()
                 && self.final_error_m < self.scenario.episode.success_radius_m,
@@ -357,6 +552,10 @@ impl EpisodeRunner {
             termination: termination.name().to_string(),
             termination_detail: termination,
             goal_m: self.goal_m.to_array(),
+            detected_after_s: self.faults.first().and_then(|f| f.detected_after_s),
+            faults: self.faults.clone(),
+            false_detections: self.false_detections.clone(),
+            payload_touched_ground: self.sim.payload_touched_ground(),
         }
     }
 }

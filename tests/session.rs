@@ -155,6 +155,106 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
     assert_eq!(outcome.summaries[1].controller, "teleop");
 }
 
+/// `f` in the dashboard: the chosen drone loses power (an operator input); the team detects
+/// it, lets it go and flies on; the failure is an `event` on Zenoh and in the recording, which
+/// replays bit for bit with `--replan`.
+#[test]
+fn the_operator_fails_a_drone_and_the_team_flies_on() {
+    let mut scenario = skyhaul::scenario::Scenario::embedded_default();
+    scenario.episode.duration_s = 6.0;
+    let dir = tempfile::tempdir().unwrap();
+    let record = dir.path().join("fail.mcap");
+    // Another port than the other test of this file, which may run beside it.
+    let endpoint = format!(
+        "tcp/127.0.0.1:{}",
+        45000 + (std::process::id() % 5000) as u16
+    );
+    let listen = skyhaul::bus::BusOptions {
+        listen: vec![endpoint.clone()],
+        connect: vec![],
+        ..Default::default()
+    };
+    let bus = skyhaul::bus::Bus::open(&listen, "fail", &scenario).unwrap();
+    let client = skyhaul::bus::open_session(&skyhaul::bus::BusOptions {
+        listen: vec![],
+        connect: vec![endpoint],
+        ..Default::default()
+    })
+    .unwrap();
+    let events = client
+        .declare_subscriber("skyhaul/fail/event")
+        .wait()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let opts = LiveOptions {
+        scenario: scenario.clone(),
+        seed: 9001,
+        record: Some(record.clone()),
+        mode: Mode::Pid,
+        command_line: "test".into(),
+        speed: SPEEDS.len() - 1,
+        bus: Some(Arc::new(bus)),
+        mpc: Err("no model in this test".into()),
+        learning: learning(&scenario, &dir.path().join("fail")),
+        script: None,
+    };
+    let SimulationThread {
+        dashboard,
+        commands: tx,
+        handle: sim,
+        ..
+    } = spawn_simulation(opts).unwrap();
+    tx.send(SimCommand::Key(KeyAction::Pause)).unwrap();
+    tx.send(SimCommand::Key(KeyAction::Select(1))).unwrap();
+    tx.send(SimCommand::Key(KeyAction::Fail)).unwrap();
+    tx.send(SimCommand::Key(KeyAction::Pause)).unwrap();
+    wait_until(
+        "the failure on the dashboard",
+        Duration::from_secs(30),
+        || {
+            let d = dashboard.lock().unwrap();
+            d.failed[1] && d.faults.contains("detected drone 1")
+        },
+    );
+    wait_until("the next episode", Duration::from_secs(60), || {
+        dashboard.lock().unwrap().episode >= 1
+    });
+    assert!(
+        !dashboard.lock().unwrap().failed[1],
+        "a new episode starts whole"
+    );
+    tx.send(SimCommand::Quit).unwrap();
+    sim.join().unwrap().unwrap();
+
+    let mut seen = Vec::new();
+    while let Ok(Some(sample)) = events.try_recv() {
+        let v: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+        seen.push(v["event"].as_str().unwrap_or("").to_string());
+    }
+    let _ = client.close().wait();
+    for want in ["fault", "detected", "released", "reformed"] {
+        assert!(
+            seen.iter().any(|e| e == want),
+            "{want} not published: {seen:?}"
+        );
+    }
+    let rec = skyhaul::record::Recording::read(&record).unwrap();
+    let inputs: Vec<skyhaul::record::messages::InputMsg> =
+        rec.decode(skyhaul::record::schema::INPUT.name).unwrap();
+    assert!(inputs.iter().any(|i| matches!(
+        &i.input,
+        skyhaul::control::OperatorInput::Fault { drone: 1, .. }
+    ) && i.source == "keyboard"));
+    let outcome = skyhaul::session::replay(&rec, "fail.mcap", true).unwrap();
+    assert!(
+        outcome.first_difference.is_none(),
+        "{:?}",
+        outcome.first_difference
+    );
+    let first = &outcome.summaries[0];
+    assert!(first.faults.len() == 1 && first.held_at_end, "{first:?}");
+}
+
 /// `l` in the dashboard: a model learned from the session's scripted teleop flight, flown with
 /// `m`, saved beside the recording and attached to it; the session replays bit for bit with
 /// `--replan`, the switch to the learned model included.

@@ -345,10 +345,7 @@ impl Bus {
         if let Ok(mut l) = self.latest.lock() {
             *l = Some(state);
         }
-        Self::put(
-            &self.action,
-            &ActionMsg::new(episode, r.step, r.start_time_s, &r.controller, &r.actions),
-        );
+        Self::put(&self.action, &ActionMsg::of_report(episode, r));
         Self::put(&self.reward, &RewardMsg::new(episode, r));
         Self::put(&self.metrics, &MetricsMsg::new(episode, r));
     }

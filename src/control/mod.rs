@@ -7,6 +7,7 @@
 //! - [`modal`]: switches between teleop and PID live, on operator input.
 //! - [`stick`]: the stick input and the map from a desired acceleration to it.
 
+pub mod fault;
 pub mod formation;
 pub mod modal;
 pub mod pid;
@@ -40,6 +41,11 @@ pub trait Controller {
     /// a controller whose decisions depended on something outside the recording (the live
     /// planner's deadline).
     fn follow_recorded(&mut self, _diagnostics: &serde_json::Value) {}
+    /// What it decided in the last `act` beyond the sticks (failures detected, cables to
+    /// release, a re-formed team); taken once.
+    fn take_decisions(&mut self) -> Vec<TeamDecision> {
+        Vec::new()
+    }
 }
 
 /// Flight modes an operator can switch between (also the `--controller` values).
@@ -101,6 +107,41 @@ pub enum OperatorInput {
     Model {
         /// The model's name (`model`, `model-1`, …).
         name: String,
+    },
+    /// A drone fails now (the dashboard's `f`): `rotor`, `power`, `cable` or `sensor`.
+    Fault {
+        /// The drone.
+        drone: usize,
+        /// What fails.
+        fault: String,
+    },
+}
+
+/// What a controller decided beyond the sticks in a step.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TeamDecision {
+    /// It declared a drone failed, from what it observed.
+    Detected {
+        /// The drone.
+        drone: usize,
+        /// What it saw: `no thrust`, `tumbling`, `no cable load`, `frozen sensor`.
+        cause: String,
+    },
+    /// A drone lets go of its cable (it cannot fly and would drag the payload down).
+    Release {
+        /// The drone.
+        drone: usize,
+    },
+    /// The team re-formed around the payload.
+    Reformed {
+        /// The drones still flying in formation.
+        flying: Vec<usize>,
+        /// Those of them that carry the payload.
+        carrying: Vec<usize>,
+        /// The leader now.
+        leader: usize,
+        /// The payload's weight each drone carries in hover, kg (0 for non-carriers).
+        shares_kg: Vec<f32>,
     },
 }
 
@@ -174,5 +215,9 @@ impl<C: Controller> Controller for Explore<C> {
 
     fn follow_recorded(&mut self, diagnostics: &serde_json::Value) {
         self.inner.follow_recorded(diagnostics);
+    }
+
+    fn take_decisions(&mut self) -> Vec<TeamDecision> {
+        self.inner.take_decisions()
     }
 }

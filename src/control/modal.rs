@@ -4,9 +4,10 @@
 //! session started with and models learned in it), each by name; `OperatorInput::Model`
 //! chooses which one flies.
 
+use super::fault::FaultMonitor;
 use super::team::TeamController;
 use super::teleop::TeleopController;
-use super::{Controller, Mode, OperatorInput, Stick};
+use super::{Controller, Mode, OperatorInput, Stick, TeamDecision};
 use crate::scenario::Scenario;
 use crate::sim::state::TeamState;
 use rapier3d::glamx::Vec3;
@@ -23,6 +24,37 @@ pub struct ModalController {
     planners: Vec<(String, Box<dyn Controller>)>,
     /// The one that flies the MPC mode (it stays chosen across episodes).
     selected: Option<usize>,
+    /// Failures: the check on every drone, whatever the mode, and the team it leaves.
+    failover: Failover,
+}
+
+/// A team that lost drones: the PID team re-formed around the payload flies on (the MPC's
+/// models and teleop are of the whole team, so they hand over to it for the rest of the
+/// episode).
+#[derive(Debug, Clone)]
+struct Failover {
+    scenario: Scenario,
+    monitor: FaultMonitor,
+    last_actions: Vec<Stick>,
+    flying: Vec<bool>,
+    carrying: Vec<bool>,
+    /// Whether the team re-formed this episode (then only PID flies).
+    reformed: bool,
+    decisions: Vec<TeamDecision>,
+}
+
+impl Failover {
+    fn new(s: &Scenario) -> Failover {
+        Failover {
+            scenario: s.clone(),
+            monitor: FaultMonitor::new(s),
+            last_actions: Vec::new(),
+            flying: vec![true; s.team.drones],
+            carrying: vec![s.payload.enabled; s.team.drones],
+            reformed: false,
+            decisions: Vec::new(),
+        }
+    }
 }
 
 /// The name of the planner a session starts with (and of its model's attachment).
@@ -65,6 +97,7 @@ impl ModalController {
                 .map(|p| (START_PLANNER.to_string(), p))
                 .collect(),
             selected,
+            failover: Failover::new(s),
         }
     }
 
@@ -105,6 +138,53 @@ impl ModalController {
     }
 }
 
+impl ModalController {
+    /// Checks every drone on the new observation; a drone declared failed re-forms the team
+    /// (and one that cannot fly lets go of its cable if the scenario says so).
+    fn watch(&mut self, state: &TeamState) {
+        let f = &mut self.failover;
+        if f.last_actions.is_empty() {
+            return;
+        }
+        let mut changed = false;
+        for (i, cause) in f.monitor.observe(state, &f.last_actions) {
+            f.decisions.push(TeamDecision::Detected {
+                drone: i,
+                cause: cause.name().into(),
+            });
+            if cause.grounds_the_drone() {
+                f.flying[i] = false;
+                if f.carrying[i] && f.scenario.failover.release_failed_drone {
+                    f.decisions.push(TeamDecision::Release { drone: i });
+                }
+                // One that hangs on carries nothing the others can count on.
+                f.carrying[i] = false;
+                changed = true;
+            } else if cause == super::fault::FailureCause::NoCableLoad {
+                f.carrying[i] = false;
+                changed = true;
+            }
+        }
+        if !changed {
+            return;
+        }
+        if self.mode != Mode::Pid {
+            // The PID team takes over from the present state.
+            self.mode = Mode::Pid;
+            self.pid.reset();
+        }
+        let f = &mut self.failover;
+        let reformed = self.pid.reform(&f.scenario, &f.flying, &f.carrying);
+        if let TeamDecision::Reformed { shares_kg, .. } = &reformed {
+            for (i, share) in shares_kg.iter().enumerate() {
+                f.monitor.set_share(i, *share);
+            }
+        }
+        f.decisions.push(reformed);
+        f.reformed = true;
+    }
+}
+
 impl Controller for ModalController {
     fn name(&self) -> &'static str {
         self.mode.name()
@@ -113,6 +193,10 @@ impl Controller for ModalController {
     fn reset(&mut self) {
         self.mode = self.initial_mode;
         self.teleop.reset();
+        if self.failover.reformed {
+            self.pid = TeamController::new(&self.failover.scenario);
+        }
+        self.failover = Failover::new(&self.failover.scenario);
         self.pid.reset();
         for (_, p) in &mut self.planners {
             p.reset();
@@ -122,7 +206,9 @@ impl Controller for ModalController {
     fn on_input(&mut self, input: &OperatorInput) {
         match input {
             OperatorInput::Mode { mode } => {
-                let available = *mode != Mode::Mpc || self.selected.is_some();
+                // After a failure only the re-formed PID team flies.
+                let available = (*mode != Mode::Mpc || self.selected.is_some())
+                    && (!self.failover.reformed || *mode == Mode::Pid);
                 if *mode != self.mode && available {
                     self.mode = *mode;
                     self.active().reset();
@@ -148,7 +234,13 @@ impl Controller for ModalController {
     }
 
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
+        self.watch(state);
         self.active().act(state, goal_m, actions);
+        self.failover.last_actions = actions.to_vec();
+    }
+
+    fn take_decisions(&mut self) -> Vec<TeamDecision> {
+        std::mem::take(&mut self.failover.decisions)
     }
 
     fn follow_recorded(&mut self, diagnostics: &serde_json::Value) {

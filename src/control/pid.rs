@@ -77,6 +77,11 @@ impl PositionPid {
         self.yaw.reset();
     }
 
+    /// Carries another mass from now on (a re-formed team's share); the integrators stay.
+    pub fn set_mapper(&mut self, mapper: StickMapper) {
+        self.mapper = mapper;
+    }
+
     /// Gains and limits.
     pub fn config(&self) -> &PidConfig {
         &self.cfg

@@ -16,6 +16,8 @@ use rapier3d::glamx::Vec3;
 #[derive(Debug, Clone)]
 pub struct TeamController {
     leader: usize,
+    /// Drones still flying (a drone that cannot fly gets its motors off).
+    flying: Vec<bool>,
     leader_pid: PositionPid,
     followers: Vec<Option<FormationLaw>>,
     leader_from_payload_m: Vec3,
@@ -66,6 +68,7 @@ impl TeamController {
         let layout = hover_layout(s).expect("a validated scenario has a hover layout");
         TeamController {
             leader: s.team.leader,
+            flying: vec![true; s.team.drones],
             leader_pid: PositionPid::new(&s.pid, mappers[s.team.leader]),
             followers: formation_laws(s),
             leader_from_payload_m: layout.leader_from_payload_m,
@@ -206,6 +209,13 @@ impl Controller for TeamController {
             None => Vec3::ZERO,
         };
         for (i, action) in actions.iter_mut().enumerate() {
+            if !self.flying[i] {
+                *action = Stick {
+                    throttle: -1.0,
+                    ..Stick::default()
+                };
+                continue;
+            }
             *action = match &self.followers[i] {
                 None => self.leader_pid.stick_tracking(
                     &leader,
@@ -216,6 +226,113 @@ impl Controller for TeamController {
                 ),
                 Some(law) => law.stick(&state.drones[i], &leader),
             };
+        }
+    }
+}
+
+/// Each carrier's share of the payload's weight, kg, from the static balance of the payload in
+/// the hover geometry: the least-squares tensions `t` of the forces and the moments about its
+/// centre, `Σ tᵢ uᵢ = m g ẑ` and `Σ tᵢ rᵢ × uᵢ = 0`, with `uᵢ` the unit vector along cable i
+/// from the payload to the drone and `rᵢ` the cable's anchor on the payload; the share is
+/// `tᵢ uᵢ·ẑ / g`. Computed for any set of carriers (the whole team, or N − 1 after a failure):
+/// three corners of a square share as the lever rule says (the corner opposite the lost one
+/// carries nothing). Negative tensions (a cable cannot push) are left out.
+pub fn payload_shares_kg(s: &Scenario, carrying: &[bool]) -> Vec<f32> {
+    let n = s.team.drones;
+    let mut shares = vec![0.0; n];
+    let Ok(layout) = hover_layout(s) else {
+        return shares;
+    };
+    let Some(payload) = layout.payload_position_m else {
+        return shares;
+    };
+    let carriers: Vec<usize> = (0..n).filter(|i| carrying[*i]).collect();
+    if carriers.is_empty() {
+        return shares;
+    }
+    let anchor = Vec3::from_array(s.cable.drone_attachment_m);
+    let columns: Vec<nalgebra::Vector6<f64>> = carriers
+        .iter()
+        .map(|&i| {
+            let r = layout.payload_anchors_m[i];
+            let u = (layout.drone_positions_m[i] + anchor - payload - r).normalize_or_zero();
+            let m = r.cross(u);
+            nalgebra::Vector6::new(u.x, u.y, u.z, m.x, m.y, m.z).map(|x| x as f64)
+        })
+        .collect();
+    let a = nalgebra::Matrix6xX::from_columns(&columns);
+    let mut weight = nalgebra::Vector6::zeros();
+    weight[2] = s.payload.mass_kg as f64 * s.world.gravity_m_s2 as f64;
+    let tensions = match a.pseudo_inverse(1e-9) {
+        Ok(pinv) => pinv * weight,
+        Err(_) => return shares,
+    };
+    let g = s.world.gravity_m_s2 as f64;
+    let mut total = 0.0;
+    for (k, &i) in carriers.iter().enumerate() {
+        let share = (tensions[k].max(0.0) * columns[k][2] / g).max(0.0);
+        shares[i] = share as f32;
+        total += share;
+    }
+    // The vertical balance holds exactly: scale what rounding and left-out pushes lost.
+    if total > 0.0 {
+        let scale = s.payload.mass_kg as f64 / total;
+        for x in &mut shares {
+            *x = (*x as f64 * scale) as f32;
+        }
+    }
+    shares
+}
+
+impl TeamController {
+    /// Re-forms the team after failures: `flying[i]` says whether drone i still flies and
+    /// `carrying[i]` whether it still holds the payload. The payload's weight is shared anew
+    /// among the carriers ([`payload_shares_kg`]), the leader role moves to a flying carrier if
+    /// the leader failed, the followers keep their slots relative to the (new) leader, and the
+    /// leader's reference starts again from where it is. Returns the new team.
+    pub fn reform(
+        &mut self,
+        s: &Scenario,
+        flying: &[bool],
+        carrying: &[bool],
+    ) -> super::TeamDecision {
+        let n = s.team.drones;
+        let carrying: Vec<bool> = (0..n).map(|i| carrying[i] && flying[i]).collect();
+        let shares = payload_shares_kg(s, &carrying);
+        let offsets = s.formation_offsets();
+        let old_leader = self.leader;
+        if !flying[self.leader] {
+            let pick = (0..n)
+                .find(|i| carrying[*i])
+                .or((0..n).find(|i| flying[*i]));
+            self.leader = pick.unwrap_or(self.leader);
+        }
+        let mut mappers = stick_mappers(s);
+        for (i, m) in mappers.iter_mut().enumerate() {
+            m.carried_mass_kg = s.drone.mass_kg + shares[i];
+        }
+        let lead = Vec3::from_array(offsets[self.leader]);
+        self.followers = (0..n)
+            .map(|i| {
+                (i != self.leader && flying[i]).then(|| {
+                    let slot = Vec3::from_array(offsets[i]) - lead;
+                    FormationLaw::new(&s.formation, &s.pid, slot, mappers[i])
+                })
+            })
+            .collect();
+        if self.leader != old_leader {
+            self.leader_from_payload_m += lead - Vec3::from_array(offsets[old_leader]);
+            self.leader_pid = PositionPid::new(&s.pid, mappers[self.leader]);
+            self.reference = None;
+        } else {
+            self.leader_pid.set_mapper(mappers[self.leader]);
+        }
+        self.flying = flying.to_vec();
+        super::TeamDecision::Reformed {
+            flying: (0..n).filter(|i| flying[*i]).collect(),
+            carrying: (0..n).filter(|i| carrying[*i]).collect(),
+            leader: self.leader,
+            shares_kg: shares,
         }
     }
 }

@@ -106,7 +106,8 @@ impl Controller for TeleopController {
             }
             OperatorInput::Waypoint { .. }
             | OperatorInput::Mode { .. }
-            | OperatorInput::Model { .. } => {}
+            | OperatorInput::Model { .. }
+            | OperatorInput::Fault { .. } => {}
         }
     }
 

@@ -74,6 +74,9 @@ pub fn state_delta(state: &[f32], next: &[f32], drones: usize) -> Vec<f32> {
 pub fn scenario_hash(s: &Scenario) -> u64 {
     let mut canonical = s.clone();
     canonical.episode.duration_s = Scenario::default().episode.duration_s;
+    // Failures and the response to them do not change the dynamics a model learns.
+    canonical.faults.clear();
+    canonical.failover = Scenario::default().failover;
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in canonical.to_toml_string().bytes() {
         h ^= b as u64;

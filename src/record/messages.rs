@@ -3,7 +3,7 @@
 //! bit for bit; a non-finite value is written as `null` and read back as NaN.
 
 use crate::control::{OperatorInput, Stick};
-use crate::episode::{EpisodeRunner, EpisodeSummary, StepReport};
+use crate::episode::{EpisodeRunner, EpisodeSummary, StepReport, TeamEvent};
 use crate::sim::state::{DroneState, PayloadState, TeamState};
 use crate::sim::EpisodeParams;
 use rapier3d::glamx::Vec3;
@@ -189,9 +189,20 @@ pub struct ActionMsg {
     pub controller: String,
     /// Each drone's (roll, pitch, yaw_rate, throttle).
     pub sticks: Vec<[F32; 4]>,
+    /// Drones the controller told to let go of their cable at this step.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub releases: Vec<usize>,
 }
 
 impl ActionMsg {
+    /// The message of a flown step: its sticks and its releases.
+    pub fn of_report(episode: u64, r: &StepReport) -> ActionMsg {
+        ActionMsg {
+            releases: r.releases.clone(),
+            ..ActionMsg::new(episode, r.step, r.start_time_s, &r.controller, &r.actions)
+        }
+    }
+
     /// The sticks it holds.
     pub fn to_sticks(&self) -> Vec<Stick> {
         self.sticks
@@ -214,6 +225,7 @@ impl ActionMsg {
             time_s,
             controller: controller.to_string(),
             sticks: sticks.iter().map(|s| s.to_array().map(F32)).collect(),
+            releases: Vec::new(),
         }
     }
 }
@@ -343,9 +355,32 @@ pub struct EpisodeEventMsg {
     pub params: Option<EpisodeParams>,
     /// The summary (end events).
     pub summary: Option<EpisodeSummary>,
+    /// What happened to the team (`fault`, `released`, `detected`, `reformed` events).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub team: Option<TeamEvent>,
 }
 
 impl EpisodeEventMsg {
+    /// The event of something that happened to the team in a step of episode `episode`.
+    pub fn of_team_event(
+        episode: u64,
+        seed: u64,
+        r: &StepReport,
+        e: &TeamEvent,
+    ) -> EpisodeEventMsg {
+        EpisodeEventMsg {
+            event: e.event.clone(),
+            episode,
+            seed,
+            time_s: e.time_s,
+            goal_m: r.goal_m.to_array().map(F32),
+            controller: r.controller.clone(),
+            params: None,
+            summary: None,
+            team: Some(e.clone()),
+        }
+    }
+
     /// The `start` (no summary) or `end` event of `runner`'s episode as it stands now, flown by
     /// `controller`: the one builder of episode events, for the recording and the bus.
     pub fn of_runner(
@@ -365,6 +400,7 @@ impl EpisodeEventMsg {
                 .map_or_else(|| controller.to_string(), |s| s.controller.clone()),
             params: start.then(|| runner.sim().params().clone()),
             summary,
+            team: None,
         }
     }
 }

@@ -115,6 +115,8 @@ struct Encoder {
     /// Control steps flown in earlier episodes: log time runs on across episodes.
     steps_before_episode: u64,
     steps_in_episode: u64,
+    /// The current episode's seed (for its team events).
+    episode_seed: u64,
     geometry: SceneGeometry,
 }
 
@@ -187,6 +189,7 @@ impl Encoder {
             sequence: 0,
             control_dt_ns: (scenario.world.control_dt_s as f64 * 1e9).round() as u64,
             steps_before_episode: 0,
+            episode_seed: 0,
             steps_in_episode: 0,
             geometry,
         };
@@ -258,6 +261,7 @@ impl Encoder {
         state: &TeamState,
     ) -> Result<(), RecordError> {
         self.steps_in_episode = 0;
+        self.episode_seed = msg.seed;
         let t = self.log_time_ns(0);
         self.write_json(schema::EPISODE, t, msg)?;
         let goal = Vec3::new(msg.goal_m[0].0, msg.goal_m[1].0, msg.goal_m[2].0);
@@ -289,11 +293,7 @@ impl Encoder {
             };
             self.write_json(schema::INPUT, start_ns, &msg)?;
         }
-        self.write_json(
-            schema::ACTION,
-            start_ns,
-            &ActionMsg::new(episode, r.step, start_s, &r.controller, &r.actions),
-        )?;
+        self.write_json(schema::ACTION, start_ns, &ActionMsg::of_report(episode, r))?;
         if !r.diagnostics.is_null() {
             let msg = ControllerMsg {
                 episode,
@@ -312,6 +312,10 @@ impl Encoder {
         self.write_json(schema::REWARD, end_ns, &RewardMsg::new(episode, r))?;
         self.write_json(schema::METRICS, end_ns, &MetricsMsg::new(episode, r))?;
         self.write_scene(end_ns, &r.state, r.goal_m)?;
+        for e in &r.events {
+            let msg = EpisodeEventMsg::of_team_event(episode, self.episode_seed, r, e);
+            self.write_json(schema::EPISODE, end_ns, &msg)?;
+        }
         self.steps_in_episode = r.step + 1;
         Ok(())
     }
@@ -327,6 +331,7 @@ impl Encoder {
             controller: summary.controller.clone(),
             params: None,
             summary: Some(summary.clone()),
+            team: None,
         };
         let t = self.log_time_ns(self.steps_in_episode);
         self.write_json(schema::EPISODE, t, &msg)?;

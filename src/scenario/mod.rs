@@ -98,6 +98,67 @@ pub struct Scenario {
     pub pid: PidConfig,
     /// Leader–follower formation law gains.
     pub formation: FormationConfig,
+    /// Failures to inject (`[[faults]]`; none by default).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<FaultConfig>,
+    /// What the team does when a drone fails. (Left out of the stored text when it is the
+    /// default, so that scenarios and their hashes from before it stay as they were.)
+    #[serde(default, skip_serializing_if = "FailoverConfig::is_default")]
+    pub failover: FailoverConfig,
+}
+
+/// The team's response to a failed drone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FailoverConfig {
+    /// A drone declared unable to fly lets go of its cable (else it hangs on and drags).
+    pub release_failed_drone: bool,
+}
+
+impl FailoverConfig {
+    fn is_default(&self) -> bool {
+        *self == FailoverConfig::default()
+    }
+}
+
+/// What fails.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FaultKindConfig {
+    /// One rotor of the drone to zero thrust.
+    Rotor,
+    /// The drone's total power loss: every rotor stops.
+    Power,
+    /// The drone's cable snaps (the joint is removed).
+    Cable,
+    /// The drone's observation freezes for `duration_s`.
+    Sensor,
+    /// One of rotor, power and cable, drawn per episode.
+    Any,
+}
+
+/// One failure to inject: a drone (or one drawn per episode), at a time or at a time drawn
+/// from a window, from the episode's own random stream.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultConfig {
+    /// What fails.
+    pub kind: FaultKindConfig,
+    /// Which drone (left out: drawn per episode, the leader included).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drone: Option<usize>,
+    /// When, s after the episode start (or `window_s`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_s: Option<f32>,
+    /// When, drawn uniformly from `[from, to]` s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window_s: Option<[f32; 2]>,
+    /// rotor: which of the four (left out: drawn).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotor: Option<usize>,
+    /// sensor: how long the observation stays frozen, s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration_s: Option<f32>,
 }
 
 /// Team size, leader, formation and start.
@@ -434,6 +495,7 @@ defaults_from_embedded!(
     RewardConfig => reward,
     PidConfig => pid,
     FormationConfig => formation,
+    FailoverConfig => failover,
 );
 
 impl Scenario {
@@ -577,8 +639,13 @@ impl Scenario {
             let last = last.ok_or_else(|| error("no field named".into()))?;
             let mut t = &mut table;
             for (i, part) in parts.iter().enumerate() {
-                t = match t.get_mut(*part) {
-                    Some(toml::Value::Table(inner)) => inner,
+                // A section left out of the stored text (at its default) is made; one that the
+                // scenario does not have is refused when the result is read back.
+                let entry = t
+                    .entry(part.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                t = match entry {
+                    toml::Value::Table(inner) => inner,
                     _ => {
                         return Err(error(format!(
                             "`{}` is not a section of the scenario",
@@ -962,6 +1029,63 @@ impl Scenario {
         if p.enabled {
             layout::hover_layout(self).map_err(|m| ("team.formation_offsets_m".to_string(), m))?;
         }
+
+        let length = self.episode.duration_s;
+        for (i, fault) in self.faults.iter().enumerate() {
+            let field = |name: &str| format!("faults[{i}].{name}");
+            if let Some(d) = fault.drone.filter(|d| *d >= t.drones) {
+                return err(
+                    &field("drone"),
+                    format!("the team has drones 0..{}, got {d}", t.drones),
+                );
+            }
+            match (fault.at_s, fault.window_s) {
+                (Some(at), None) => {
+                    if !(at.is_finite() && at >= 0.0 && at < length) {
+                        return err(
+                            &field("at_s"),
+                            format!("must lie in the episode (0 ≤ at_s < {length} s), got {at}"),
+                        );
+                    }
+                }
+                (None, Some([a, b])) => {
+                    if !(a.is_finite() && b.is_finite() && 0.0 <= a && a <= b && b < length) {
+                        return err(&field("window_s"), format!("must be [from, to] with 0 ≤ from ≤ to < {length} s, got [{a}, {b}]"));
+                    }
+                }
+                _ => {
+                    return err(
+                        &field("at_s"),
+                        "give `at_s` or `window_s` (one of them)".into(),
+                    )
+                }
+            }
+            if let Some(r) = fault.rotor {
+                if fault.kind != FaultKindConfig::Rotor || r >= 4 {
+                    return err(
+                        &field("rotor"),
+                        format!(
+                            "a rotor failure's rotor is 0..3, got {r} (kind {:?})",
+                            fault.kind
+                        ),
+                    );
+                }
+            }
+            match (fault.kind, fault.duration_s) {
+                (FaultKindConfig::Sensor, Some(d)) => positive(&field("duration_s"), d)?,
+                (FaultKindConfig::Sensor, None) => {
+                    return err(
+                        &field("duration_s"),
+                        "a sensor dropout needs its duration".into(),
+                    )
+                }
+                (_, Some(_)) => return err(&field("duration_s"), "is for sensor dropouts".into()),
+                _ => {}
+            }
+            if matches!(fault.kind, FaultKindConfig::Cable | FaultKindConfig::Any) && !p.enabled {
+                return err(&field("kind"), "there is no cable without a payload".into());
+            }
+        }
         Ok(())
     }
 }
@@ -1037,12 +1161,26 @@ pub(crate) fn find_path_line(text: &str, parts: &[&str]) -> usize {
     let mut table = root.get_ref();
     let mut line = 0;
     for part in parts {
-        // `team.formation_offsets_m[1]`: the array's line.
-        let part = part.split('[').next().unwrap_or(part);
-        let Some((key, value)) = table.iter().find(|(k, _)| &**k.get_ref() == part) else {
+        // `team.formation_offsets_m[1]`: the array's line; `faults[0].drone`: into the first
+        // `[[faults]]` table.
+        let (name, index) = match part.split_once('[') {
+            Some((name, rest)) => (name, rest.trim_end_matches(']').parse::<usize>().ok()),
+            None => (*part, None),
+        };
+        let Some((key, value)) = table.iter().find(|(k, _)| &**k.get_ref() == name) else {
             return line;
         };
         line = line_column(text, key.span().start).0;
+        let value = match (index, value.get_ref().as_array()) {
+            (Some(i), Some(array)) => match array.get(i) {
+                Some(element) => {
+                    line = line_column(text, element.span().start).0;
+                    element
+                }
+                None => return line,
+            },
+            _ => value,
+        };
         match value.get_ref().as_table() {
             Some(t) => table = t,
             None => return line,
@@ -1079,7 +1217,12 @@ mod tests {
             "{}",
             e("reward.nope=1")
         );
-        assert!(e("rewards.swing_weight=1").contains("`rewards` is not a section"));
+        assert!(
+            e("rewards.swing_weight=1").contains("unknown field `rewards`"),
+            "{}",
+            e("rewards.swing_weight=1")
+        );
+        assert!(e("name.x=1").contains("`name` is not a section"));
         assert!(
             e("drone.mass_kg=-1").contains("field `drone.mass_kg`"),
             "{}",

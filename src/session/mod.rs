@@ -163,8 +163,9 @@ impl Session {
         &mut self,
         inputs: &[(OperatorInput, &'static str)],
         actions: Vec<Stick>,
+        releases: Vec<usize>,
     ) -> Result<StepReport, SessionError> {
-        self.fly(inputs, Some(actions))
+        self.fly(inputs, Some((actions, releases)))
     }
 
     /// Brings the controller to where a recorded step's diagnostics say it was (how far a
@@ -176,7 +177,7 @@ impl Session {
     fn fly(
         &mut self,
         inputs: &[(OperatorInput, &'static str)],
-        recorded: Option<Vec<Stick>>,
+        recorded: Option<(Vec<Stick>, Vec<usize>)>,
     ) -> Result<StepReport, SessionError> {
         let mut all: Vec<(OperatorInput, &'static str)> = std::mem::take(&mut self.carried);
         all.extend(inputs.iter().cloned());
@@ -185,7 +186,7 @@ impl Session {
         let runner = &mut self.runner;
         let controller = &mut self.controller;
         let stepped = std::panic::catch_unwind(AssertUnwindSafe(|| match recorded {
-            Some(actions) => runner.step_replayed(&inputs, actions),
+            Some((actions, releases)) => runner.step_replayed(&inputs, actions, releases),
             None => runner.step(controller, &inputs),
         }));
         let report = match stepped {
@@ -209,6 +210,10 @@ impl Session {
         }
         if let Some(b) = &self.bus {
             b.publish_step(episode, &report);
+            for e in &report.events {
+                let seed = self.runner.seed();
+                b.publish_event(&EpisodeEventMsg::of_team_event(episode, seed, &report, e));
+            }
         }
         Ok(report)
     }

@@ -194,14 +194,23 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
                 }
                 let report = session.step(step_inputs).map_err(sim_error)?;
                 let replanned = ActionMsg::new(episode, step, 0.0, "", &report.actions);
-                if let Some(d) = first_stick_difference(recorded_action, &replanned) {
+                let releases = (recorded_action.releases != report.releases).then(|| Difference {
+                    episode,
+                    step,
+                    channel: schema::ACTION.name.into(),
+                    field: "releases".into(),
+                    recorded: format!("{:?}", recorded_action.releases),
+                    replayed: format!("{:?}", report.releases),
+                });
+                if let Some(d) = first_stick_difference(recorded_action, &replanned).or(releases) {
                     outcome.first_difference = Some(d);
                     return Ok(outcome);
                 }
                 report
             } else {
+                let releases = recorded_action.releases.clone();
                 session
-                    .step_recorded(step_inputs, recorded_action.to_sticks())
+                    .step_recorded(step_inputs, recorded_action.to_sticks(), releases)
                     .map_err(sim_error)?
             };
             outcome.steps += 1;

@@ -2,6 +2,7 @@
 //! (taut at its length, slack below it), seeded wind and sensor noise, a fixed time step and no
 //! wall clock. `Simulation` is one episode's world.
 
+pub mod fault;
 pub mod quadrotor;
 pub mod rng;
 pub mod state;
@@ -183,6 +184,34 @@ pub struct Simulation {
     physics_steps_per_control: u32,
     physics_step: u64,
     termination: Option<Termination>,
+    /// Failures still to come, in time order.
+    pending_faults: Vec<fault::Fault>,
+    /// Failures that happened.
+    faults: Vec<fault::Fault>,
+    /// Drones that can no longer fly (rotor or power lost): left out of the crash checks.
+    lost: Vec<bool>,
+    /// Whether each drone's cable still holds the payload.
+    attached: Vec<bool>,
+    /// Drones whose observation is frozen: until when, and what it shows.
+    frozen: Vec<Option<(f64, DroneState)>>,
+    /// What happened since the last [`Simulation::take_events`].
+    events: Vec<SimEvent>,
+    /// Whether the payload has touched the ground.
+    payload_touched_ground: bool,
+}
+
+/// Something that happened to the team: a failure or a cable released.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct SimEvent {
+    /// Simulated time, s.
+    pub time_s: f64,
+    /// The drone.
+    pub drone: usize,
+    /// `fault` (with the fault) or `released` (the drone let go of its cable).
+    pub event: String,
+    /// The fault, for `fault` events.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fault: Option<fault::FaultKind>,
 }
 
 impl Simulation {
@@ -269,7 +298,104 @@ impl Simulation {
             physics_steps_per_control: s.physics_steps_per_control(),
             physics_step: 0,
             termination: None,
+            pending_faults: fault::draw_faults(s, seed),
+            faults: Vec::new(),
+            lost: vec![false; n],
+            attached: vec![s.payload.enabled; n],
+            frozen: vec![None; n],
+            events: Vec::new(),
+            payload_touched_ground: false,
         })
+    }
+
+    /// The failures still to come this episode (drawn from its seed), in time order.
+    pub fn pending_faults(&self) -> &[fault::Fault] {
+        &self.pending_faults
+    }
+
+    /// The failures that happened so far.
+    pub fn faults(&self) -> &[fault::Fault] {
+        &self.faults
+    }
+
+    /// Whether drone `i` can no longer fly.
+    pub fn is_lost(&self, i: usize) -> bool {
+        self.lost[i]
+    }
+
+    /// Whether drone `i`'s cable still holds the payload.
+    pub fn is_attached(&self, i: usize) -> bool {
+        self.attached[i]
+    }
+
+    /// Whether the payload has touched the ground this episode.
+    pub fn payload_touched_ground(&self) -> bool {
+        self.payload_touched_ground
+    }
+
+    /// What happened since the last call (failures, released cables).
+    pub fn take_events(&mut self) -> Vec<SimEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Drone `drone` fails now (`kind`); returns false (and does nothing) for a drone that is
+    /// not in the team.
+    pub fn inject(&mut self, drone: usize, kind: fault::FaultKind) -> bool {
+        if drone >= self.drones.len() {
+            return false;
+        }
+        let now = self.time_s();
+        match kind {
+            fault::FaultKind::Rotor { rotor } => {
+                self.drones[drone].quad.fail_rotor(rotor.min(3));
+                self.lost[drone] = true;
+            }
+            fault::FaultKind::Power => {
+                for r in 0..4 {
+                    self.drones[drone].quad.fail_rotor(r);
+                }
+                self.lost[drone] = true;
+            }
+            fault::FaultKind::Cable => self.detach(drone),
+            fault::FaultKind::Sensor { duration_s } => {
+                let shown = self.true_state().drones[drone];
+                self.frozen[drone] = Some((now + duration_s as f64, shown));
+            }
+        }
+        let f = fault::Fault {
+            drone,
+            at_s: now,
+            kind,
+        };
+        self.faults.push(f);
+        self.events.push(SimEvent {
+            time_s: now,
+            drone,
+            event: "fault".into(),
+            fault: Some(kind),
+        });
+        true
+    }
+
+    /// Drone `drone` lets go of its cable (a command of the controller: a drone that cannot fly
+    /// would drag the payload down). Nothing happens if it holds none.
+    pub fn release(&mut self, drone: usize) {
+        if drone < self.drones.len() && self.attached[drone] {
+            self.detach(drone);
+            self.events.push(SimEvent {
+                time_s: self.time_s(),
+                drone,
+                event: "released".into(),
+                fault: None,
+            });
+        }
+    }
+
+    fn detach(&mut self, drone: usize) {
+        if self.attached[drone] {
+            self.attached[drone] = false;
+            self.world.impulse_joints.remove(self.cables[drone], true);
+        }
     }
 
     /// Simulated time since the start, s (step count × step: no wall clock).
@@ -381,6 +507,7 @@ impl Simulation {
         let mut state = self.true_state();
         let n = &self.scenario.sensor_noise;
         if !n.enabled {
+            self.freeze(&mut state);
             return state;
         }
         let rng = &mut self.noise_rng;
@@ -404,7 +531,21 @@ impl Simulation {
             noisy(&mut p.velocity_m_s, n.velocity_std_m_s);
             noisy(&mut p.attitude_rad, att);
         }
+        self.freeze(&mut state);
         state
+    }
+
+    /// A frozen sensor shows what it showed when it froze (the noise is still drawn, so the
+    /// other drones' noise does not shift).
+    fn freeze(&mut self, state: &mut TeamState) {
+        let now = self.time_s();
+        for (i, f) in self.frozen.iter_mut().enumerate() {
+            match f {
+                Some((until, _)) if now >= *until => *f = None,
+                Some((_, shown)) => state.drones[i] = *shown,
+                None => {}
+            }
+        }
     }
 
     /// Holds `sticks` (one per drone) for one control period. Returns the termination if the
@@ -436,6 +577,13 @@ impl Simulation {
 
     /// One physics step with the sticks held.
     fn physics_step_with(&mut self, sticks: &[Stick]) {
+        while let Some(f) = self.pending_faults.first().copied() {
+            if f.at_s > self.time_s() {
+                break;
+            }
+            self.pending_faults.remove(0);
+            self.inject(f.drone, f.kind);
+        }
         let wind = self.wind.velocity_m_s();
         let drone_drag = self.scenario.drone.drag_n_s_per_m;
         for (d, stick) in self.drones.iter_mut().zip(sticks) {
@@ -459,8 +607,21 @@ impl Simulation {
         self.termination = self.check_termination();
     }
 
-    /// Non-finite values, leaving the bounds, ground crashes, drone collisions, flips.
-    fn check_termination(&self) -> Option<Termination> {
+    /// Non-finite values, leaving the bounds, ground crashes, drone collisions, flips (of the
+    /// drones that still fly); notes when the payload touches the ground.
+    fn check_termination(&mut self) -> Option<Termination> {
+        if let Some(p) = self.payload {
+            // Its lowest point, whatever its attitude, within 2 cm of the ground.
+            let b = &self.world.bodies[p];
+            let [sx, sy, sz] = self.scenario.payload.size_m.map(|x| 0.5 * x);
+            let r = *b.rotation();
+            let reach = (r * Vec3::X).z.abs() * sx
+                + (r * Vec3::Y).z.abs() * sy
+                + (r * Vec3::Z).z.abs() * sz;
+            if b.translation().z - reach <= 0.02 {
+                self.payload_touched_ground = true;
+            }
+        }
         let w = &self.scenario.world;
         let lo = Vec3::from_array(w.bounds_min_m);
         let hi = Vec3::from_array(w.bounds_max_m);
@@ -484,6 +645,10 @@ impl Simulation {
                     what: format!("state of drone {i}"),
                 });
             }
+            // A drone that can no longer fly falls: its crash is the failure, not the episode's.
+            if self.lost[i] {
+                continue;
+            }
             let p = b.translation();
             if p.z - radius <= 0.02 {
                 let speed = b.linvel().length();
@@ -503,11 +668,11 @@ impl Simulation {
             if (*b.rotation() * Vec3::Z).z < 0.1736 {
                 return Some(Termination::Flipped { drone: i });
             }
-            positions.push(p);
+            positions.push((i, p));
         }
-        for a in 0..positions.len() {
-            for b in a + 1..positions.len() {
-                if positions[a].distance(positions[b]) < 2.0 * radius {
+        for (k, &(a, pa)) in positions.iter().enumerate() {
+            for &(b, pb) in &positions[k + 1..] {
+                if pa.distance(pb) < 2.0 * radius {
                     return Some(Termination::CrashCollision { a, b });
                 }
             }

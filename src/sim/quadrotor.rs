@@ -34,6 +34,8 @@ pub struct Quadrotor {
     yaw_rate_kp: f32,
     /// The thrust each rotor produces now, N.
     rotor_thrust_n: [f32; 4],
+    /// Rotors that failed: they produce nothing from then on.
+    failed_rotors: [bool; 4],
 }
 
 /// Force and torque on a drone's body, world frame.
@@ -62,12 +64,24 @@ impl Quadrotor {
             attitude_kd: cfg.attitude_kd,
             yaw_rate_kp: cfg.yaw_rate_kp,
             rotor_thrust_n: [thrust; 4],
+            failed_rotors: [false; 4],
         }
     }
 
     /// The thrust each rotor produces now, N.
     pub fn rotor_thrust_n(&self) -> [f32; 4] {
         self.rotor_thrust_n
+    }
+
+    /// Rotor `i` fails: it stops at once and produces no thrust from then on.
+    pub fn fail_rotor(&mut self, i: usize) {
+        self.failed_rotors[i] = true;
+        self.rotor_thrust_n[i] = 0.0;
+    }
+
+    /// Whether any rotor has failed.
+    pub fn has_failed_rotor(&self) -> bool {
+        self.failed_rotors.iter().any(|f| *f)
     }
 
     /// Largest total thrust of the four rotors, N (what full throttle asks for).
@@ -109,6 +123,11 @@ impl Quadrotor {
         // Motor lag (exact discretization of a first-order system).
         for (thrust, cmd) in self.rotor_thrust_n.iter_mut().zip(command) {
             *thrust += (cmd - *thrust) * self.motor_blend;
+        }
+        for (thrust, failed) in self.rotor_thrust_n.iter_mut().zip(self.failed_rotors) {
+            if failed {
+                *thrust = 0.0;
+            }
         }
 
         // What the rotors actually produce, body frame, then world frame.

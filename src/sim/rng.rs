@@ -16,6 +16,8 @@ pub enum Stream {
     Goal = 3,
     /// Per-episode parameter randomization.
     Randomization = 4,
+    /// Which drone fails, when and how (`[[faults]]`).
+    Faults = 5,
 }
 
 /// The random stream `stream` of the episode seeded with `seed`.

@@ -309,8 +309,8 @@ fn to_result(job: &Job, ended: Ended, opts: &RunOptions) -> Result<Option<JobRes
     };
     match ended.rc {
         Some(0) => {}
-        // 130: fly's exit code when Ctrl-C or SIGTERM ended its episode.
-        Some(130) | None if opts.stop.load(Ordering::SeqCst) => return Ok(None),
+        // Stopped by Ctrl-C or SIGTERM (fly exits 130): not done, it runs again next time.
+        _ if opts.stop.load(Ordering::SeqCst) => return Ok(None),
         Some(rc) => return Err(format!("exit code {rc}: {}", stderr_tail())),
         None => return Err(format!("killed: {}", stderr_tail())),
     }

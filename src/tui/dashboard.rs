@@ -72,6 +72,14 @@ pub struct Dashboard {
     pub history: VecDeque<Sample>,
     /// Index of the leader.
     pub leader: usize,
+    /// The scenario's leader (an episode starts with it).
+    pub start_leader: usize,
+    /// Drones that failed this episode (drawn red).
+    pub failed: Vec<bool>,
+    /// What failed and how the team answered, for the status line (empty when nothing did).
+    pub faults: String,
+    /// The drone `f` fails (chosen with the digit keys).
+    pub selected: usize,
     /// The operator's teleop axes (roll, pitch, yaw rate, climb).
     pub teleop_axes: [f32; 4],
     /// Latest metrics.
@@ -113,6 +121,10 @@ impl Dashboard {
             trail: VecDeque::new(),
             history: VecDeque::new(),
             leader: scenario.team.leader,
+            start_leader: scenario.team.leader,
+            failed: vec![false; scenario.team.drones],
+            faults: String::new(),
+            selected: scenario.team.leader,
             teleop_axes: [0.0; 4],
             metrics: None,
             return_: 0.0,
@@ -137,6 +149,9 @@ impl Dashboard {
     ) {
         self.episode = episode;
         self.seed = seed;
+        self.leader = self.start_leader;
+        self.failed.iter_mut().for_each(|f| *f = false);
+        self.faults.clear();
         self.sim_time_s = 0.0;
         self.return_ = 0.0;
         self.trail.clear();
@@ -188,8 +203,50 @@ impl Dashboard {
         self.version += 1;
     }
 
+    /// Takes what happened to the team in a step: failures, detections, the re-formed team.
+    pub fn push_events(&mut self, events: &[crate::episode::TeamEvent]) {
+        for e in events {
+            let drone = e.drone.unwrap_or(0);
+            let note = match e.event.as_str() {
+                "fault" => {
+                    if let Some(f) = self.failed.get_mut(drone) {
+                        *f = true;
+                    }
+                    let kind = e.detail["kind"].as_str().unwrap_or("fault");
+                    format!("drone {drone} failed ({kind}) at {:.2} s", e.time_s)
+                }
+                "detected" => {
+                    let cause = e.detail["cause"].as_str().unwrap_or("");
+                    format!("detected drone {drone} ({cause}) at {:.2} s", e.time_s)
+                }
+                "released" => format!("drone {drone} let go"),
+                "reformed" => {
+                    self.leader =
+                        e.detail["leader"].as_u64().unwrap_or(self.leader as u64) as usize;
+                    format!(
+                        "team {} carries, leader {}",
+                        e.detail["carrying"], self.leader
+                    )
+                }
+                other => other.to_string(),
+            };
+            if !self.faults.is_empty() {
+                self.faults.push_str(" · ");
+            }
+            self.faults.push_str(&note);
+        }
+        // The latest notes fit the line.
+        let chars: Vec<char> = self.faults.chars().collect();
+        if chars.len() > 160 {
+            self.faults = chars[chars.len() - 160..].iter().collect();
+        }
+    }
+
     /// Takes a live step report.
     pub fn push_report(&mut self, r: &StepReport, cables: &CableGeometry) {
+        if !r.events.is_empty() {
+            self.push_events(&r.events);
+        }
         self.push_step(
             r.time_s,
             r.state.clone(),

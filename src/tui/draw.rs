@@ -211,7 +211,10 @@ fn draw_view(frame: &mut Frame, area: Rect, d: &Dashboard, view: View) {
             ctx.layer();
             for (i, drone) in d.state.drones.iter().enumerate() {
                 let (x, y) = pick(drone.position_m);
-                let color = if i == d.leader {
+                let failed = d.failed.get(i).copied().unwrap_or(false);
+                let color = if failed {
+                    Color::Red
+                } else if i == d.leader {
                     Color::Yellow
                 } else {
                     Color::Cyan
@@ -222,10 +225,15 @@ fn draw_view(frame: &mut Frame, area: Rect, d: &Dashboard, view: View) {
                     radius: 0.25,
                     color,
                 });
+                let label = if failed {
+                    format!("{i}✗")
+                } else {
+                    format!("{i}")
+                };
                 ctx.print(
                     x + 0.3,
                     y + 0.3,
-                    Span::styled(format!("{i}"), Style::default().fg(color)),
+                    Span::styled(label, Style::default().fg(color)),
                 );
             }
             ctx.print(
@@ -362,7 +370,12 @@ fn draw_status(frame: &mut Frame, area: Rect, d: &Dashboard) {
             Span::styled("  zenoh ", grey),
             Span::raw(d.zenoh.clone()),
         ]),
-        Line::from(Span::styled(d.message.clone(), Style::default().fg(Color::LightYellow))),
+        Line::from(if d.faults.is_empty() {
+            Span::styled(d.message.clone(), Style::default().fg(Color::LightYellow))
+        } else {
+            // A failure outranks the last message.
+            Span::styled(d.faults.clone(), Style::default().fg(Color::LightRed))
+        }),
     ];
     frame.render_widget(Paragraph::new(lines).block(Block::default()), area);
 }

@@ -51,6 +51,10 @@ pub enum KeyAction {
     Home,
     /// To the end (replay).
     End,
+    /// Choose the drone `f` fails.
+    Select(usize),
+    /// Fail the chosen drone now (power loss), recorded as an operator input.
+    Fail,
     /// Quit.
     Quit,
 }
@@ -95,6 +99,8 @@ pub fn live_action(key: &KeyEvent) -> Option<KeyAction> {
         KeyCode::Char('+') | KeyCode::Char('=') => KeyAction::Faster,
         KeyCode::Char('-') => KeyAction::Slower,
         KeyCode::Char('n') => KeyAction::Reset,
+        KeyCode::Char('f') => KeyAction::Fail,
+        KeyCode::Char(c @ '0'..='9') => KeyAction::Select(c as usize - '0' as usize),
         KeyCode::Char('q') | KeyCode::Esc => KeyAction::Quit,
         _ => return None,
     })

@@ -258,6 +258,20 @@ pub fn simulation_loop(
                             dashboard.lock().expect("dashboard lock").learned = None;
                         }
                     }
+                    KeyAction::Select(i) if i < s.team.drones => {
+                        dashboard.lock().expect("dashboard lock").selected = i;
+                        message = format!("drone {i} selected (f: it loses power)");
+                    }
+                    KeyAction::Select(i) => message = format!("there is no drone {i}"),
+                    KeyAction::Fail => {
+                        let drone = dashboard.lock().expect("dashboard lock").selected;
+                        let input = OperatorInput::Fault {
+                            drone,
+                            fault: "power".into(),
+                        };
+                        pending.push((input, "keyboard"));
+                        message = format!("drone {drone} loses power");
+                    }
                     KeyAction::Pause => paused = !paused,
                     KeyAction::Step => {
                         paused = true;
