@@ -216,6 +216,8 @@ fn the_operator_fails_a_drone_and_the_team_flies_on() {
             d.failed[1] && d.faults.contains("detected drone 1")
         },
     );
+    // `n`: a new episode starts whole.
+    tx.send(SimCommand::Key(KeyAction::Reset)).unwrap();
     wait_until("the next episode", Duration::from_secs(60), || {
         dashboard.lock().unwrap().episode >= 1
     });
@@ -252,7 +254,12 @@ fn the_operator_fails_a_drone_and_the_team_flies_on() {
         outcome.first_difference
     );
     let first = &outcome.summaries[0];
-    assert!(first.faults.len() == 1 && first.held_at_end, "{first:?}");
+    assert!(
+        first.faults.len() == 1
+            && first.faults[0].detected_after_s.is_some()
+            && first.false_detections.is_empty(),
+        "{first:?}"
+    );
 }
 
 /// `l` in the dashboard: a model learned from the session's scripted teleop flight, flown with

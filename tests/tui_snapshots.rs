@@ -94,3 +94,25 @@ fn replaying_a_golden_recording() {
     assert!(screen.contains("REPLAY") && screen.contains("step 100/160"));
     insta::assert_snapshot!(screen);
 }
+
+#[test]
+fn a_failed_drone_is_drawn_red_and_named_on_the_status_line() {
+    let fail = OperatorInput::Fault {
+        drone: 1,
+        fault: "power".into(),
+    };
+    let d = flown(40, Mode::Pid, &[(10, fail)]);
+    assert!(d.failed[1] && !d.failed[0], "{:?}", d.failed);
+    let screen = render(&d, LIVE_KEYS, 120, 40);
+    assert!(screen.contains("1✗"), "{screen}");
+    assert!(screen.contains("drone 1 failed (power)"), "{screen}");
+    assert!(screen.contains("detected drone 1"), "{screen}");
+    let mut terminal = Terminal::new(TestBackend::new(120, 40)).unwrap();
+    terminal.draw(|f| draw(f, &d, LIVE_KEYS)).unwrap();
+    let buffer = terminal.backend().buffer();
+    let red = buffer
+        .content()
+        .iter()
+        .any(|c| c.symbol() == "✗" && c.fg == ratatui::style::Color::Red);
+    assert!(red, "the failed drone's mark is red");
+}
