@@ -87,12 +87,57 @@ pub struct FaultOutcome {
 pub struct TeamEvent {
     /// `fault`, `released`, `detected` or `reformed`.
     pub event: String,
+    /// The control step it happened in.
+    #[serde(default)]
+    pub step: u64,
     /// Simulated time, s.
     pub time_s: f64,
     /// The drone it is about (None for `reformed`).
     pub drone: Option<usize>,
     /// Details: the fault, the cause of a detection, the new team.
     pub detail: serde_json::Value,
+}
+
+impl TeamEvent {
+    /// The controller's decision a `detected` or `reformed` event records (replay re-applies
+    /// it without re-running the controller).
+    pub fn decision(&self) -> Option<TeamDecision> {
+        let list = |key: &str| -> Vec<usize> {
+            self.detail[key]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|x| x.as_u64())
+                        .map(|x| x as usize)
+                        .collect()
+                })
+                .unwrap_or_default()
+        };
+        match self.event.as_str() {
+            "detected" => Some(TeamDecision::Detected {
+                drone: self.drone?,
+                cause: self.detail["cause"]
+                    .as_str()
+                    .unwrap_or_default()
+                    .to_string(),
+            }),
+            "reformed" => Some(TeamDecision::Reformed {
+                flying: list("flying"),
+                carrying: list("carrying"),
+                leader: self.detail["leader"].as_u64()? as usize,
+                shares_kg: self.detail["shares_kg"]
+                    .as_array()
+                    .map(|a| {
+                        a.iter()
+                            .filter_map(|x| x.as_f64())
+                            .map(|x| x as f32)
+                            .collect()
+                    })
+                    .unwrap_or_default(),
+            }),
+            _ => None,
+        }
+    }
 }
 
 /// What one control step did (for recording, publishing, drawing).
@@ -285,6 +330,7 @@ impl EpisodeRunner {
         let observation = self.sim.observe();
         let mut actions = vec![Stick::default(); self.scenario.team.drones];
         controller.act(&observation, self.goal_m, &mut actions);
+        controller.applied(&actions);
         self.controller_name = controller.name().to_string();
         let diagnostics = controller.diagnostics();
         let decisions = controller.take_decisions();
@@ -326,6 +372,7 @@ impl EpisodeRunner {
                     }
                     events.push(TeamEvent {
                         event: "detected".into(),
+                        step: self.steps,
                         time_s: now,
                         drone: Some(*drone),
                         detail: serde_json::json!({ "cause": cause }),
@@ -350,6 +397,7 @@ impl EpisodeRunner {
                         .collect();
                     events.push(TeamEvent {
                         event: "reformed".into(),
+                        step: self.steps,
                         time_s: now,
                         drone: None,
                         detail: serde_json::json!({
@@ -370,15 +418,17 @@ impl EpisodeRunner {
         inputs: &[OperatorInput],
         actions: Vec<Stick>,
         releases: Vec<usize>,
+        decisions: &[TeamDecision],
     ) -> Result<StepReport, SimError> {
         self.apply_goal_inputs(inputs);
         let observation = self.sim.true_state();
+        let events = self.decided(decisions);
         self.step_with_actions(
             inputs.to_vec(),
             observation,
             actions,
             releases,
-            Vec::new(),
+            events,
             serde_json::Value::Null,
         )
     }
@@ -436,6 +486,7 @@ impl EpisodeRunner {
             }
             events.push(TeamEvent {
                 event: e.event.clone(),
+                step: self.steps,
                 time_s: e.time_s,
                 drone: Some(e.drone),
                 detail: serde_json::to_value(e.fault).unwrap_or_default(),

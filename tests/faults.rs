@@ -146,7 +146,21 @@ fn a_recording_with_a_failure_replays_bit_for_bit() {
     let team = &reformed.team.as_ref().unwrap().detail;
     assert_ne!(team["leader"], 0, "the leader role moved: {team}");
     assert_eq!(team["carrying"].as_array().unwrap().len(), 2, "{team}");
-    // A changed release is found by --verify: the recording's actions carry it.
+    // Without re-running the controllers, the replay takes their recorded decisions: the same
+    // summaries (detection times, the re-formed team's metrics) as the flight.
+    let outcome = skyhaul::session::replay(&recording, "fault.mcap", false).unwrap();
+    let ends: Vec<_> = events.iter().filter_map(|e| e.summary.clone()).collect();
+    assert_eq!(outcome.summaries.len(), ends.len());
+    for (replayed, flown) in outcome.summaries.iter().zip(&ends) {
+        assert_eq!(replayed.faults, flown.faults);
+        assert_eq!(
+            replayed.mean_formation_error_m,
+            flown.mean_formation_error_m
+        );
+        assert_eq!(replayed.max_swing_deg, flown.max_swing_deg);
+        assert_eq!(replayed.held_at_end, flown.held_at_end);
+    }
+    // The recording's actions carry the release.
     let actions: Vec<skyhaul::record::messages::ActionMsg> = recording
         .decode(skyhaul::record::schema::ACTION.name)
         .unwrap();

@@ -161,7 +161,8 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
 #[test]
 fn the_operator_fails_a_drone_and_the_team_flies_on() {
     let mut scenario = skyhaul::scenario::Scenario::embedded_default();
-    scenario.episode.duration_s = 6.0;
+    // Long enough that `f` lands mid-episode, flown at 16× so that the test sees it.
+    scenario.episode.duration_s = 60.0;
     let dir = tempfile::tempdir().unwrap();
     let record = dir.path().join("fail.mcap");
     // Another port than the other test of this file, which may run beside it.
@@ -192,7 +193,7 @@ fn the_operator_fails_a_drone_and_the_team_flies_on() {
         record: Some(record.clone()),
         mode: Mode::Pid,
         command_line: "test".into(),
-        speed: SPEEDS.len() - 1,
+        speed: SPEEDS.len() - 2,
         bus: Some(Arc::new(bus)),
         mpc: Err("no model in this test".into()),
         learning: learning(&scenario, &dir.path().join("fail")),

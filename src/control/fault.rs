@@ -65,6 +65,9 @@ pub struct FaultMonitor {
     /// Each drone's payload share × g / its mass: the cable's pull in hover, m/s².
     cable_pull_m_s2: Vec<f32>,
     sensor_noise: bool,
+    /// Below this height the payload rests on the ground (its cables may go slack): no load
+    /// check then, m.
+    payload_rest_z_m: f32,
     steps: u32,
     previous: Vec<Option<crate::sim::state::DroneState>>,
     fast: Vec<f32>,
@@ -92,6 +95,7 @@ impl FaultMonitor {
             max_thrust_n: 4.0 * s.drone.rotor_max_thrust_n,
             cable_pull_m_s2: vec![pull; n],
             sensor_noise: s.sensor_noise.enabled,
+            payload_rest_z_m: 0.5 * s.payload.size_m[2] + 0.2,
             steps: 0,
             previous: vec![None; n],
             fast: vec![-pull; n],
@@ -122,6 +126,10 @@ impl FaultMonitor {
         self.steps += 1;
         self.settling = self.settling.saturating_sub(1);
         let settling = self.settling > 0;
+        let airborne = state
+            .payload
+            .as_ref()
+            .is_some_and(|p| p.position_m.z > self.payload_rest_z_m);
         let mut found = Vec::new();
         for (i, d) in state.drones.iter().enumerate() {
             let previous = self.previous[i].replace(*d);
@@ -152,7 +160,7 @@ impl FaultMonitor {
             let signs = [
                 !settling && self.fast[i] < -(pull + 0.8 * self.gravity_m_s2),
                 Vec3::length(d.body_rates_rad_s) > TUMBLE_RATE_RAD_S || tilt > TUMBLE_TILT_RAD,
-                !settling && pull > 0.5 && self.slow[i] > -0.35 * pull,
+                !settling && airborne && pull > 0.5 && self.slow[i] > -0.35 * pull,
                 frozen,
             ];
             let needed = [FAST_STEPS, TUMBLE_STEPS, CABLE_STEPS, FROZEN_STEPS];

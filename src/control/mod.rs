@@ -46,6 +46,9 @@ pub trait Controller {
     fn take_decisions(&mut self) -> Vec<TeamDecision> {
         Vec::new()
     }
+    /// The sticks that were applied after `act` (a wrapper such as [`Explore`] may have changed
+    /// them): what a failure check must predict the motion from.
+    fn applied(&mut self, _actions: &[Stick]) {}
 }
 
 /// Flight modes an operator can switch between (also the `--controller` values).
@@ -219,5 +222,9 @@ impl<C: Controller> Controller for Explore<C> {
 
     fn take_decisions(&mut self) -> Vec<TeamDecision> {
         self.inner.take_decisions()
+    }
+
+    fn applied(&mut self, actions: &[Stick]) {
+        self.inner.applied(actions);
     }
 }

@@ -236,6 +236,9 @@ impl Controller for ModalController {
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
         self.watch(state);
         self.active().act(state, goal_m, actions);
+    }
+
+    fn applied(&mut self, actions: &[Stick]) {
         self.failover.last_actions = actions.to_vec();
     }
 

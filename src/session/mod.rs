@@ -8,7 +8,7 @@
 
 use crate::bus::Bus;
 use crate::control::modal::ModalController;
-use crate::control::{Controller, Mode, OperatorInput, Stick};
+use crate::control::{Controller, Mode, OperatorInput, Stick, TeamDecision};
 use crate::episode::{episode_seed, EpisodeRunner, EpisodeSummary, StepReport};
 use crate::record::messages::EpisodeEventMsg;
 use crate::record::{RecordError, Recorder};
@@ -164,8 +164,9 @@ impl Session {
         inputs: &[(OperatorInput, &'static str)],
         actions: Vec<Stick>,
         releases: Vec<usize>,
+        decisions: Vec<TeamDecision>,
     ) -> Result<StepReport, SessionError> {
-        self.fly(inputs, Some((actions, releases)))
+        self.fly(inputs, Some((actions, releases, decisions)))
     }
 
     /// Brings the controller to where a recorded step's diagnostics say it was (how far a
@@ -177,7 +178,7 @@ impl Session {
     fn fly(
         &mut self,
         inputs: &[(OperatorInput, &'static str)],
-        recorded: Option<(Vec<Stick>, Vec<usize>)>,
+        recorded: Option<(Vec<Stick>, Vec<usize>, Vec<TeamDecision>)>,
     ) -> Result<StepReport, SessionError> {
         let mut all: Vec<(OperatorInput, &'static str)> = std::mem::take(&mut self.carried);
         all.extend(inputs.iter().cloned());
@@ -186,7 +187,9 @@ impl Session {
         let runner = &mut self.runner;
         let controller = &mut self.controller;
         let stepped = std::panic::catch_unwind(AssertUnwindSafe(|| match recorded {
-            Some((actions, releases)) => runner.step_replayed(&inputs, actions, releases),
+            Some((actions, releases, decisions)) => {
+                runner.step_replayed(&inputs, actions, releases, &decisions)
+            }
             None => runner.step(controller, &inputs),
         }));
         let report = match stepped {

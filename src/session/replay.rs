@@ -137,6 +137,18 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
     for s in &states {
         states_at.insert((s.episode, s.step), s);
     }
+    // The controller's recorded decisions (detections, a re-formed team), for the metrics of a
+    // replay that does not re-run it.
+    let mut decisions_at: BTreeMap<(u64, u64), Vec<crate::control::TeamDecision>> = BTreeMap::new();
+    for e in &events {
+        if let Some(d) = e
+            .team
+            .as_ref()
+            .and_then(|t| t.decision().map(|d| (t.step, d)))
+        {
+            decisions_at.entry((e.episode, d.0)).or_default().push(d.1);
+        }
+    }
     let mut inputs_at: BTreeMap<(u64, u64), Vec<(OperatorInput, &'static str)>> = BTreeMap::new();
     for i in &inputs {
         inputs_at
@@ -209,8 +221,14 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
                 report
             } else {
                 let releases = recorded_action.releases.clone();
+                let decisions = decisions_at.remove(&(episode, step)).unwrap_or_default();
                 session
-                    .step_recorded(step_inputs, recorded_action.to_sticks(), releases)
+                    .step_recorded(
+                        step_inputs,
+                        recorded_action.to_sticks(),
+                        releases,
+                        decisions,
+                    )
                     .map_err(sim_error)?
             };
             outcome.steps += 1;

@@ -146,6 +146,15 @@ impl ResultsWriter {
     }
 }
 
+/// SHA-256 of bytes, as 64 hex digits.
+pub fn bytes_sha256(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
 /// SHA-256 of a file, as 64 hex digits.
 pub fn file_sha256(path: &Path) -> Result<String, SweepError> {
     use sha2::{Digest, Sha256};

@@ -130,12 +130,15 @@ pub fn run_sweep(
         Backend::Local { workers } => {
             let queue = Mutex::new(todo.iter().copied().collect::<VecDeque<usize>>());
             let running: Mutex<BTreeMap<usize, u32>> = Mutex::new(BTreeMap::new());
-            std::thread::scope(|scope| -> Result<(), SweepError> {
+            // Set when the results cannot be written: nothing more starts.
+            let abort = AtomicBool::new(false);
+            let mut failure: Option<SweepError> = None;
+            std::thread::scope(|scope| {
                 for _ in 0..(*workers).max(1) {
                     let tx = tx.clone();
-                    let (queue, running) = (&queue, &running);
+                    let (queue, running, abort) = (&queue, &running, &abort);
                     scope.spawn(move || loop {
-                        if opts.stop.load(Ordering::SeqCst) {
+                        if opts.stop.load(Ordering::SeqCst) || abort.load(Ordering::SeqCst) {
                             break;
                         }
                         let Some(index) = queue.lock().expect("queue").pop_front() else {
@@ -148,27 +151,37 @@ pub fn run_sweep(
                     });
                 }
                 drop(tx);
-                let mut asked_to_stop = false;
+                let mut signalled = std::collections::BTreeSet::new();
                 loop {
                     match rx.recv_timeout(Duration::from_millis(100)) {
-                        Ok(ended) => handle(ended, &mut run)?,
-                        Err(mpsc::RecvTimeoutError::Timeout) => {}
+                        Ok(ended) if failure.is_none() => {
+                            if let Err(e) = handle(ended, &mut run) {
+                                failure = Some(e);
+                                abort.store(true, Ordering::SeqCst);
+                            }
+                        }
+                        Ok(_) | Err(mpsc::RecvTimeoutError::Timeout) => {}
                         Err(mpsc::RecvTimeoutError::Disconnected) => break,
                     }
-                    if opts.stop.load(Ordering::SeqCst) && !asked_to_stop {
-                        asked_to_stop = true;
+                    let stopping = opts.stop.load(Ordering::SeqCst) || abort.load(Ordering::SeqCst);
+                    if stopping {
                         run.interrupted = true;
-                        // The jobs finish their recordings and end as interrupted.
+                        // The jobs finish their recordings and end as interrupted; a job that
+                        // started as the stop came is signalled on the next tick.
                         for pid in running.lock().expect("running").values() {
-                            // SAFETY: kill(2) on a child's pid; no memory is touched.
-                            unsafe {
-                                libc::kill(*pid as libc::pid_t, libc::SIGTERM);
+                            if signalled.insert(*pid) {
+                                // SAFETY: kill(2) on a child's pid; no memory is touched.
+                                unsafe {
+                                    libc::kill(*pid as libc::pid_t, libc::SIGTERM);
+                                }
                             }
                         }
                     }
                 }
-                Ok(())
-            })?;
+            });
+            if let Some(e) = failure {
+                return Err(e);
+            }
         }
         Backend::Ray {
             address,

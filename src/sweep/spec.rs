@@ -175,7 +175,7 @@ impl LoadedSpec {
         ] {
             for key in keys {
                 let field = format!("{table}.{key}");
-                if RESERVED.contains(&key.as_str()) {
+                if RESERVED.contains(&key.as_str()) || key.starts_with("set.seeds.") {
                     return Err(self.error(&field, "is set by the sweep for each job".into()));
                 }
                 if key.starts_with('-') || key.is_empty() {
@@ -190,9 +190,12 @@ impl LoadedSpec {
             flag_value(value).map_err(|m| self.error(&format!("fixed.{key}"), m))?;
         }
         for (i, cell) in s.cells.iter().enumerate() {
+            if s.cells[..i].contains(cell) {
+                return Err(self.error(&format!("cells[{i}]"), "lists the same cell twice".into()));
+            }
             for (key, value) in cell {
                 let field = format!("cells[{i}].{key}");
-                let problem = if RESERVED.contains(&key.as_str()) {
+                let problem = if RESERVED.contains(&key.as_str()) || key.starts_with("set.seeds.") {
                     Some("is set by the sweep for each job".to_string())
                 } else if s.fixed.contains_key(key) || s.grid.contains_key(key) {
                     Some("is also in [fixed] or [grid]".into())
@@ -252,10 +255,34 @@ impl LoadedSpec {
             .iter()
             .map(|(k, v)| (k.clone(), flag_value(v).expect("checked")))
             .collect();
+        // Files the jobs read: by their full path (a Ray worker starts elsewhere), and their
+        // contents go into a job's name, so that an edited scenario or model runs again.
+        let file_flag = |k: &str| {
+            matches!(
+                k,
+                "scenario" | "model" | "script" | "data" | "from-recording"
+            )
+        };
+        let resolve = |flags: &mut BTreeMap<String, String>| -> BTreeMap<String, String> {
+            let mut contents = BTreeMap::new();
+            for (k, v) in flags.iter_mut() {
+                if file_flag(k) {
+                    let path = std::path::absolute(v.as_str())
+                        .unwrap_or_else(|_| PathBuf::from(v.as_str()));
+                    let hash = std::fs::read(&path)
+                        .map(|b| super::bytes_sha256(&b))
+                        .unwrap_or_else(|_| "unreadable".into());
+                    contents.insert(k.clone(), hash);
+                    *v = path.display().to_string();
+                }
+            }
+            contents
+        };
         let mut jobs = Vec::new();
         for cell in cells {
             let mut flags = fixed.clone();
             flags.extend(cell.clone());
+            let contents = resolve(&mut flags);
             let runs: Vec<(u64, Option<u64>)> = match s.command {
                 JobCommand::Fly => {
                     let seed = s
@@ -268,7 +295,13 @@ impl LoadedSpec {
                 JobCommand::Learn => s.seeds.iter().flatten().map(|seed| (*seed, None)).collect(),
             };
             for (seed, episode) in runs {
-                let id = job_id(s.command, seed, episode, &flags);
+                let id = job_id(
+                    s.command,
+                    seed,
+                    episode,
+                    &cell_and_fixed(&fixed, &cell),
+                    &contents,
+                );
                 let (mut args, output) = match s.command {
                     JobCommand::Fly => {
                         let output = out.join("recordings").join(format!("{id}.mcap"));
@@ -340,20 +373,36 @@ fn flag_value(v: &toml::Value) -> Result<String, String> {
     }
 }
 
-/// The job's stable name: what decides its result (command, seed, episode, flags), hashed.
+/// The flags as the spec writes them (paths as given: the same spec names the same jobs
+/// wherever it runs).
+fn cell_and_fixed(
+    fixed: &BTreeMap<String, String>,
+    cell: &BTreeMap<String, String>,
+) -> BTreeMap<String, String> {
+    let mut flags = fixed.clone();
+    flags.extend(cell.clone());
+    flags
+}
+
+/// The job's stable name: what decides its result (command, seed, episode, flags, the
+/// contents of the files it reads), hashed.
 fn job_id(
     command: JobCommand,
     seed: u64,
     episode: Option<u64>,
     flags: &BTreeMap<String, String>,
+    file_contents: &BTreeMap<String, String>,
 ) -> String {
     use sha2::{Digest, Sha256};
-    let key = serde_json::json!({
+    let mut key = serde_json::json!({
         "command": format!("{command:?}"),
         "seed": seed,
         "episode": episode,
         "flags": flags,
     });
+    if !file_contents.is_empty() {
+        key["files"] = serde_json::json!(file_contents);
+    }
     let hash = Sha256::digest(key.to_string().as_bytes());
     hash.iter().take(8).map(|b| format!("{b:02x}")).collect()
 }
@@ -414,12 +463,36 @@ controller = ["mpc", "pid"]
             .jobs(Path::new("/o"), 1);
         assert_eq!(jobs.len(), 4);
         let args = jobs[0].args.join(" ");
+        // File flags go by their full path (a Ray worker starts elsewhere).
+        let a = std::path::absolute("a.toml").unwrap();
         assert!(
-            args.contains("--scenario a.toml") && args.contains("--set reward.swing_weight=0.2"),
+            args.contains(&format!("--scenario {}", a.display()))
+                && args.contains("--set reward.swing_weight=0.2"),
             "{args}"
         );
         assert!(!jobs[2].args.join(" ").contains("--set"));
-        assert_eq!(jobs[3].cell["scenario"], "b.toml");
+        assert_eq!(
+            jobs[3].cell["scenario"], "b.toml",
+            "the cell as the spec writes it"
+        );
+        // A file's contents are part of a job's name: an edited scenario runs again.
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("s.toml");
+        let spec_text = format!(
+            "name = \"t\"\nepisodes = 1\n[fixed]\nscenario = {:?}\n",
+            file.display().to_string()
+        );
+        std::fs::write(&file, "name = \"a\"\n").unwrap();
+        let spec = LoadedSpec::from_str(&spec_text, "t.toml").unwrap();
+        let before = spec.jobs(Path::new("/o"), 1)[0].id.clone();
+        std::fs::write(&file, "name = \"b\"\n").unwrap();
+        assert_ne!(spec.jobs(Path::new("/o"), 1)[0].id, before);
+        let twice =
+            "name = \"t\"\nepisodes = 1\n[[cells]]\nduration = 2\n[[cells]]\nduration = 2\n";
+        let e = LoadedSpec::from_str(twice, "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("the same cell twice"), "{e}");
         assert_eq!(jobs[3].cell["controller"], "pid");
     }
 

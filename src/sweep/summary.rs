@@ -51,6 +51,8 @@ pub struct CellSummary {
     pub final_error_m: Option<Spread>,
     /// Largest swing of each episode, degrees (fly).
     pub max_swing_deg: Option<Spread>,
+    /// Time from a failure to its detection, s (fly episodes with `[[faults]]`).
+    pub detected_after_s: Option<Spread>,
     /// Wall time per job, s.
     pub wall_s: Spread,
 }
@@ -97,6 +99,7 @@ pub fn summarize(results: &[&JobResult]) -> Vec<CellSummary> {
                 })
             });
             let swing = collect(&|r| number(&r.result, "max_swing_deg"));
+            let detected = collect(&|r| number(&r.result, "detected_after_s"));
             let zero = Spread {
                 mean: 0.0,
                 std: 0.0,
@@ -109,6 +112,7 @@ pub fn summarize(results: &[&JobResult]) -> Vec<CellSummary> {
                 held_at_end: Spread::of(&held).unwrap_or(zero),
                 final_error_m: Spread::of(&final_error),
                 max_swing_deg: Spread::of(&swing),
+                detected_after_s: Spread::of(&detected),
                 wall_s: Spread::of(&collect(&|r| Some(r.wall_s))).unwrap_or(zero),
             }
         })
@@ -117,16 +121,26 @@ pub fn summarize(results: &[&JobResult]) -> Vec<CellSummary> {
 
 /// The summary as a Markdown table.
 pub fn table(cells: &[CellSummary]) -> String {
-    let mut out = String::from(
-        "| cell | jobs | success | held at end | final error (m) | max swing (°) |\n|---|---|---|---|---|---|\n",
-    );
+    let detection = cells.iter().any(|c| c.detected_after_s.is_some());
+    let mut out =
+        String::from("| cell | jobs | success | held at end | final error (m) | max swing (°) |");
+    out.push_str(if detection {
+        " detection (s) |\n"
+    } else {
+        "\n"
+    });
+    out.push_str(if detection {
+        "|---|---|---|---|---|---|---|\n"
+    } else {
+        "|---|---|---|---|---|---|\n"
+    });
     let spread = |s: &Option<Spread>, digits: usize| match s {
         Some(s) => format!("{:.d$} ± {:.d$}", s.mean, s.std, d = digits),
         None => "–".into(),
     };
     for c in cells {
         out.push_str(&format!(
-            "| {} | {} | {:.0} % | {:.0} % | {} | {} |\n",
+            "| {} | {} | {:.0} % | {:.0} % | {} | {} |",
             c.cell,
             c.jobs,
             100.0 * c.success.mean,
@@ -134,6 +148,10 @@ pub fn table(cells: &[CellSummary]) -> String {
             spread(&c.final_error_m, 3),
             spread(&c.max_swing_deg, 1),
         ));
+        if detection {
+            out.push_str(&format!(" {} |", spread(&c.detected_after_s, 2)));
+        }
+        out.push('\n');
     }
     out
 }
