@@ -80,18 +80,37 @@ fn whether_a_failed_drone_lets_go_is_the_controllers_choice() {
 }
 
 #[test]
-fn without_failures_nothing_is_detected() {
+fn the_check_raises_no_false_alarm_in_a_whole_flight() {
+    // A failure scheduled for the very end keeps the check judging through the whole flight:
+    // nothing may be declared before it.
     for name in ["default", "quad"] {
         let s = common::shipped(name);
+        let end = s.episode.duration_s - 0.1;
+        let s = with_fault(s, "sensor", 0, end);
         for seed in [9001, 9002, 9003] {
             let summary = fly(&s, seed);
             assert!(
-                summary.faults.is_empty() && summary.false_detections.is_empty(),
+                summary.false_detections.is_empty(),
                 "{name} {seed}: {summary:?}"
             );
-            assert!(summary.detected_after_s.is_none());
+            assert!(summary.held_at_end, "{name} {seed}: {summary:?}");
         }
     }
+}
+
+#[test]
+fn without_failures_the_check_changes_nothing() {
+    // A scenario without `[[faults]]` flies bit for bit as the PID team alone.
+    let s = Scenario::default();
+    let mut modal = ModalController::new(&s, Mode::Pid);
+    let mut team = skyhaul::control::team::TeamController::new(&s);
+    let a = run_episode(&s, &mut modal, 0, 9001, &mut |_| {}).unwrap();
+    let b = run_episode(&s, &mut team, 0, 9001, &mut |_| {}).unwrap();
+    assert_eq!(
+        a.final_payload_error_m.to_bits(),
+        b.final_payload_error_m.to_bits()
+    );
+    assert_eq!(a.return_.to_bits(), b.return_.to_bits());
 }
 
 #[test]

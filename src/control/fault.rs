@@ -117,11 +117,13 @@ impl FaultMonitor {
     }
 
     /// Looks at a new observation, given the sticks of the step that led to it; returns the
-    /// drones newly declared failed.
+    /// drones newly declared failed. With `judge` false it only follows the flight (its filters
+    /// stay warm) and declares nothing.
     pub fn observe(
         &mut self,
         state: &TeamState,
         last_sticks: &[Stick],
+        judge: bool,
     ) -> Vec<(usize, FailureCause)> {
         self.steps += 1;
         self.settling = self.settling.saturating_sub(1);
@@ -147,7 +149,7 @@ impl FaultMonitor {
             let e = observed - predicted;
             self.fast[i] += 0.5 * (e - self.fast[i]);
             self.slow[i] += 0.15 * (e - self.slow[i]);
-            if self.steps <= WARMUP_STEPS {
+            if self.steps <= WARMUP_STEPS || !judge {
                 continue;
             }
             let pull = self.cable_pull_m_s2[i];

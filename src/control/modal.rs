@@ -38,8 +38,14 @@ struct Failover {
     last_actions: Vec<Stick>,
     flying: Vec<bool>,
     carrying: Vec<bool>,
+    /// Whether failures can happen in this episode: the scenario has `[[faults]]`, or an
+    /// operator injected one. Elsewhere the check only follows the flight, so a session without
+    /// failures flies exactly as it would without the check.
+    judging: bool,
     /// Whether the team re-formed this episode (then only PID flies).
     reformed: bool,
+    /// The mode flown when the failure forced PID (what the operator had chosen).
+    mode_before: Option<Mode>,
     decisions: Vec<TeamDecision>,
 }
 
@@ -51,7 +57,9 @@ impl Failover {
             last_actions: Vec::new(),
             flying: vec![true; s.team.drones],
             carrying: vec![s.payload.enabled; s.team.drones],
+            judging: !s.faults.is_empty(),
             reformed: false,
+            mode_before: None,
             decisions: Vec::new(),
         }
     }
@@ -121,6 +129,12 @@ impl ModalController {
         self.mode
     }
 
+    /// The mode the operator chose: the one flown, or, after a failure forced PID, the one
+    /// flown before it (a dashboard holds it into the next episode).
+    pub fn chosen_mode(&self) -> Mode {
+        self.failover.mode_before.unwrap_or(self.mode)
+    }
+
     fn planner(&mut self) -> Option<&mut Box<dyn Controller>> {
         self.selected.map(|i| &mut self.planners[i].1)
     }
@@ -147,7 +161,7 @@ impl ModalController {
             return;
         }
         let mut changed = false;
-        for (i, cause) in f.monitor.observe(state, &f.last_actions) {
+        for (i, cause) in f.monitor.observe(state, &f.last_actions, f.judging) {
             f.decisions.push(TeamDecision::Detected {
                 drone: i,
                 cause: cause.name().into(),
@@ -170,6 +184,7 @@ impl ModalController {
         }
         if self.mode != Mode::Pid {
             // The PID team takes over from the present state.
+            self.failover.mode_before.get_or_insert(self.mode);
             self.mode = Mode::Pid;
             self.pid.reset();
         }
@@ -214,6 +229,7 @@ impl Controller for ModalController {
                     self.active().reset();
                 }
             }
+            OperatorInput::Fault { .. } => self.failover.judging = true,
             OperatorInput::Model { name } => {
                 if let Some(i) = self.planners.iter().position(|(n, _)| n == name) {
                     if self.selected != Some(i) {

@@ -241,7 +241,7 @@ impl Session {
     /// Ends the current episode if it has not ended and starts the next one.
     pub fn next_episode(&mut self) -> Result<(), SessionError> {
         let next = self.runner.episode() + 1;
-        let held = self.controller.mode();
+        let held = self.controller.chosen_mode();
         self.next_episode_at(next, episode_seed(self.base_seed, next))?;
         // The reset went back to the start mode; the operator's choice is an input of the new
         // episode's first step, so the recording (and its replay) holds it too.
