@@ -28,13 +28,21 @@ import ray  # noqa: E402  (after the environment is set)
 @ray.remote
 def run_job(binary, index, job, args):
     started = time.monotonic()
-    p = subprocess.run([binary] + args, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    # Its own process group, so that a cancelled task takes its skyhaul with it.
+    p = subprocess.Popen([binary] + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         stdin=subprocess.DEVNULL, text=True, start_new_session=True)
+    try:
+        out, err = p.communicate()
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGTERM)
+            p.wait()
     return {
         "index": index,
         "job": job,
         "rc": p.returncode,
-        "stdout": p.stdout,
-        "stderr": p.stderr,
+        "stdout": out,
+        "stderr": err,
         "wall_s": time.monotonic() - started,
     }
 
@@ -53,8 +61,9 @@ def main():
     pending = list(job_of)
 
     def stop(_signum, _frame):
+        # Not forced: the task's own cleanup stops its skyhaul (which finishes its recording).
         for ref in pending:
-            ray.cancel(ref, force=True)
+            ray.cancel(ref)
         sys.exit(130)
 
     signal.signal(signal.SIGTERM, stop)
