@@ -497,8 +497,13 @@ pub struct PlanningBenchResult {
     pub dfdx_forward_gflops: f64,
     /// Kernel forward speed-up over dfdx.
     pub fused_speedup: f64,
-    /// Training samples per second (B = 5, batch 256, Gaussian NLL + Adam).
+    /// Training samples per second (B = 5, batch 256, Gaussian NLL + Adam), each member's row
+    /// counted once, on the kernel trainer (the default).
     pub training_samples_per_s: f64,
+    /// The kernel trainer's arithmetic rate, GFLOP/s (the backward counted as twice the forward).
+    pub training_gflops: f64,
+    /// The same training on dfdx (`--trainer dfdx`, the reference), samples per second.
+    pub training_samples_per_s_dfdx: f64,
     /// The same planning steps with `--precision bf16` (AMX), where the CPU has it.
     pub bf16: Option<Bf16PlanningResult>,
 }
@@ -692,9 +697,15 @@ pub fn bench_planning(
         hidden_layers: 4,
         hidden_units: 200,
         epochs: 1,
+        threads,
         ..TrainConfig::default()
     };
     let (_, report) = train(&data, &small, &cfg, &mut |_| {})?;
+    let dfdx_cfg = TrainConfig {
+        trainer: crate::pets::model::Trainer::Dfdx,
+        ..cfg.clone()
+    };
+    let (_, dfdx_report) = train(&data, &small, &dfdx_cfg, &mut |_| {})?;
     Ok(PlanningBenchResult {
         cpu: CpuInfo::detect(),
         threads,
@@ -710,6 +721,8 @@ pub fn bench_planning(
         dfdx_forward_gflops,
         fused_speedup: forward_gflops / dfdx_forward_gflops,
         training_samples_per_s: report.samples_per_s,
+        training_gflops: report.samples_per_s * 3.0 * flops_per_row / 1e9,
+        training_samples_per_s_dfdx: dfdx_report.samples_per_s,
         bf16,
     })
 }

@@ -6,7 +6,8 @@ use skyhaul::control::modal::ModalController;
 use skyhaul::control::Mode;
 use skyhaul::episode::EpisodeRunner;
 use skyhaul::pets::dataset::{Dataset, DatasetBuilder};
-use skyhaul::pets::model::{train, Loss, TrainConfig};
+use skyhaul::pets::kernel::KernelPath;
+use skyhaul::pets::model::{train, Loss, TrainConfig, Trainer};
 use skyhaul::scenario::Scenario;
 
 fn pid_data(s: &Scenario, episodes: u64) -> Dataset {
@@ -30,7 +31,12 @@ fn tiny_ensemble_learns_better_than_a_constant_delta() {
     s.episode.duration_s = 15.0;
     let data = pid_data(&s, 2);
     assert!(data.len() > 500, "{} rows", data.len());
-    for loss in [Loss::Nll, Loss::Mse] {
+    for (loss, trainer) in [
+        (Loss::Nll, Trainer::Kernel),
+        (Loss::Mse, Trainer::Kernel),
+        (Loss::Nll, Trainer::Dfdx),
+        (Loss::Mse, Trainer::Dfdx),
+    ] {
         let cfg = TrainConfig {
             ensemble: 2,
             hidden_layers: 2,
@@ -38,12 +44,13 @@ fn tiny_ensemble_learns_better_than_a_constant_delta() {
             epochs: 30,
             batch_size: 64,
             loss,
+            trainer,
             ..TrainConfig::default()
         };
         let mut curve = Vec::new();
         let (model, report) =
             train(&data, &s, &cfg, &mut |p| curve.push(p.validation_mse)).unwrap();
-        eprintln!("{loss:?}: {report:?} curve {curve:?}");
+        eprintln!("{loss:?} {trainer:?}: {report:?} curve {curve:?}");
         assert!(
             report.validation_mse < 0.7 * report.initial_validation_mse,
             "{loss:?}: {report:?}"
@@ -84,26 +91,41 @@ fn dataset_files_round_trip_and_filter_out_of_bounds_rows() {
 }
 
 /// Members train on their own threads; the ensemble is the same bits for 1, 2 and 3 threads
-/// (3 members: one thread holds two of them when there are two).
+/// (3 members: one thread holds two of them when there are two), on both trainers, and on
+/// the kernel trainer for every kernel path this CPU runs.
 #[test]
-fn training_gives_the_same_bits_on_any_thread_count() {
+fn training_gives_the_same_bits_on_any_thread_count_and_kernel_path() {
     let mut s = Scenario::embedded_default();
     s.episode.duration_s = 4.0;
     let data = pid_data(&s, 1);
-    let model = |threads: usize| {
+    let model = |trainer: Trainer, threads: usize, kernel: Option<KernelPath>| {
         let cfg = TrainConfig {
             ensemble: 3,
             hidden_layers: 2,
-            hidden_units: 16,
+            hidden_units: 20,
             epochs: 2,
             batch_size: 32,
+            trainer,
             threads,
+            kernel,
             ..TrainConfig::default()
         };
         let (m, _) = train(&data, &s, &cfg, &mut |_| {}).unwrap();
         serde_json::to_string(&m).unwrap()
     };
-    let one = model(1);
-    assert_eq!(model(2), one);
-    assert_eq!(model(3), one);
+    let dfdx = model(Trainer::Dfdx, 1, None);
+    assert_eq!(model(Trainer::Dfdx, 2, None), dfdx);
+    assert_eq!(model(Trainer::Dfdx, 3, None), dfdx);
+    let kernel = model(Trainer::Kernel, 1, Some(KernelPath::Scalar));
+    assert_ne!(kernel, dfdx, "the two trainers round differently");
+    for path in KernelPath::supported_paths() {
+        for threads in [1, 2, 3] {
+            assert_eq!(
+                model(Trainer::Kernel, threads, Some(path)),
+                kernel,
+                "{} path, {threads} threads",
+                path.name()
+            );
+        }
+    }
 }

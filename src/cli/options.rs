@@ -294,6 +294,10 @@ pub struct TrainOpts {
     /// Loss: nll (PETS) or mse (the thesis).
     #[arg(long, default_value = "nll")]
     pub loss: String,
+    /// What computes the gradients: kernel (the planner's fixed-order kernel, fast) or dfdx
+    /// (the reference, which made the shipped models).
+    #[arg(long, value_enum, default_value_t = crate::pets::model::Trainer::default())]
+    pub trainer: crate::pets::model::Trainer,
 }
 
 impl TrainOpts {
@@ -318,6 +322,8 @@ impl TrainOpts {
             epochs: self.epochs,
             holdout_fraction: 0.1,
             seed,
+            trainer: self.trainer,
+            kernel: None,
             threads,
         })
     }

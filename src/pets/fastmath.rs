@@ -31,8 +31,11 @@ pub fn exp(x: f32) -> f32 {
     let x = if x > -87.0 { x } else { -87.0 };
     let x = if x < 88.0 { x } else { 88.0 };
     let y = x * LOG2E + 0.5;
-    // floor(y) for |y| < 2²³ without calling floorf.
-    let t = y as i32;
+    // floor(y) for |y| < 2²³ without calling floorf. y is finite and within ±128 (x is
+    // clamped above, a NaN included), so the plain conversion is exact; `as i32`'s saturating
+    // one gives the same value but kept loops over lanes from vectorizing (scalar `vcvttss2si`).
+    // SAFETY: y is finite and far inside i32's range.
+    let t: i32 = unsafe { y.to_int_unchecked() };
     let n = t - i32::from((t as f32) > y);
     let nf = n as f32;
     let r = x - nf * LN2_HI - nf * LN2_LO;

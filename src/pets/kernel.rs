@@ -304,40 +304,115 @@ pub fn layer(
     rows: usize,
     y: &mut [f32],
 ) {
+    gemm(path, &l.gemm(), x, x_stride, rows, y);
+}
+
+/// A product the kernel computes, `y = act(bias + x · W)`, over borrowed operands: a packed
+/// layer's, or (in training) the backward pass's transposed activations and gradients.
+#[derive(Debug, Clone, Copy)]
+pub struct Gemm<'a> {
+    /// The length of the sum (rows of `weights`).
+    pub inputs: usize,
+    /// Columns of `weights`, `bias` and `y`: a multiple of [`COLUMN_PAD`].
+    pub padded: usize,
+    /// `inputs × padded`, row-major.
+    pub weights: &'a [f32],
+    /// `padded` starting values of the sums.
+    pub bias: &'a [f32],
+    /// SiLU after the sum.
+    pub silu: bool,
+}
+
+impl PackedLayer {
+    /// The layer as a kernel product.
+    pub fn gemm(&self) -> Gemm<'_> {
+        Gemm {
+            inputs: self.inputs,
+            padded: self.padded,
+            weights: self.weights.as_slice(),
+            bias: self.bias.as_slice(),
+            silu: self.silu,
+        }
+    }
+}
+
+/// `y (rows × g.padded) = act(bias + x · W)` for `rows` rows of `x` (stride `x_stride`), every
+/// output one fused multiply-add chain over `k = 0, 1, …` from its bias, on any path.
+pub fn gemm(path: KernelPath, g: &Gemm, x: &[f32], x_stride: usize, rows: usize, y: &mut [f32]) {
+    gemm_any::<false>(path, g, x, x_stride, rows, y)
+}
+
+/// [`gemm`] with `x` given transposed: row `r`'s `k`-th value is `x_t[k · x_stride + r]` (for
+/// training's `∂W = inputᵀ · ∂z` without copying the input). The same chains, the same bits.
+pub fn gemm_t(
+    path: KernelPath,
+    g: &Gemm,
+    x_t: &[f32],
+    x_stride: usize,
+    rows: usize,
+    y: &mut [f32],
+) {
+    gemm_any::<true>(path, g, x_t, x_stride, rows, y)
+}
+
+/// Where row `i`'s `k`-th input is: `x[i · stride + k]`, or transposed `x[k · stride + i]`.
+#[inline(always)]
+fn x_index<const XT: bool>(i: usize, k: usize, stride: usize) -> usize {
+    if XT {
+        k * stride + i
+    } else {
+        i * stride + k
+    }
+}
+
+fn gemm_any<const XT: bool>(
+    path: KernelPath,
+    g: &Gemm,
+    x: &[f32],
+    x_stride: usize,
+    rows: usize,
+    y: &mut [f32],
+) {
     if rows == 0 {
         return;
     }
-    assert!(x_stride >= l.inputs && x.len() >= (rows - 1) * x_stride + l.inputs);
-    assert!(y.len() >= rows * l.padded && l.padded.is_multiple_of(COLUMN_PAD));
+    if g.inputs > 0 {
+        let (minor, major) = if XT {
+            (rows, g.inputs)
+        } else {
+            (g.inputs, rows)
+        };
+        assert!(x_stride >= minor && x.len() >= (major - 1) * x_stride + minor);
+    }
+    assert!(y.len() >= rows * g.padded && g.padded.is_multiple_of(COLUMN_PAD));
+    assert!(g.weights.len() >= g.inputs * g.padded && g.bias.len() >= g.padded);
     assert!(
         path.supported(),
         "kernel path {} not supported here",
         path.name()
     );
     match path {
-        KernelPath::Scalar => layer_scalar(l, x, x_stride, rows, y),
+        KernelPath::Scalar => gemm_scalar::<XT>(g, x, x_stride, rows, y),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the CPU runs the path (asserted) and the sizes are checked above.
-        KernelPath::Avx2 => unsafe { x86::layer_avx2(l, x, x_stride, rows, y) },
+        KernelPath::Avx2 => unsafe { x86::gemm_avx2::<XT>(g, x, x_stride, rows, y) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        KernelPath::Avx512 => unsafe { x86::layer_avx512(l, x, x_stride, rows, y) },
+        KernelPath::Avx512 => unsafe { x86::gemm_avx512::<XT>(g, x, x_stride, rows, y) },
         #[cfg(not(target_arch = "x86_64"))]
         _ => unreachable!("vector paths exist on x86-64 only"),
     }
 }
 
-fn layer_scalar(l: &PackedLayer, x: &[f32], x_stride: usize, rows: usize, y: &mut [f32]) {
+fn gemm_scalar<const XT: bool>(g: &Gemm, x: &[f32], x_stride: usize, rows: usize, y: &mut [f32]) {
     for r in 0..rows {
-        let xr = &x[r * x_stride..r * x_stride + l.inputs];
-        let yr = &mut y[r * l.padded..(r + 1) * l.padded];
+        let yr = &mut y[r * g.padded..(r + 1) * g.padded];
         for (o, out) in yr.iter_mut().enumerate() {
-            let mut acc = l.bias.as_slice()[o];
-            let w = l.weights.as_slice();
-            for (k, xv) in xr.iter().enumerate() {
-                acc = xv.mul_add(w[k * l.padded + o], acc);
+            let mut acc = g.bias[o];
+            for k in 0..g.inputs {
+                acc = x[x_index::<XT>(r, k, x_stride)].mul_add(g.weights[k * g.padded + o], acc);
             }
-            *out = if l.silu { silu(acc) } else { acc };
+            *out = if g.silu { silu(acc) } else { acc };
         }
     }
 }
@@ -345,7 +420,7 @@ fn layer_scalar(l: &PackedLayer, x: &[f32], x_stride: usize, rows: usize, y: &mu
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::super::fastmath::{EXP_POLY, LN2_HI, LN2_LO, LOG2E};
-    use super::PackedLayer;
+    use super::Gemm;
     use std::arch::x86_64::*;
 
     /// `fastmath::silu` on 16 lanes, operation for operation.
@@ -413,17 +488,17 @@ mod x86 {
     /// `MR` rows × `NV` vectors of 16 outputs, starting at row `x`/`y` and column `col`.
     #[inline]
     #[target_feature(enable = "avx512f")]
-    unsafe fn block512<const MR: usize, const NV: usize>(
-        l: &PackedLayer,
+    unsafe fn block512<const MR: usize, const NV: usize, const XT: bool>(
+        l: &Gemm,
         x: *const f32,
         x_stride: usize,
         y: *mut f32,
         col: usize,
     ) {
-        let w = l.weights.as_slice().as_ptr().add(col);
+        let w = l.weights.as_ptr().add(col);
         let mut acc = [[_mm512_setzero_ps(); NV]; MR];
         for j in 0..NV {
-            let b = _mm512_loadu_ps(l.bias.as_slice().as_ptr().add(col + 16 * j));
+            let b = _mm512_loadu_ps(l.bias.as_ptr().add(col + 16 * j));
             for row in acc.iter_mut() {
                 row[j] = b;
             }
@@ -435,7 +510,7 @@ mod x86 {
                 *v = _mm512_loadu_ps(wk.add(16 * j));
             }
             for (i, row) in acc.iter_mut().enumerate() {
-                let xv = _mm512_set1_ps(*x.add(i * x_stride + k));
+                let xv = _mm512_set1_ps(*x.add(super::x_index::<XT>(i, k, x_stride)));
                 for j in 0..NV {
                     row[j] = _mm512_fmadd_ps(xv, wv[j], row[j]);
                 }
@@ -452,17 +527,17 @@ mod x86 {
     /// `MR` rows × `NV` vectors of 8 outputs.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn block256<const MR: usize, const NV: usize>(
-        l: &PackedLayer,
+    unsafe fn block256<const MR: usize, const NV: usize, const XT: bool>(
+        l: &Gemm,
         x: *const f32,
         x_stride: usize,
         y: *mut f32,
         col: usize,
     ) {
-        let w = l.weights.as_slice().as_ptr().add(col);
+        let w = l.weights.as_ptr().add(col);
         let mut acc = [[_mm256_setzero_ps(); NV]; MR];
         for j in 0..NV {
-            let b = _mm256_loadu_ps(l.bias.as_slice().as_ptr().add(col + 8 * j));
+            let b = _mm256_loadu_ps(l.bias.as_ptr().add(col + 8 * j));
             for row in acc.iter_mut() {
                 row[j] = b;
             }
@@ -474,7 +549,7 @@ mod x86 {
                 *v = _mm256_loadu_ps(wk.add(8 * j));
             }
             for (i, row) in acc.iter_mut().enumerate() {
-                let xv = _mm256_set1_ps(*x.add(i * x_stride + k));
+                let xv = _mm256_set1_ps(*x.add(super::x_index::<XT>(i, k, x_stride)));
                 for j in 0..NV {
                     row[j] = _mm256_fmadd_ps(xv, wv[j], row[j]);
                 }
@@ -491,16 +566,16 @@ mod x86 {
     /// `$block::<n, $nv>` for a group of `n` (1 to 8) rows: the row count is a constant of the
     /// block, so that its accumulators stay in registers (checked in the assembly).
     macro_rules! rows_block {
-        ($block:ident, $nv:literal, $n:expr, $l:expr, $x:expr, $xs:expr, $y:expr, $col:expr) => {
+        ($block:ident, $nv:literal, $xt:ident, $n:expr, $l:expr, $x:expr, $xs:expr, $y:expr, $col:expr) => {
             match $n {
-                1 => $block::<1, $nv>($l, $x, $xs, $y, $col),
-                2 => $block::<2, $nv>($l, $x, $xs, $y, $col),
-                3 => $block::<3, $nv>($l, $x, $xs, $y, $col),
-                4 => $block::<4, $nv>($l, $x, $xs, $y, $col),
-                5 => $block::<5, $nv>($l, $x, $xs, $y, $col),
-                6 => $block::<6, $nv>($l, $x, $xs, $y, $col),
-                7 => $block::<7, $nv>($l, $x, $xs, $y, $col),
-                8 => $block::<8, $nv>($l, $x, $xs, $y, $col),
+                1 => $block::<1, $nv, $xt>($l, $x, $xs, $y, $col),
+                2 => $block::<2, $nv, $xt>($l, $x, $xs, $y, $col),
+                3 => $block::<3, $nv, $xt>($l, $x, $xs, $y, $col),
+                4 => $block::<4, $nv, $xt>($l, $x, $xs, $y, $col),
+                5 => $block::<5, $nv, $xt>($l, $x, $xs, $y, $col),
+                6 => $block::<6, $nv, $xt>($l, $x, $xs, $y, $col),
+                7 => $block::<7, $nv, $xt>($l, $x, $xs, $y, $col),
+                8 => $block::<8, $nv, $xt>($l, $x, $xs, $y, $col),
                 _ => unreachable!("row groups hold 1 to 8 rows"),
             }
         };
@@ -511,8 +586,8 @@ mod x86 {
     /// loop: its inputs stay in L1 while the weights stream from L2 (the other order, weights
     /// resident and rows streaming, measured 10–20 % slower on a 64-row tile).
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn layer_avx512(
-        l: &PackedLayer,
+    pub unsafe fn gemm_avx512<const XT: bool>(
+        l: &Gemm,
         x: &[f32],
         x_stride: usize,
         rows: usize,
@@ -521,14 +596,14 @@ mod x86 {
         for r0 in (0..rows).step_by(8) {
             let n = 8.min(rows - r0);
             let (xp, yp) = (
-                x.as_ptr().add(r0 * x_stride),
+                x.as_ptr().add(super::x_index::<XT>(r0, 0, x_stride)),
                 y.as_mut_ptr().add(r0 * l.padded),
             );
             for col in (0..l.padded).step_by(48) {
                 match (l.padded - col) / 16 {
-                    1 => rows_block!(block512, 1, n, l, xp, x_stride, yp, col),
-                    2 => rows_block!(block512, 2, n, l, xp, x_stride, yp, col),
-                    _ => rows_block!(block512, 3, n, l, xp, x_stride, yp, col),
+                    1 => rows_block!(block512, 1, XT, n, l, xp, x_stride, yp, col),
+                    2 => rows_block!(block512, 2, XT, n, l, xp, x_stride, yp, col),
+                    _ => rows_block!(block512, 3, XT, n, l, xp, x_stride, yp, col),
                 }
             }
         }
@@ -536,8 +611,8 @@ mod x86 {
 
     /// The AVX2 layer: rows in groups of 6, columns in blocks of 16 (12 accumulators).
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn layer_avx2(
-        l: &PackedLayer,
+    pub unsafe fn gemm_avx2<const XT: bool>(
+        l: &Gemm,
         x: &[f32],
         x_stride: usize,
         rows: usize,
@@ -546,11 +621,11 @@ mod x86 {
         for r0 in (0..rows).step_by(6) {
             let n = 6.min(rows - r0);
             let (xp, yp) = (
-                x.as_ptr().add(r0 * x_stride),
+                x.as_ptr().add(super::x_index::<XT>(r0, 0, x_stride)),
                 y.as_mut_ptr().add(r0 * l.padded),
             );
             for col in (0..l.padded).step_by(16) {
-                rows_block!(block256, 2, n, l, xp, x_stride, yp, col);
+                rows_block!(block256, 2, XT, n, l, xp, x_stride, yp, col);
             }
         }
     }
@@ -623,6 +698,44 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// `gemm_t` reads its input transposed in place: the same bits as `gemm` on a copy
+    /// transposed by hand, on every path, for sizes that leave remainders everywhere.
+    #[test]
+    fn the_transposed_input_gives_the_same_bits() {
+        let (rows, inputs, padded) = (19, 13, 32);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut values =
+            |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-2.0..2.0)).collect() };
+        let (weights, bias) = (values(inputs * padded), values(padded));
+        let x_t_stride = rows + 3;
+        let x_t = values(inputs * x_t_stride);
+        let x: Vec<f32> = (0..rows)
+            .flat_map(|r| (0..inputs).map(move |k| (r, k)))
+            .map(|(r, k)| x_t[k * x_t_stride + r])
+            .collect();
+        let g = Gemm {
+            inputs,
+            padded,
+            weights: &weights,
+            bias: &bias,
+            silu: true,
+        };
+        let mut reference = vec![0.0; rows * padded];
+        gemm(KernelPath::Scalar, &g, &x, inputs, rows, &mut reference);
+        for path in KernelPath::supported_paths() {
+            let (mut plain, mut transposed) = (vec![0.0; rows * padded], vec![0.0; rows * padded]);
+            gemm(path, &g, &x, inputs, rows, &mut plain);
+            gemm_t(path, &g, &x_t, x_t_stride, rows, &mut transposed);
+            assert_eq!(bits(&plain), bits(&reference), "{}", path.name());
+            assert_eq!(
+                bits(&transposed),
+                bits(&reference),
+                "{} transposed",
+                path.name()
+            );
         }
     }
 

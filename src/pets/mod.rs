@@ -1,5 +1,6 @@
 //! PETS (thesis §3.3, algorithm 2): transition datasets, a probabilistic ensemble of dynamics
-//! models trained with dfdx, a fixed-order matrix kernel for planning (the same bits on every
+//! models (trained on the planner's kernel, `trainer`, or with dfdx, the reference), a
+//! fixed-order matrix kernel for planning (the same bits on every
 //! x86-64 path), counter-based random streams for the rollouts, and the MPC that plans the
 //! leader's actions with trajectory sampling while the followers hold formation.
 
@@ -38,3 +39,4 @@ pub mod model;
 pub mod planner;
 pub mod streams;
 pub mod tensors;
+mod trainer;

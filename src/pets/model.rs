@@ -1,6 +1,7 @@
 //! The dynamics model: an ensemble of B probabilistic MLPs (SiLU hidden layers) that predict the
 //! mean and log-variance of the normalized state delta from the normalized state and the action
-//! (thesis §3.3.2, PETS). Trained with dfdx on runtime-shaped tensors: Gaussian negative
+//! (thesis §3.3.2, PETS). Trained on the planner's kernel (`pets::trainer`, the default) or with
+//! dfdx on runtime-shaped tensors (`Trainer::Dfdx`, the reference): Gaussian negative
 //! log-likelihood with soft-bounded, learned log-variance limits (the PETS paper), or MSE (the
 //! thesis); Adam; each member on its own bootstrap of the training rows.
 
@@ -41,6 +42,28 @@ pub enum Loss {
     Mse,
 }
 
+/// What computes the members' gradients.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Trainer {
+    /// Forward, backward and Adam written out on the planner's fixed-order kernel
+    /// (`pets::trainer`): the same bits for any thread count and kernel path.
+    #[default]
+    Kernel,
+    /// dfdx's autograd: the reference, and what the shipped models were trained with.
+    Dfdx,
+}
+
+impl Trainer {
+    fn dfdx() -> Trainer {
+        Trainer::Dfdx
+    }
+
+    fn is_dfdx(&self) -> bool {
+        *self == Trainer::Dfdx
+    }
+}
+
 /// How to train.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -62,6 +85,14 @@ pub struct TrainConfig {
     pub holdout_fraction: f32,
     /// Seed of initialization, bootstraps and batches.
     pub seed: u64,
+    /// What computes the gradients (files from before it existed were trained with dfdx, and
+    /// dfdx-trained models leave it out, so their files stay byte for byte as they were).
+    #[serde(default = "Trainer::dfdx", skip_serializing_if = "Trainer::is_dfdx")]
+    pub trainer: Trainer,
+    /// The kernel trainer's path (None: `SKYHAUL_KERNEL` or the widest). Not saved: every path
+    /// gives the same bits.
+    #[serde(skip)]
+    pub kernel: Option<super::kernel::KernelPath>,
     /// Threads the members are trained on (0: every core). Not saved: the model is the same
     /// bits for any count.
     #[serde(skip)]
@@ -80,6 +111,8 @@ impl Default for TrainConfig {
             epochs: 40,
             holdout_fraction: 0.1,
             seed: 1,
+            trainer: Trainer::default(),
+            kernel: None,
             threads: 0,
         }
     }
@@ -323,17 +356,29 @@ struct MemberParams {
     v: Vec<Vec<f32>>,
 }
 
-impl MemberParams {
-    fn new(dev: &Cpu, dims: &[usize], rng: &mut ChaCha8Rng) -> MemberParams {
-        let mut weights = Vec::new();
-        let mut biases = Vec::new();
-        for w in dims.windows(2) {
+/// The initial layers of a member, `(inputs, outputs, weights)`: truncated-normal-like, std
+/// 1/(2 √inputs) as in the PETS reference, biases zero. Both trainers start from these draws.
+pub(super) fn initial_weights(
+    dims: &[usize],
+    rng: &mut ChaCha8Rng,
+) -> Vec<(usize, usize, Vec<f32>)> {
+    dims.windows(2)
+        .map(|w| {
             let (i, o) = (w[0], w[1]);
-            // Truncated-normal-like init, std 1/(2 sqrt(in)) as in the PETS reference.
             let std = 1.0 / (2.0 * (i as f32).sqrt());
             let values: Vec<f32> = (0..i * o)
                 .map(|_| (crate::sim::rng::standard_normal(rng)).clamp(-2.0, 2.0) * std)
                 .collect();
+            (i, o, values)
+        })
+        .collect()
+}
+
+impl MemberParams {
+    fn new(dev: &Cpu, initial: Vec<(usize, usize, Vec<f32>)>) -> MemberParams {
+        let mut weights = Vec::new();
+        let mut biases = Vec::new();
+        for (i, o, values) in initial {
             weights.push(dev.tensor_from_vec(values, (i, o)));
             biases.push(dev.tensor_from_vec(vec![0.0; o], (o,)));
         }
@@ -347,6 +392,23 @@ impl MemberParams {
             biases,
             m: sizes.iter().map(|n| vec![0.0; *n]).collect(),
             v: sizes.iter().map(|n| vec![0.0; *n]).collect(),
+        }
+    }
+
+    /// The member as a model's layers.
+    fn to_member(&self) -> Member {
+        Member {
+            layers: self
+                .weights
+                .iter()
+                .zip(&self.biases)
+                .map(|(w, b)| Layer {
+                    inputs: w.shape().0,
+                    outputs: w.shape().1,
+                    weights: w.as_vec(),
+                    bias: b.as_vec(),
+                })
+                .collect(),
         }
     }
 }
@@ -409,14 +471,29 @@ fn forward_traced(
     (mean.put_tape(tape), lv)
 }
 
-fn adam_step(values: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32], lr: f32, t: i32) {
+#[inline(always)]
+pub(super) fn adam_step(
+    values: &mut [f32],
+    grads: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    lr: f32,
+    t: i32,
+) {
     let (b1, b2, eps) = (0.9f32, 0.999f32, 1e-8f32);
     let c1 = 1.0 - b1.powi(t);
     let c2 = 1.0 - b2.powi(t);
-    for i in 0..values.len() {
-        m[i] = b1 * m[i] + (1.0 - b1) * grads[i];
-        v[i] = b2 * v[i] + (1.0 - b2) * grads[i] * grads[i];
-        values[i] -= lr * (m[i] / c1) / ((v[i] / c2).sqrt() + eps);
+    assert!(grads.len() == values.len() && m.len() == values.len() && v.len() == values.len());
+    // Zipped (no bounds checks) so that it vectorizes; the same operations in the same order.
+    for (((x, g), m), v) in values
+        .iter_mut()
+        .zip(grads)
+        .zip(m.iter_mut())
+        .zip(v.iter_mut())
+    {
+        *m = b1 * *m + (1.0 - b1) * g;
+        *v = b2 * *v + (1.0 - b2) * g * g;
+        *x -= lr * (*m / c1) / ((*v / c2).sqrt() + eps);
     }
 }
 
@@ -441,18 +518,17 @@ fn batch_loss(
     }
 }
 
-/// Normalized inputs (state, action) and targets (delta) of the given rows.
-fn rows_to_tensors(
-    dev: &Cpu,
+/// Normalized inputs (state, action) into `x` and targets (delta) into `y` of the given rows.
+pub(super) fn rows_to_vecs(
     data: &Dataset,
     rows: &[usize],
-    sn: &Normalizer,
-    an: &Normalizer,
-    dn: &Normalizer,
-) -> (T2, T2) {
+    [sn, an, dn]: [&Normalizer; 3],
+    x: &mut Vec<f32>,
+    y: &mut Vec<f32>,
+) {
     let (s, a) = (data.header.state_dim, data.header.action_dim);
-    let mut x = Vec::with_capacity(rows.len() * (s + a));
-    let mut y = Vec::with_capacity(rows.len() * s);
+    x.clear();
+    y.clear();
     let mut features = Vec::with_capacity(s);
     for &r in rows {
         super::dataset::model_features(
@@ -476,6 +552,13 @@ fn rows_to_tensors(
                 .map(|(i, v)| dn.apply(i, *v)),
         );
     }
+}
+
+/// [`rows_to_vecs`] as dfdx tensors.
+fn rows_to_tensors(dev: &Cpu, data: &Dataset, rows: &[usize], norms: [&Normalizer; 3]) -> (T2, T2) {
+    let (s, a) = (data.header.state_dim, data.header.action_dim);
+    let (mut x, mut y) = (Vec::new(), Vec::new());
+    rows_to_vecs(data, rows, norms, &mut x, &mut y);
     (
         dev.tensor_from_vec(x, (rows.len(), s + a)),
         dev.tensor_from_vec(y, (rows.len(), s)),
@@ -513,33 +596,66 @@ fn evaluate(
 }
 
 /// What one member's gradient step reads (shared by the training threads).
-struct MemberStep<'a> {
-    dev: &'a Cpu,
-    data: &'a Dataset,
+pub(super) struct MemberStep<'a> {
+    pub(super) data: &'a Dataset,
     /// State, action and delta normalizers.
-    norms: [&'a Normalizer; 3],
-    max_lv: &'a [f32],
-    min_lv: &'a [f32],
-    cfg: &'a TrainConfig,
+    pub(super) norms: [&'a Normalizer; 3],
+    pub(super) max_lv: &'a [f32],
+    pub(super) min_lv: &'a [f32],
+    pub(super) cfg: &'a TrainConfig,
     /// Adam's step count.
-    t: i32,
+    pub(super) t: i32,
 }
 
 /// What a member's step gives back to the ensemble.
-struct MemberOutcome {
+pub(super) struct MemberOutcome {
     /// Gradients of the log-variance bounds (upper, lower), for the NLL.
-    bound_grads: Option<[Vec<f32>; 2]>,
+    pub(super) bound_grads: Option<[Vec<f32>; 2]>,
     /// Rows trained on.
-    rows: usize,
+    pub(super) rows: usize,
 }
 
 impl MemberStep<'_> {
-    /// One Adam step of member `p` on `rows`.
-    fn run(&self, p: &mut MemberParams, rows: &[usize]) -> MemberOutcome {
-        let (cfg, t, s) = (self.cfg, self.t, self.data.header.state_dim);
-        let [sn, an, dn] = self.norms;
-        let (x, y) = rows_to_tensors(self.dev, self.data, rows, sn, an, dn);
-        let lvt = |v: &[f32]| -> T1 { self.dev.tensor_from_vec(v.to_vec(), (s,)) };
+    /// One Adam step of member `p` on `rows`, with dfdx.
+    fn run_dfdx(&self, dev: &Cpu, p: &mut MemberParams, rows: &[usize]) -> MemberOutcome {
+        let (cfg, t) = (self.cfg, self.t);
+        let grads = self.dfdx_gradients(dev, p, rows);
+        let nw = p.weights.len();
+        for (i, w) in p.weights.iter_mut().enumerate() {
+            let mut values = w.as_vec();
+            adam_step(
+                &mut values,
+                &grads.weights[i],
+                &mut p.m[i],
+                &mut p.v[i],
+                cfg.learning_rate,
+                t,
+            );
+            w.copy_from(&values);
+        }
+        for (i, bias) in p.biases.iter_mut().enumerate() {
+            let mut values = bias.as_vec();
+            adam_step(
+                &mut values,
+                &grads.biases[i],
+                &mut p.m[nw + i],
+                &mut p.v[nw + i],
+                cfg.learning_rate,
+                t,
+            );
+            bias.copy_from(&values);
+        }
+        MemberOutcome {
+            bound_grads: grads.bounds,
+            rows: rows.len(),
+        }
+    }
+
+    /// The loss's gradients for member `p` on `rows`, by dfdx's autograd.
+    fn dfdx_gradients(&self, dev: &Cpu, p: &MemberParams, rows: &[usize]) -> Gradients {
+        let (cfg, s) = (self.cfg, self.data.header.state_dim);
+        let (x, y) = rows_to_tensors(dev, self.data, rows, self.norms);
+        let lvt = |v: &[f32]| -> T1 { dev.tensor_from_vec(v.to_vec(), (s,)) };
         let (hi, lo) = (lvt(self.max_lv), lvt(self.min_lv));
         let (mean, lv) = forward_traced(p, &x, &hi, &lo, s);
         let mut loss = batch_loss(mean, lv, &y, cfg.loss);
@@ -553,39 +669,45 @@ impl MemberStep<'_> {
             loss = l.put_tape(tape) + reg_hi + reg_lo;
         }
         let grads = loss.backward();
-        for (i, w) in p.weights.iter_mut().enumerate() {
-            let g = grads.get(w).as_vec();
-            let mut values = w.as_vec();
-            adam_step(
-                &mut values,
-                &g,
-                &mut p.m[i],
-                &mut p.v[i],
-                cfg.learning_rate,
-                t,
-            );
-            w.copy_from(&values);
-        }
-        let nw = p.weights.len();
-        for (i, bias) in p.biases.iter_mut().enumerate() {
-            let g = grads.get(bias).as_vec();
-            let mut values = bias.as_vec();
-            adam_step(
-                &mut values,
-                &g,
-                &mut p.m[nw + i],
-                &mut p.v[nw + i],
-                cfg.learning_rate,
-                t,
-            );
-            bias.copy_from(&values);
-        }
-        MemberOutcome {
-            bound_grads: (cfg.loss == Loss::Nll)
+        Gradients {
+            weights: p.weights.iter().map(|w| grads.get(w).as_vec()).collect(),
+            biases: p.biases.iter().map(|b| grads.get(b).as_vec()).collect(),
+            bounds: (cfg.loss == Loss::Nll)
                 .then(|| [grads.get(&hi).as_vec(), grads.get(&lo).as_vec()]),
-            rows: rows.len(),
         }
     }
+}
+
+/// One member's gradients: per layer the weights' (`inputs × outputs`) and the bias's, and the
+/// log-variance bounds' (upper, lower) for the NLL.
+#[derive(Debug, Clone)]
+pub(super) struct Gradients {
+    pub(super) weights: Vec<Vec<f32>>,
+    pub(super) biases: Vec<Vec<f32>>,
+    pub(super) bounds: Option<[Vec<f32>; 2]>,
+}
+
+/// The gradients of one member's loss on `rows` by both trainers, from the same weights (the
+/// kernel's first): for testing the kernel trainer against dfdx.
+#[cfg(test)]
+pub(super) fn gradients_both_ways(
+    step: &MemberStep,
+    member: &Member,
+    rows: &[usize],
+) -> (Gradients, Gradients) {
+    let dev = Cpu::default();
+    let initial: Vec<_> = member
+        .layers
+        .iter()
+        .map(|l| (l.inputs, l.outputs, l.weights.clone()))
+        .collect();
+    let mut p = MemberParams::new(&dev, initial);
+    for (b, l) in p.biases.iter_mut().zip(&member.layers) {
+        b.copy_from(&l.bias);
+    }
+    let path = super::kernel::KernelPath::widest();
+    let kernel = super::trainer::gradients(path, step, member, rows);
+    (kernel, step.dfdx_gradients(&dev, &p, rows))
 }
 
 /// Where a training run is, after each epoch.
@@ -599,6 +721,98 @@ pub struct EpochProgress {
     pub validation_mse: f32,
     /// The validation error of predicting no change, for comparison.
     pub constant_baseline_mse: f32,
+}
+
+/// The members while they train, on either trainer.
+enum Members {
+    Dfdx {
+        dev: Cpu,
+        params: Vec<MemberParams>,
+        /// One single-worker rayon pool per training thread: dfdx's matrix products ask rayon
+        /// for parallelism, and with the members already spread over the cores they only
+        /// contend (members on 2 threads: 38.6k samples/s with one worker each, 27.8k with a
+        /// shared pool).
+        pools: Vec<rayon::ThreadPool>,
+    },
+    Kernel(super::trainer::KernelMembers),
+}
+
+impl Members {
+    /// One Adam step of every member, member `k` on `rows_of(k)`, the members split over
+    /// `threads` threads in fixed chunks; the outcomes in member order.
+    fn step<'r>(
+        &mut self,
+        step: &MemberStep,
+        rows_of: &(dyn Fn(usize) -> &'r [usize] + Sync),
+        threads: usize,
+    ) -> Vec<MemberOutcome> {
+        match self {
+            Members::Dfdx { dev, params, pools } => {
+                let chunk = params.len().div_ceil(threads);
+                let dev = &*dev;
+                std::thread::scope(|scope| {
+                    let handles: Vec<_> = params
+                        .chunks_mut(chunk)
+                        .zip(pools.iter())
+                        .enumerate()
+                        .map(|(c, (group, pool))| {
+                            scope.spawn(move || {
+                                pool.install(|| {
+                                    group
+                                        .iter_mut()
+                                        .enumerate()
+                                        .map(|(j, p)| step.run_dfdx(dev, p, rows_of(c * chunk + j)))
+                                        .collect::<Vec<_>>()
+                                })
+                            })
+                        })
+                        .collect();
+                    handles
+                        .into_iter()
+                        .flat_map(|h| h.join().expect("a training thread panicked"))
+                        .collect()
+                })
+            }
+            Members::Kernel(members) => members.step(step, rows_of, threads),
+        }
+    }
+
+    /// Validation MSE and NLL (per value) of the members' mean predictions.
+    fn evaluate(
+        &mut self,
+        validation: &Validation,
+        max_lv: &[f32],
+        min_lv: &[f32],
+        threads: usize,
+    ) -> (f32, f32) {
+        match self {
+            Members::Dfdx { dev, params, .. } => {
+                let s = max_lv.len();
+                let lvt = |v: &[f32]| -> T1 { dev.tensor_from_vec(v.to_vec(), (s,)) };
+                let x: T2 = dev.tensor_from_vec(
+                    validation.x.clone(),
+                    (validation.rows, validation.x.len() / validation.rows.max(1)),
+                );
+                let y: T2 = dev.tensor_from_vec(validation.y.clone(), (validation.rows, s));
+                evaluate(params, &x, &y, &lvt(max_lv), &lvt(min_lv), s)
+            }
+            Members::Kernel(members) => members.evaluate(validation, max_lv, min_lv, threads),
+        }
+    }
+
+    fn into_members(self) -> Vec<Member> {
+        match self {
+            Members::Dfdx { params, .. } => params.iter().map(MemberParams::to_member).collect(),
+            Members::Kernel(members) => members.to_members(),
+        }
+    }
+}
+
+/// The held-out rows, normalized: `rows × inputs` and `rows × state_dim`.
+pub(super) struct Validation {
+    pub(super) rows: usize,
+    pub(super) x: Vec<f32>,
+    pub(super) y: Vec<f32>,
 }
 
 /// Trains an ensemble on a dataset; `progress` is told after each epoch.
@@ -636,14 +850,40 @@ pub fn train(
     // Actions are normalized too: their spread in flight data is a few hundredths, far smaller
     // than the normalized states beside them, and the network would all but ignore them.
     let action_norm = Normalizer::fit(&gather(&data.actions, a), a);
+    let norms = [&state_norm, &action_norm, &delta_norm];
 
-    let dev = Cpu::seed_from_u64(cfg.seed);
     let mut dims = vec![s + a];
     dims.extend(std::iter::repeat_n(cfg.hidden_units, cfg.hidden_layers));
     dims.push(2 * s);
-    let mut members: Vec<MemberParams> = (0..cfg.ensemble)
-        .map(|_| MemberParams::new(&dev, &dims, &mut rng))
+    let initial: Vec<_> = (0..cfg.ensemble)
+        .map(|_| initial_weights(&dims, &mut rng))
         .collect();
+    let threads = match cfg.threads {
+        0 => super::planner::default_threads(),
+        n => n,
+    }
+    .clamp(1, cfg.ensemble);
+    let mut members = match cfg.trainer {
+        Trainer::Dfdx => {
+            let dev = Cpu::seed_from_u64(cfg.seed);
+            let params = initial
+                .into_iter()
+                .map(|layers| MemberParams::new(&dev, layers))
+                .collect();
+            let pools = (0..threads)
+                .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| super::PetsError::Invalid(format!("training threads: {e}")))?;
+            Members::Dfdx { dev, params, pools }
+        }
+        Trainer::Kernel => {
+            let path = match cfg.kernel {
+                Some(path) => path,
+                None => super::kernel::KernelPath::from_env().map_err(super::PetsError::Invalid)?,
+            };
+            Members::Kernel(super::trainer::KernelMembers::new(path, initial))
+        }
+    };
     let mut max_lv = vec![0.5f32; s];
     let mut min_lv = vec![-10.0f32; s];
     let (mut lv_m, mut lv_v) = (vec![vec![0.0f32; s]; 2], vec![vec![0.0f32; s]; 2]);
@@ -654,24 +894,17 @@ pub fn train(
                 .collect()
         })
         .collect();
-    let (vx, vy) = rows_to_tensors(&dev, data, val_rows, &state_norm, &action_norm, &delta_norm);
-    let lvt = |v: &[f32]| -> T1 { dev.tensor_from_vec(v.to_vec(), (s,)) };
-    let (initial_mse, _) = evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
+    let mut validation = Validation {
+        rows: val_rows.len(),
+        x: Vec::new(),
+        y: Vec::new(),
+    };
+    rows_to_vecs(data, val_rows, norms, &mut validation.x, &mut validation.y);
+    let (initial_mse, _) = members.evaluate(&validation, &max_lv, &min_lv, threads);
     // Constant baseline: predict the training mean delta (zero in normalized units).
-    let baseline = vy.as_vec().iter().map(|v| v * v).sum::<f32>() / vy.as_vec().len().max(1) as f32;
+    let baseline =
+        validation.y.iter().map(|v| v * v).sum::<f32>() / validation.y.len().max(1) as f32;
 
-    let threads = match cfg.threads {
-        0 => super::planner::default_threads(),
-        n => n,
-    }
-    .clamp(1, cfg.ensemble);
-    // One single-worker rayon pool per training thread: dfdx's matrix products ask rayon for
-    // parallelism, and with the members already spread over the cores they only contend
-    // (members on 2 threads: 38.6k samples/s with one worker each, 27.8k with a shared pool).
-    let pools = (0..threads)
-        .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| super::PetsError::Invalid(format!("training threads: {e}")))?;
     let batch = cfg.batch_size.min(train_rows.len()).max(1);
     let batches = (train_rows.len() / batch).max(1);
     let mut t = 0i32;
@@ -690,40 +923,15 @@ pub fn train(
             // log-variance bounds' gradients summed in member order: the same bits for any
             // thread count.
             let step = MemberStep {
-                dev: &dev,
                 data,
-                norms: [&state_norm, &action_norm, &delta_norm],
+                norms,
                 max_lv: &max_lv,
                 min_lv: &min_lv,
                 cfg,
                 t,
             };
             let rows_of = |k: usize| &perms[k][b * batch..((b + 1) * batch).min(perms[k].len())];
-            let chunk = members.len().div_ceil(threads);
-            let outcomes: Vec<MemberOutcome> = std::thread::scope(|scope| {
-                let step = &step;
-                let rows_of = &rows_of;
-                let handles: Vec<_> = members
-                    .chunks_mut(chunk)
-                    .zip(&pools)
-                    .enumerate()
-                    .map(|(c, (group, pool))| {
-                        scope.spawn(move || {
-                            pool.install(|| {
-                                group
-                                    .iter_mut()
-                                    .enumerate()
-                                    .map(|(j, p)| step.run(p, rows_of(c * chunk + j)))
-                                    .collect::<Vec<_>>()
-                            })
-                        })
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .flat_map(|h| h.join().expect("a training thread panicked"))
-                    .collect()
-            });
+            let outcomes = members.step(&step, &rows_of, threads);
             let mut lv_grads = [vec![0.0f32; s], vec![0.0f32; s]];
             for outcome in &outcomes {
                 if let Some([hi, lo]) = &outcome.bound_grads {
@@ -755,7 +963,7 @@ pub fn train(
                 );
             }
         }
-        let (mse, _) = evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
+        let (mse, _) = members.evaluate(&validation, &max_lv, &min_lv, threads);
         progress(&EpochProgress {
             epoch: epoch + 1,
             epochs: cfg.epochs,
@@ -764,8 +972,7 @@ pub fn train(
         });
     }
     let samples_per_s = samples as f64 / started.elapsed().as_secs_f64().max(1e-9);
-    let (validation_mse, validation_nll) =
-        evaluate(&members, &vx, &vy, &lvt(&max_lv), &lvt(&min_lv), s);
+    let (validation_mse, validation_nll) = members.evaluate(&validation, &max_lv, &min_lv, threads);
     let model = Ensemble {
         format: MODEL_FORMAT.into(),
         scenario: h.scenario.clone(),
@@ -780,22 +987,7 @@ pub fn train(
         delta_norm,
         max_logvar: max_lv,
         min_logvar: min_lv,
-        members: members
-            .iter()
-            .map(|p| Member {
-                layers: p
-                    .weights
-                    .iter()
-                    .zip(&p.biases)
-                    .map(|(w, b)| Layer {
-                        inputs: w.shape().0,
-                        outputs: w.shape().1,
-                        weights: w.as_vec(),
-                        bias: b.as_vec(),
-                    })
-                    .collect(),
-            })
-            .collect(),
+        members: members.into_members(),
         train: cfg.clone(),
     };
     let report = TrainReport {
