@@ -696,7 +696,8 @@ pub fn bench_planning(
     let cfg = TrainConfig {
         hidden_layers: 4,
         hidden_units: 200,
-        epochs: 1,
+        // Five passes, so that the figure is not one epoch's start-up.
+        epochs: 5,
         threads,
         ..TrainConfig::default()
     };

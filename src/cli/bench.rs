@@ -50,7 +50,7 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let measure_live_mpc = |model| {
         let mut cfg = args.planner.config(&base, 1);
         cfg.threads = threads;
-        cfg.deadline_s = Some(0.8 * base.world.control_dt_s);
+        cfg.deadline_s = Some(cfg.live_deadline_s(base.world.control_dt_s, 1.0));
         crate::bench::bench_live_mpc(&base, model, cfg, args.mpc_episodes)
     };
     if args.mpc_only {

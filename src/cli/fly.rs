@@ -75,11 +75,12 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
         Mode::Pid => (ModalController::new(&scenario, Mode::Pid), "pid"),
         Mode::Teleop => (ModalController::new(&scenario, Mode::Teleop), "teleop"),
         Mode::Mpc => {
-            // Paced flight plans within the control period (80 % of it, the rest for physics,
-            // recording and publishing); flat-out flight keeps the fixed budget.
+            // Paced flight plans within the control period (`--live-share` of it, the rest for
+            // physics, recording and publishing); flat-out flight keeps the fixed budget.
+            let live = args.planner.config(&scenario, base_seed);
             let deadline = args
                 .realtime
-                .map(|f| 0.8 * scenario.world.control_dt_s / f as f32);
+                .map(|f| live.live_deadline_s(scenario.world.control_dt_s, f as f32));
             let (planner, bytes) = mpc_planner(&args.planner, &scenario, base_seed, deadline)?;
             attachment = bytes;
             (

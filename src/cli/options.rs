@@ -43,6 +43,10 @@ pub struct PlannerArgs {
     /// same bits for any count.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Live flight (dashboard, `--realtime`): the share of the control period a plan may take;
+    /// CEM stops refining when one more iteration would end past it.
+    #[arg(long, default_value_t = crate::pets::planner::DEFAULT_LIVE_SHARE)]
+    pub live_share: f32,
     /// Score plans against a reference that moves from the payload toward the goal at this
     /// speed, m/s, as the PID leader follows one (default: the scenario's
     /// `pid.reference_speed_m_s`); 0 scores against the goal itself.
@@ -97,6 +101,7 @@ impl PlannerArgs {
             iterations: self.iterations,
             alpha: self.alpha,
             threads: self.threads.unwrap_or(0),
+            live_share: self.live_share,
             reference: match (self.reference_speed, base.reference) {
                 (Some(v), _) if v <= 0.0 => None,
                 (speed, Some(r)) => Some(crate::pets::planner::ReferenceLimits {

@@ -80,6 +80,10 @@ pub struct PlannerConfig {
     /// exactly that many, so the deadline never breaks replay. `None`: every iteration.
     #[serde(skip)]
     pub deadline_s: Option<f32>,
+    /// In live flight, the share of the control period a plan may take (the rest is for the
+    /// physics, recording and publishing): `deadline_s` is this × the period.
+    #[serde(skip, default = "default_live_share")]
+    pub live_share: f32,
     /// The planner's arithmetic and random streams (see [`PLANNER_VERSION`]); a recording made
     /// before the field existed reads as version 1.
     #[serde(default = "first_version")]
@@ -166,6 +170,20 @@ fn first_version() -> u32 {
     1
 }
 
+/// The share of the control period a live plan may take by default.
+pub const DEFAULT_LIVE_SHARE: f32 = 0.8;
+
+fn default_live_share() -> f32 {
+    DEFAULT_LIVE_SHARE
+}
+
+impl PlannerConfig {
+    /// The deadline of live flight at `speed`× real time: `live_share` of the control period.
+    pub fn live_deadline_s(&self, control_dt_s: f32, speed: f32) -> f32 {
+        self.live_share * control_dt_s / speed
+    }
+}
+
 impl Default for PlannerConfig {
     /// The live planner's settings (the CLI's defaults are these): CEM 40 × 2 iterations with
     /// 5 elites, H = 15, P = 5, scored against the goal (see [`PlannerConfig::for_scenario`]).
@@ -182,6 +200,7 @@ impl Default for PlannerConfig {
             seed: 1,
             threads: 0,
             deadline_s: None,
+            live_share: DEFAULT_LIVE_SHARE,
             version: PLANNER_VERSION,
             reference: None,
             precision: Precision::F32,

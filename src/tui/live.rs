@@ -102,9 +102,9 @@ pub fn simulation_loop(
     let s = &opts.scenario;
     let planner: Option<Box<dyn Controller>> = match &opts.mpc {
         Ok(m) => {
-            // The dashboard flies live: plans stop refining at 80 % of the control period.
+            // The dashboard flies live: plans stop refining at `live_share` of the period.
             let mut cfg = m.planner.clone();
-            cfg.deadline_s = Some(0.8 * s.world.control_dt_s);
+            cfg.deadline_s = Some(cfg.live_deadline_s(s.world.control_dt_s, 1.0));
             Some(Box::new(crate::pets::planner::MpcController::new(
                 s,
                 m.model.clone(),
@@ -396,7 +396,8 @@ pub fn simulation_loop(
                                 let attachment =
                                     crate::pets::planner::ModelAttachment::new(&model, &cfg)
                                         .to_bytes();
-                                cfg.deadline_s = Some(0.8 * s.world.control_dt_s);
+                                cfg.deadline_s =
+                                    Some(cfg.live_deadline_s(s.world.control_dt_s, 1.0));
                                 let planner =
                                     crate::pets::planner::MpcController::new(s, model, cfg)?;
                                 session.add_planner(&name, Box::new(planner), &attachment)?;
