@@ -748,29 +748,9 @@ impl Members {
     ) -> Vec<MemberOutcome> {
         match self {
             Members::Dfdx { dev, params, pools } => {
-                let chunk = params.len().div_ceil(threads);
                 let dev = &*dev;
-                std::thread::scope(|scope| {
-                    let handles: Vec<_> = params
-                        .chunks_mut(chunk)
-                        .zip(pools.iter())
-                        .enumerate()
-                        .map(|(c, (group, pool))| {
-                            scope.spawn(move || {
-                                pool.install(|| {
-                                    group
-                                        .iter_mut()
-                                        .enumerate()
-                                        .map(|(j, p)| step.run_dfdx(dev, p, rows_of(c * chunk + j)))
-                                        .collect::<Vec<_>>()
-                                })
-                            })
-                        })
-                        .collect();
-                    handles
-                        .into_iter()
-                        .flat_map(|h| h.join().expect("a training thread panicked"))
-                        .collect()
+                split_members(params, pools, &|k, p, pool| {
+                    pool.install(|| step.run_dfdx(dev, p, rows_of(k)))
                 })
             }
             Members::Kernel(members) => members.step(step, rows_of, threads),
@@ -806,6 +786,37 @@ impl Members {
             Members::Kernel(members) => members.to_members(),
         }
     }
+}
+
+/// Runs `work(k, member k, its thread's context)` for every member, the members split over
+/// one thread per context in fixed chunks (⌈members / contexts⌉ each); the results in member
+/// order. Nothing crosses members, so the split does not change a bit.
+pub(super) fn split_members<M: Send, C: Send, R: Send>(
+    members: &mut [M],
+    contexts: &mut [C],
+    work: &(dyn Fn(usize, &mut M, &mut C) -> R + Sync),
+) -> Vec<R> {
+    let chunk = members.len().div_ceil(contexts.len().max(1)).max(1);
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = members
+            .chunks_mut(chunk)
+            .zip(contexts.iter_mut())
+            .enumerate()
+            .map(|(c, (group, context))| {
+                scope.spawn(move || {
+                    group
+                        .iter_mut()
+                        .enumerate()
+                        .map(|(j, m)| work(c * chunk + j, m, context))
+                        .collect::<Vec<R>>()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().expect("a training thread panicked"))
+            .collect()
+    })
 }
 
 /// The held-out rows, normalized: `rows × inputs` and `rows × state_dim`.

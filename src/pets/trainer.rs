@@ -17,7 +17,8 @@ use super::kernel::{self, Aligned, Gemm, KernelPath, PackedMember};
 #[cfg(test)]
 use super::model::Gradients;
 use super::model::{
-    adam_step, rows_to_vecs, Layer, Loss, Member, MemberOutcome, MemberStep, Validation,
+    adam_step, rows_to_vecs, split_members, Layer, Loss, Member, MemberOutcome, MemberStep,
+    Validation,
 };
 
 /// The members in the kernel's layout (weights `inputs × padded`), with Adam's moments in the
@@ -180,30 +181,11 @@ impl KernelMembers {
         threads: usize,
         work: &(dyn Fn(usize, &mut KernelMember, &mut Workspace) -> R + Sync),
     ) -> Vec<R> {
-        let chunk = self.members.len().div_ceil(threads.max(1)).max(1);
-        let groups = self.members.len().div_ceil(chunk);
-        self.workspaces.resize_with(groups, Workspace::default);
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = self
-                .members
-                .chunks_mut(chunk)
-                .zip(self.workspaces.iter_mut())
-                .enumerate()
-                .map(|(c, (group, ws))| {
-                    scope.spawn(move || {
-                        group
-                            .iter_mut()
-                            .enumerate()
-                            .map(|(j, m)| work(c * chunk + j, m, ws))
-                            .collect::<Vec<R>>()
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .flat_map(|h| h.join().expect("a training thread panicked"))
-                .collect()
-        })
+        self.workspaces.resize_with(
+            threads.clamp(1, self.members.len().max(1)),
+            Workspace::default,
+        );
+        split_members(&mut self.members, &mut self.workspaces, work)
     }
 
     /// One Adam step of every member, member `k` on `rows_of(k)`.
