@@ -122,12 +122,28 @@ const PI4_A: f32 = 0.785_156_25;
 const PI4_B: f32 = 2.418_756_5e-4;
 const PI4_C: f32 = 3.774_895e-8;
 
+/// `q as i32` for q ≥ 0 (or NaN), written out: Rust's saturating conversion kept loops over
+/// lanes scalar (`vcvttss2si`). The same value for every such input: in range it truncates,
+/// NaN gives 0, beyond i32 it saturates.
+#[inline(always)]
+fn truncate_non_negative(q: f32) -> i32 {
+    let in_range = q < 2_147_483_648.0;
+    // SAFETY: what is converted is finite, ≥ 0 and below 2³¹ (at most 2³¹ − 128).
+    let truncated: i32 = unsafe { (if in_range { q } else { 0.0 }).to_int_unchecked() };
+    let beyond = if q.is_nan() { 0 } else { i32::MAX };
+    if in_range {
+        truncated
+    } else {
+        beyond
+    }
+}
+
 /// (sin x, cos x) for |x| below about 8,000 (Cephes' sinf/cosf, the quadrant chosen by selects
 /// instead of branches, so that a loop over lanes vectorizes).
 #[inline(always)]
 pub fn sin_cos(x: f32) -> (f32, f32) {
     let ax = x.abs();
-    let j = (ax * FOUR_OVER_PI) as i32;
+    let j = truncate_non_negative(ax * FOUR_OVER_PI);
     let j = j + (j & 1);
     let y = j as f32;
     let r = ((ax - y * PI4_A) - y * PI4_B) - y * PI4_C;
@@ -192,6 +208,28 @@ pub fn wrap_angle(a: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_written_out_truncation_is_rusts_saturating_one() {
+        let mut values = vec![
+            0.0,
+            0.49,
+            1.0,
+            7.999,
+            8192.5,
+            1e9,
+            2_147_483_520.0,
+            2_147_483_648.0,
+            3e9,
+            f32::MAX,
+            f32::INFINITY,
+            f32::NAN,
+        ];
+        values.extend((0..1000).map(|i| (i as f32 * 0.731).powf(2.3)));
+        for q in values {
+            assert_eq!(truncate_non_negative(q), q as i32, "{q}");
+        }
+    }
 
     fn close(got: f32, want: f32, abs: f32) -> bool {
         ((got - want) / want.abs().max(1e-30)).abs() < 1e-6 || (got - want).abs() < abs
