@@ -102,17 +102,10 @@ impl TeamEvent {
     /// The controller's decision a `detected` or `reformed` event records (replay re-applies
     /// it without re-running the controller).
     pub fn decision(&self) -> Option<TeamDecision> {
-        let list = |key: &str| -> Vec<usize> {
-            self.detail[key]
-                .as_array()
-                .map(|a| {
-                    a.iter()
-                        .filter_map(|x| x.as_u64())
-                        .map(|x| x as usize)
-                        .collect()
-                })
-                .unwrap_or_default()
-        };
+        // A list in the detail (empty when it is missing or malformed).
+        fn list<T: serde::de::DeserializeOwned>(detail: &serde_json::Value, key: &str) -> Vec<T> {
+            serde_json::from_value(detail[key].clone()).unwrap_or_default()
+        }
         match self.event.as_str() {
             "detected" => Some(TeamDecision::Detected {
                 drone: self.drone?,
@@ -122,18 +115,10 @@ impl TeamEvent {
                     .to_string(),
             }),
             "reformed" => Some(TeamDecision::Reformed {
-                flying: list("flying"),
-                carrying: list("carrying"),
+                flying: list(&self.detail, "flying"),
+                carrying: list(&self.detail, "carrying"),
                 leader: self.detail["leader"].as_u64()? as usize,
-                shares_kg: self.detail["shares_kg"]
-                    .as_array()
-                    .map(|a| {
-                        a.iter()
-                            .filter_map(|x| x.as_f64())
-                            .map(|x| x as f32)
-                            .collect()
-                    })
-                    .unwrap_or_default(),
+                shares_kg: list(&self.detail, "shares_kg"),
             }),
             _ => None,
         }

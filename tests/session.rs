@@ -9,12 +9,47 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// A loopback port for this test file, spread by process id so parallel runs do not collide.
-fn endpoint() -> String {
+/// A loopback port from `base`, spread by process id so parallel runs do not collide (each test
+/// of this file has its own base: they may run side by side).
+fn endpoint(base: u16) -> String {
     format!(
         "tcp/127.0.0.1:{}",
-        40000 + (std::process::id() % 5000) as u16
+        base + (std::process::id() % 5000) as u16
     )
+}
+
+/// A dashboard simulation publishing as session `id`, and a client subscribed to its events
+/// before it starts.
+struct Watched {
+    sim: SimulationThread,
+    client: zenoh::Session,
+    events: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+}
+
+fn watched_dashboard(id: &str, port_base: u16, mut opts: LiveOptions) -> Watched {
+    let bus_opts = skyhaul::bus::BusOptions {
+        listen: vec![endpoint(port_base)],
+        connect: vec![],
+        ..Default::default()
+    };
+    let bus = skyhaul::bus::Bus::open(&bus_opts, id, &opts.scenario).unwrap();
+    let client = skyhaul::bus::open_session(&skyhaul::bus::BusOptions {
+        listen: vec![],
+        connect: vec![endpoint(port_base)],
+        ..Default::default()
+    })
+    .unwrap();
+    let events = client
+        .declare_subscriber(format!("skyhaul/{id}/event"))
+        .wait()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    opts.bus = Some(Arc::new(bus));
+    Watched {
+        sim: spawn_simulation(opts).unwrap(),
+        client,
+        events,
+    }
 }
 
 fn wait_until(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
@@ -58,24 +93,6 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
     scenario.episode.duration_s = 1.0;
     let dir = tempfile::tempdir().unwrap();
     let record = dir.path().join("dashboard.mcap");
-    let bus_opts = skyhaul::bus::BusOptions {
-        listen: vec![endpoint()],
-        connect: vec![],
-        ..Default::default()
-    };
-    let bus = skyhaul::bus::Bus::open(&bus_opts, "dash", &scenario).unwrap();
-    let client = skyhaul::bus::open_session(&skyhaul::bus::BusOptions {
-        listen: vec![],
-        connect: vec![endpoint()],
-        ..Default::default()
-    })
-    .unwrap();
-    let events = client
-        .declare_subscriber("skyhaul/dash/event")
-        .wait()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(300));
-
     let opts = LiveOptions {
         scenario: scenario.clone(),
         seed: 77,
@@ -84,17 +101,22 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
         command_line: "test".into(),
         // Flat out: the test should not wait for real time.
         speed: SPEEDS.len() - 1,
-        bus: Some(Arc::new(bus)),
+        bus: None,
         mpc: Err("no model in this test".into()),
         learning: learning(&scenario, &dir.path().join("dashboard")),
         script: None,
     };
-    let SimulationThread {
-        dashboard,
-        commands: tx,
-        handle: sim,
-        ..
-    } = spawn_simulation(opts).unwrap();
+    let Watched {
+        sim:
+            SimulationThread {
+                dashboard,
+                commands: tx,
+                handle: sim,
+                ..
+            },
+        client,
+        events,
+    } = watched_dashboard("dash", 40000, opts);
 
     // Pause, switch to teleop, and let the episode end in that mode.
     tx.send(SimCommand::Key(KeyAction::Pause)).unwrap();
@@ -165,28 +187,6 @@ fn the_operator_fails_a_drone_and_the_team_flies_on() {
     scenario.episode.duration_s = 60.0;
     let dir = tempfile::tempdir().unwrap();
     let record = dir.path().join("fail.mcap");
-    // Another port than the other test of this file, which may run beside it.
-    let endpoint = format!(
-        "tcp/127.0.0.1:{}",
-        45000 + (std::process::id() % 5000) as u16
-    );
-    let listen = skyhaul::bus::BusOptions {
-        listen: vec![endpoint.clone()],
-        connect: vec![],
-        ..Default::default()
-    };
-    let bus = skyhaul::bus::Bus::open(&listen, "fail", &scenario).unwrap();
-    let client = skyhaul::bus::open_session(&skyhaul::bus::BusOptions {
-        listen: vec![],
-        connect: vec![endpoint],
-        ..Default::default()
-    })
-    .unwrap();
-    let events = client
-        .declare_subscriber("skyhaul/fail/event")
-        .wait()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(300));
     let opts = LiveOptions {
         scenario: scenario.clone(),
         seed: 9001,
@@ -194,17 +194,22 @@ fn the_operator_fails_a_drone_and_the_team_flies_on() {
         mode: Mode::Pid,
         command_line: "test".into(),
         speed: SPEEDS.len() - 2,
-        bus: Some(Arc::new(bus)),
+        bus: None,
         mpc: Err("no model in this test".into()),
         learning: learning(&scenario, &dir.path().join("fail")),
         script: None,
     };
-    let SimulationThread {
-        dashboard,
-        commands: tx,
-        handle: sim,
-        ..
-    } = spawn_simulation(opts).unwrap();
+    let Watched {
+        sim:
+            SimulationThread {
+                dashboard,
+                commands: tx,
+                handle: sim,
+                ..
+            },
+        client,
+        events,
+    } = watched_dashboard("fail", 45000, opts);
     tx.send(SimCommand::Key(KeyAction::Pause)).unwrap();
     tx.send(SimCommand::Key(KeyAction::Select(1))).unwrap();
     tx.send(SimCommand::Key(KeyAction::Fail)).unwrap();
