@@ -114,7 +114,7 @@ pub(super) fn sweep_cmd(args: SweepArgs) -> anyhow::Result<ExitCode> {
         .expect("a valid template"),
     );
     let started = std::time::Instant::now();
-    let run = run_sweep(&jobs, &opts, &mut |r: &JobResult| {
+    let run = run_sweep(&jobs, &done, &opts, &mut |r: &JobResult| {
         bar.inc(1);
         bar.set_message(crate::sweep::cell_name(&r.cell));
     })?;
@@ -214,35 +214,28 @@ fn check_jobs(spec: &LoadedSpec, jobs: &[crate::sweep::Job]) -> anyhow::Result<(
             .collect::<Vec<_>>()
     };
     for job in jobs {
-        let parsed = parse(&job.args);
-        if let Ok(cli) = parsed {
-            if let Err((key, why)) = scenario_of(cli) {
-                if let Some((field, _)) = spec_keys().into_iter().find(|(_, k)| *k == key) {
-                    return Err(spec.error(&field, why).into());
-                }
-                anyhow::bail!(
-                    "{}: job {} (`skyhaul {}`): {why}",
-                    spec.file,
-                    job.id,
-                    job.args.join(" ")
-                );
-            }
-            continue;
+        // The spec's field at fault when one can be named, else the job's command line.
+        let (field, why) = match parse(&job.args) {
+            Ok(cli) => match scenario_of(cli) {
+                Ok(()) => continue,
+                Err((key, why)) => (spec_keys().into_iter().find(|(_, k)| *k == key), why),
+            },
+            Err(why) => (
+                spec_keys().into_iter().find(|(_, key)| {
+                    why.contains(&format!("'--{key}'")) || why.contains(&format!("'--{key} "))
+                }),
+                why,
+            ),
+        };
+        if let Some((field, _)) = field {
+            return Err(spec.error(&field, why).into());
         }
-        if let Err(why) = parsed {
-            // Name the flag at fault.
-            for (field, key) in spec_keys() {
-                if why.contains(&format!("'--{key}'")) || why.contains(&format!("'--{key} ")) {
-                    return Err(spec.error(&field, why).into());
-                }
-            }
-            anyhow::bail!(
-                "{}: job {} (`skyhaul {}`): {why}",
-                spec.file,
-                job.id,
-                job.args.join(" ")
-            );
-        }
+        anyhow::bail!(
+            "{}: job {} (`skyhaul {}`): {why}",
+            spec.file,
+            job.id,
+            job.args.join(" ")
+        );
     }
     Ok(())
 }

@@ -48,11 +48,7 @@ impl TraceDigest {
 
     /// The fingerprint, as 64 hex digits.
     pub fn hex(self) -> String {
-        self.hasher
-            .finalize()
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect()
+        hex(&self.hasher.finalize())
     }
 
     /// The fingerprint of episode `episode` of a recording (None if it holds no step of it).
@@ -75,4 +71,9 @@ impl TraceDigest {
         }
         Ok((steps > 0).then(|| digest.hex()))
     }
+}
+
+/// Bytes as lowercase hex digits, two per byte.
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }

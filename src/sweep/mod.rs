@@ -149,23 +149,17 @@ impl ResultsWriter {
 /// SHA-256 of bytes, as 64 hex digits.
 pub fn bytes_sha256(bytes: &[u8]) -> String {
     use sha2::{Digest, Sha256};
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    crate::record::digest::hex(&Sha256::digest(bytes))
 }
 
 /// SHA-256 of a file, as 64 hex digits.
 pub fn file_sha256(path: &Path) -> Result<String, SweepError> {
-    use sha2::{Digest, Sha256};
-    let bytes = std::fs::read(path).map_err(|source| SweepError::Io {
-        what: path.display().to_string(),
-        source,
-    })?;
-    Ok(Sha256::digest(&bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect())
+    std::fs::read(path)
+        .map(|bytes| bytes_sha256(&bytes))
+        .map_err(|source| SweepError::Io {
+            what: path.display().to_string(),
+            source,
+        })
 }
 
 /// What `sweep verify` found.

@@ -61,13 +61,17 @@ pub struct RunOptions<'a> {
     pub stop: &'a AtomicBool,
 }
 
+/// Asks a child process to stop (SIGTERM: it finishes its recording and exits).
+fn terminate(pid: u32) {
+    // SAFETY: kill(2) on a child's pid; no memory is touched.
+    unsafe {
+        libc::kill(pid as libc::pid_t, libc::SIGTERM);
+    }
+}
+
 /// What a run did.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct SweepRun {
-    /// Jobs in the spec.
-    pub total: usize,
-    /// Already in the results file (not run again).
-    pub already_done: usize,
     /// Finished in this run.
     pub finished: usize,
     /// Jobs that failed, with why (they run again next time).
@@ -86,22 +90,18 @@ struct Ended {
     wall_s: f64,
 }
 
-/// Runs every job of `jobs` not yet in the folder's results file; `on_result` is told of each
-/// finished job (for a progress bar).
+/// Runs every job of `jobs` not in `done` (the folder's results file, as `read_results` read
+/// it); `on_result` is told of each finished job (for a progress bar).
 pub fn run_sweep(
     jobs: &[Job],
+    done: &BTreeMap<String, JobResult>,
     opts: &RunOptions,
     on_result: &mut dyn FnMut(&JobResult),
 ) -> Result<SweepRun, SweepError> {
-    let (done, _) = super::read_results(&opts.out)?;
     let todo: Vec<usize> = (0..jobs.len())
         .filter(|i| !done.contains_key(&jobs[*i].id))
         .collect();
-    let mut run = SweepRun {
-        total: jobs.len(),
-        already_done: jobs.len() - todo.len(),
-        ..SweepRun::default()
-    };
+    let mut run = SweepRun::default();
     for dir in ["recordings", "models"] {
         std::fs::create_dir_all(opts.out.join(dir)).map_err(|source| SweepError::Io {
             what: opts.out.join(dir).display().to_string(),
@@ -170,10 +170,7 @@ pub fn run_sweep(
                         // started as the stop came is signalled on the next tick.
                         for pid in running.lock().expect("running").values() {
                             if signalled.insert(*pid) {
-                                // SAFETY: kill(2) on a child's pid; no memory is touched.
-                                unsafe {
-                                    libc::kill(*pid as libc::pid_t, libc::SIGTERM);
-                                }
+                                terminate(*pid);
                             }
                         }
                     }
@@ -219,6 +216,7 @@ pub fn run_sweep(
                 }
             }
             let stdout = child.stdout.take().expect("piped");
+            let n = jobs.len();
             let reader = std::thread::spawn(move || {
                 for line in std::io::BufReader::new(stdout).lines() {
                     let Ok(line) = line else { break };
@@ -226,8 +224,13 @@ pub fn run_sweep(
                         continue;
                     };
                     let text = |k: &str| v[k].as_str().unwrap_or_default().to_string();
+                    // A line that names no job of this sweep is skipped like one that is not JSON.
+                    let Some(index) = v["index"].as_u64().map(|i| i as usize).filter(|i| *i < n)
+                    else {
+                        continue;
+                    };
                     let ended = Ended {
-                        index: v["index"].as_u64().unwrap_or(u64::MAX) as usize,
+                        index,
                         rc: v["rc"].as_i64().map(|r| r as i32),
                         stdout: text("stdout"),
                         stderr: text("stderr"),
@@ -241,18 +244,14 @@ pub fn run_sweep(
             let mut asked_to_stop = false;
             loop {
                 match rx.recv_timeout(Duration::from_millis(100)) {
-                    Ok(ended) if ended.index < jobs.len() => handle(ended, &mut run)?,
-                    Ok(_) => {}
+                    Ok(ended) => handle(ended, &mut run)?,
                     Err(mpsc::RecvTimeoutError::Timeout) => {}
                     Err(mpsc::RecvTimeoutError::Disconnected) => break,
                 }
                 if opts.stop.load(Ordering::SeqCst) && !asked_to_stop {
                     asked_to_stop = true;
                     run.interrupted = true;
-                    // SAFETY: kill(2) on our child's pid.
-                    unsafe {
-                        libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
-                    }
+                    terminate(child.id());
                 }
             }
             let _ = reader.join();

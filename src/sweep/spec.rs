@@ -78,6 +78,11 @@ const RESERVED: [&str; 10] = [
     "threads",
 ];
 
+/// Whether the sweep sets this flag itself for each job.
+fn is_reserved(key: &str) -> bool {
+    RESERVED.contains(&key) || key.starts_with("set.seeds.")
+}
+
 /// A spec read from a file, with its text (errors name its lines).
 #[derive(Debug, Clone)]
 pub struct LoadedSpec {
@@ -175,7 +180,7 @@ impl LoadedSpec {
         ] {
             for key in keys {
                 let field = format!("{table}.{key}");
-                if RESERVED.contains(&key.as_str()) || key.starts_with("set.seeds.") {
+                if is_reserved(key) {
                     return Err(self.error(&field, "is set by the sweep for each job".into()));
                 }
                 if key.starts_with('-') || key.is_empty() {
@@ -195,7 +200,7 @@ impl LoadedSpec {
             }
             for (key, value) in cell {
                 let field = format!("cells[{i}].{key}");
-                let problem = if RESERVED.contains(&key.as_str()) || key.starts_with("set.seeds.") {
+                let problem = if is_reserved(key) {
                     Some("is set by the sweep for each job".to_string())
                 } else if s.fixed.contains_key(key) || s.grid.contains_key(key) {
                     Some("is also in [fixed] or [grid]".into())
@@ -250,11 +255,7 @@ impl LoadedSpec {
                 })
                 .collect();
         }
-        let fixed: BTreeMap<String, String> = s
-            .fixed
-            .iter()
-            .map(|(k, v)| (k.clone(), flag_value(v).expect("checked")))
-            .collect();
+        let fixed = listed(&s.fixed);
         // Files the jobs read: by their full path (a Ray worker starts elsewhere), and their
         // contents go into a job's name, so that an edited scenario or model runs again.
         let file_flag = |k: &str| {
@@ -269,9 +270,7 @@ impl LoadedSpec {
                 if file_flag(k) {
                     let path = std::path::absolute(v.as_str())
                         .unwrap_or_else(|_| PathBuf::from(v.as_str()));
-                    let hash = std::fs::read(&path)
-                        .map(|b| super::bytes_sha256(&b))
-                        .unwrap_or_else(|_| "unreadable".into());
+                    let hash = super::file_sha256(&path).unwrap_or_else(|_| "unreadable".into());
                     contents.insert(k.clone(), hash);
                     *v = path.display().to_string();
                 }
@@ -280,8 +279,9 @@ impl LoadedSpec {
         };
         let mut jobs = Vec::new();
         for cell in cells {
-            let mut flags = fixed.clone();
-            flags.extend(cell.clone());
+            // As written (for the job's name), then with full paths (for its command line).
+            let written = cell_and_fixed(&fixed, &cell);
+            let mut flags = written.clone();
             let contents = resolve(&mut flags);
             let runs: Vec<(u64, Option<u64>)> = match s.command {
                 JobCommand::Fly => {
@@ -295,13 +295,7 @@ impl LoadedSpec {
                 JobCommand::Learn => s.seeds.iter().flatten().map(|seed| (*seed, None)).collect(),
             };
             for (seed, episode) in runs {
-                let id = job_id(
-                    s.command,
-                    seed,
-                    episode,
-                    &cell_and_fixed(&fixed, &cell),
-                    &contents,
-                );
+                let id = job_id(s.command, seed, episode, &written, &contents);
                 let (mut args, output) = match s.command {
                     JobCommand::Fly => {
                         let output = out.join("recordings").join(format!("{id}.mcap"));
