@@ -77,11 +77,8 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
         Mode::Mpc => {
             // Paced flight plans within the control period (`--live-share` of it, the rest for
             // physics, recording and publishing); flat-out flight keeps the fixed budget.
-            let live = args.planner.config(&scenario, base_seed);
-            let deadline = args
-                .realtime
-                .map(|f| live.live_deadline_s(scenario.world.control_dt_s, f as f32));
-            let (planner, bytes) = mpc_planner(&args.planner, &scenario, base_seed, deadline)?;
+            let live_speed = args.realtime.map(|f| f as f32);
+            let (planner, bytes) = mpc_planner(&args.planner, &scenario, base_seed, live_speed)?;
             attachment = bytes;
             (
                 ModalController::with_planner(&scenario, Mode::Mpc, Some(planner)),

@@ -155,10 +155,7 @@ fn load_scenario_with_duration(
     duration_s: Option<f32>,
     flag: &str,
 ) -> anyhow::Result<Scenario> {
-    let mut scenario = load_scenario(path)?;
-    if !set.is_empty() {
-        scenario = scenario.with_overrides(set)?;
-    }
+    let mut scenario = load_scenario(path)?.with_overrides(set)?;
     if let Some(d) = duration_s {
         scenario.episode.duration_s = d;
         scenario

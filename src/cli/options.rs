@@ -136,16 +136,16 @@ impl PlannerArgs {
 pub type PlannerWithAttachment = (Box<dyn Controller>, Option<Vec<u8>>);
 
 /// The MPC of `--controller mpc` and what a recording attaches so that replay can rebuild it
-/// (nothing for `--oracle`, which plans with the simulator). `deadline_s`: live flight's time
-/// limit per plan (see `PlannerConfig::deadline_s`).
+/// (nothing for `--oracle`, which plans with the simulator). `live_speed`: paced flight at that
+/// many times real time, whose plans keep to the live deadline (see `PlannerConfig::deadline_s`).
 pub fn mpc_planner(
     args: &PlannerArgs,
     scenario: &Scenario,
     seed: u64,
-    deadline_s: Option<f32>,
+    live_speed: Option<f32>,
 ) -> anyhow::Result<PlannerWithAttachment> {
     let mut cfg = args.config(scenario, seed);
-    cfg.deadline_s = deadline_s;
+    cfg.deadline_s = live_speed.map(|f| cfg.live_deadline_s(scenario.world.control_dt_s, f));
     if args.oracle {
         let mpc = crate::pets::planner::MpcController::with_simulator(scenario, cfg)?;
         return Ok((Box::new(mpc), None));

@@ -111,11 +111,6 @@ impl FaultMonitor {
         self.cable_pull_m_s2[i] = share_kg * self.gravity_m_s2 / self.drone_mass_kg;
     }
 
-    /// Whether drone `i` was declared failed.
-    pub fn is_declared(&self, i: usize) -> bool {
-        self.declared[i]
-    }
-
     /// Looks at a new observation, given the sticks of the step that led to it; returns the
     /// drones newly declared failed. With `judge` false it only follows the flight (its filters
     /// stay warm) and declares nothing.

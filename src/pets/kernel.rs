@@ -324,6 +324,18 @@ pub struct Gemm<'a> {
 }
 
 impl PackedLayer {
+    /// A matrix in this layer's packed layout (`inputs × padded`) without its padding
+    /// (`inputs × outputs`), the inverse of packing.
+    pub fn unpad(&self, packed: &[f32]) -> Vec<f32> {
+        (0..self.inputs)
+            .flat_map(|k| {
+                packed[k * self.padded..k * self.padded + self.outputs]
+                    .iter()
+                    .copied()
+            })
+            .collect()
+    }
+
     /// The layer as a kernel product.
     pub fn gemm(&self) -> Gemm<'_> {
         Gemm {

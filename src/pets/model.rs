@@ -733,6 +733,8 @@ enum Members {
         /// contend (members on 2 threads: 38.6k samples/s with one worker each, 27.8k with a
         /// shared pool).
         pools: Vec<rayon::ThreadPool>,
+        /// The held-out rows as tensors, made at the first evaluation.
+        validation_tensors: Option<(T2, T2)>,
     },
     Kernel(super::trainer::KernelMembers),
 }
@@ -747,7 +749,9 @@ impl Members {
         threads: usize,
     ) -> Vec<MemberOutcome> {
         match self {
-            Members::Dfdx { dev, params, pools } => {
+            Members::Dfdx {
+                dev, params, pools, ..
+            } => {
                 let dev = &*dev;
                 split_members(params, pools, &|k, p, pool| {
                     pool.install(|| step.run_dfdx(dev, p, rows_of(k)))
@@ -766,15 +770,22 @@ impl Members {
         threads: usize,
     ) -> (f32, f32) {
         match self {
-            Members::Dfdx { dev, params, .. } => {
+            Members::Dfdx {
+                dev,
+                params,
+                validation_tensors,
+                ..
+            } => {
                 let s = max_lv.len();
                 let lvt = |v: &[f32]| -> T1 { dev.tensor_from_vec(v.to_vec(), (s,)) };
-                let x: T2 = dev.tensor_from_vec(
-                    validation.x.clone(),
-                    (validation.rows, validation.x.len() / validation.rows.max(1)),
-                );
-                let y: T2 = dev.tensor_from_vec(validation.y.clone(), (validation.rows, s));
-                evaluate(params, &x, &y, &lvt(max_lv), &lvt(min_lv), s)
+                let (x, y) = validation_tensors.get_or_insert_with(|| {
+                    let inputs = validation.x.len() / validation.rows.max(1);
+                    (
+                        dev.tensor_from_vec(validation.x.clone(), (validation.rows, inputs)),
+                        dev.tensor_from_vec(validation.y.clone(), (validation.rows, s)),
+                    )
+                });
+                evaluate(params, x, y, &lvt(max_lv), &lvt(min_lv), s)
             }
             Members::Kernel(members) => members.evaluate(validation, max_lv, min_lv, threads),
         }
@@ -885,7 +896,12 @@ pub fn train(
                 .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
                 .collect::<Result<Vec<_>, _>>()
                 .map_err(|e| super::PetsError::Invalid(format!("training threads: {e}")))?;
-            Members::Dfdx { dev, params, pools }
+            Members::Dfdx {
+                dev,
+                params,
+                pools,
+                validation_tensors: None,
+            }
         }
         Trainer::Kernel => {
             let path = match cfg.kernel {

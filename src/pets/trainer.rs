@@ -161,12 +161,7 @@ impl KernelMembers {
                     .map(|l| Layer {
                         inputs: l.inputs,
                         outputs: l.outputs,
-                        weights: (0..l.inputs)
-                            .flat_map(|k| {
-                                l.weights.as_slice()[k * l.padded..k * l.padded + l.outputs]
-                                    .to_vec()
-                            })
-                            .collect(),
+                        weights: l.unpad(l.weights.as_slice()),
                         bias: l.bias.as_slice()[..l.outputs].to_vec(),
                     })
                     .collect(),
@@ -333,11 +328,7 @@ pub(super) fn gradients(
             .layers
             .iter()
             .zip(&ws.grad_w)
-            .map(|(l, g)| {
-                (0..l.inputs)
-                    .flat_map(|k| g.as_slice()[k * l.padded..k * l.padded + l.outputs].to_vec())
-                    .collect()
-            })
+            .map(|(l, g)| l.unpad(g.as_slice()))
             .collect(),
         biases: net
             .layers
@@ -370,8 +361,8 @@ fn backward(
     ws.sig.resize_with(layers - 1, Aligned::default);
     ws.grad_w.resize_with(layers, Aligned::default);
     ws.grad_b.resize_with(layers, Vec::new);
-    let widest = net.max_padded().max(net.layers[0].inputs);
-    room(&mut ws.zeros, widest);
+    // The zero bias of the backward products (at most a layer's padded width).
+    room(&mut ws.zeros, net.max_padded());
     let in0 = net.layers[0].inputs;
 
     // Forward, keeping every layer's sums and activations.
@@ -395,12 +386,10 @@ fn backward(
             room(&mut ws.sig[k], n_rows * l.padded);
             let z = &ws.z[k].as_slice()[..n_rows * l.padded];
             let sig = &mut ws.sig[k].as_mut_slice()[..n_rows * l.padded];
-            for (sg, z) in sig.iter_mut().zip(z) {
-                *sg = sigmoid(*z);
-            }
             let h = &mut ws.h[k].as_mut_slice()[..n_rows * l.padded];
-            for ((h, sg), z) in h.iter_mut().zip(&*sig).zip(z) {
-                *h = z * sg;
+            for ((h, sg), z) in h.iter_mut().zip(sig).zip(z) {
+                *sg = sigmoid(*z);
+                *h = z * *sg;
             }
         }
     }

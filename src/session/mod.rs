@@ -213,8 +213,8 @@ impl Session {
         }
         if let Some(b) = &self.bus {
             b.publish_step(episode, &report);
+            let seed = self.runner.seed();
             for e in &report.events {
-                let seed = self.runner.seed();
                 b.publish_event(&EpisodeEventMsg::of_team_event(episode, seed, &report, e));
             }
         }

@@ -186,8 +186,6 @@ pub struct Simulation {
     termination: Option<Termination>,
     /// Failures still to come, in time order.
     pending_faults: Vec<fault::Fault>,
-    /// Failures that happened.
-    faults: Vec<fault::Fault>,
     /// Drones that can no longer fly (rotor or power lost): left out of the crash checks.
     lost: Vec<bool>,
     /// Whether each drone's cable still holds the payload.
@@ -299,7 +297,6 @@ impl Simulation {
             physics_step: 0,
             termination: None,
             pending_faults: fault::draw_faults(s, seed),
-            faults: Vec::new(),
             lost: vec![false; n],
             attached: vec![s.payload.enabled; n],
             frozen: vec![None; n],
@@ -311,11 +308,6 @@ impl Simulation {
     /// The failures still to come this episode (drawn from its seed), in time order.
     pub fn pending_faults(&self) -> &[fault::Fault] {
         &self.pending_faults
-    }
-
-    /// The failures that happened so far.
-    pub fn faults(&self) -> &[fault::Fault] {
-        &self.faults
     }
 
     /// Whether drone `i` can no longer fly.
@@ -362,12 +354,6 @@ impl Simulation {
                 self.frozen[drone] = Some((now + duration_s as f64, shown));
             }
         }
-        let f = fault::Fault {
-            drone,
-            at_s: now,
-            kind,
-        };
-        self.faults.push(f);
         self.events.push(SimEvent {
             time_s: now,
             drone,
@@ -610,8 +596,9 @@ impl Simulation {
     /// Non-finite values, leaving the bounds, ground crashes, drone collisions, flips (of the
     /// drones that still fly); notes when the payload touches the ground.
     fn check_termination(&mut self) -> Option<Termination> {
-        if let Some(p) = self.payload {
-            // Its lowest point, whatever its attitude, within 2 cm of the ground.
+        if let Some(p) = self.payload.filter(|_| !self.payload_touched_ground) {
+            // Its lowest point, whatever its attitude, within 2 cm of the ground (once noted,
+            // it stays noted: not looked at again).
             let b = &self.world.bodies[p];
             let [sx, sy, sz] = self.scenario.payload.size_m.map(|x| 0.5 * x);
             let r = *b.rotation();
