@@ -64,7 +64,8 @@ fn number(v: &serde_json::Value, key: &str) -> Option<f64> {
     })
 }
 
-/// Per-cell figures, cells in the order their first job appears in `order` (the spec's).
+/// Per-cell figures, cells in the order their first job appears in `results` (the spec's order
+/// when the caller lists them so).
 pub fn summarize(results: &[&JobResult]) -> Vec<CellSummary> {
     let mut cells: Vec<(BTreeMap<String, String>, Vec<&JobResult>)> = Vec::new();
     for r in results {
