@@ -552,7 +552,7 @@ pub fn bench_planning(
     threads: usize,
     plans: usize,
 ) -> Result<PlanningBenchResult, BenchError> {
-    use crate::pets::kernel::{forward, Buffers, KernelPath, PackedMember};
+    use crate::pets::kernel::{forward_lanes, Buffers, KernelPath, LanesMember, PackedMember};
     use crate::pets::model::{dfdx_forward, train, Ensemble, TrainConfig};
     use crate::pets::planner::{MpcController, Optimizer, PlannerConfig, Propagation};
     let s = base.clone();
@@ -648,21 +648,32 @@ pub fn bench_planning(
     };
     let cem = cem_timing;
 
-    // The forward alone, one thread: 4,000 rows through each member, in calls of 64 rows as
-    // the planner's tiles make them (a tile's activations stay in cache; 4,000 rows at once
-    // would measure the memory instead).
-    let rows = 4_000;
-    let tile = 64;
+    // The forward alone, one thread: 4,000 rows through each member, in calls of 64 rows in
+    // lanes as the planner's tiles make them (`kernel::forward_lanes`; a tile's activations stay
+    // in cache, 4,000 rows at once would measure the memory instead).
+    let rows: usize = 4_000;
+    let tile = crate::pets::imagined::LANES;
     let x: Vec<f32> = (0..rows * 57).map(|i| ((i as f32) * 0.001).sin()).collect();
+    // The same rows, tile by tile, input after input.
+    let x_t: Vec<f32> = (0..rows.div_ceil(tile))
+        .flat_map(|t| {
+            let x = &x;
+            (0..57).flat_map(move |k| {
+                (0..tile).map(move |r| x.get((t * tile + r) * 57 + k).copied().unwrap_or(0.0))
+            })
+        })
+        .collect();
+    let lanes: Vec<LanesMember> = packed.iter().map(LanesMember::pack).collect();
     let flops = flops_per_row * (rows * packed.len()) as f64;
     let mut buffers = Buffers::default();
     let mut time_forward = |path: KernelPath, rows: usize| {
-        forward(path, &packed[0], &x, 57, tile.min(rows), &mut buffers);
+        forward_lanes(path, &lanes[0], &x_t, tile, tile.min(rows), &mut buffers);
         let t = Instant::now();
-        for member in &packed {
-            for r0 in (0..rows).step_by(tile) {
+        for member in &lanes {
+            for (i, r0) in (0..rows).step_by(tile).enumerate() {
                 let n = tile.min(rows - r0);
-                forward(path, member, &x[r0 * 57..], 57, n, &mut buffers);
+                let x = &x_t[i * 57 * tile..(i + 1) * 57 * tile];
+                forward_lanes(path, member, x, tile, n, &mut buffers);
             }
         }
         flops_per_row * (rows * packed.len()) as f64 / t.elapsed().as_secs_f64() / 1e9

@@ -52,6 +52,23 @@ pub fn relative_to_leader(state: &mut [f32], drones: usize, payload: bool, leade
     }
 }
 
+/// For each state value, the value [`relative_to_leader`] subtracts from it (the leader's
+/// coordinate of a body position), if any: the same features computed value by value.
+pub fn leader_origins(
+    dim: usize,
+    drones: usize,
+    payload: bool,
+    leader: usize,
+) -> Vec<Option<usize>> {
+    let bodies = drones + usize::from(payload);
+    (0..dim)
+        .map(|j| {
+            let (body, k) = (j / DRONE_STATE_DIM, j % DRONE_STATE_DIM);
+            (body < bodies && k < 3).then_some(DRONE_STATE_DIM * leader + k)
+        })
+        .collect()
+}
+
 /// `next − state`, with angle differences wrapped to (−π, π].
 pub fn state_delta(state: &[f32], next: &[f32], drones: usize) -> Vec<f32> {
     state
@@ -453,6 +470,24 @@ impl Normalizer {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn leader_origins_are_what_relative_to_leader_subtracts() {
+        for (drones, payload, leader) in [(3, true, 0), (4, true, 2), (2, false, 1)] {
+            let dim = state_dim(drones, payload);
+            let state: Vec<f32> = (0..dim).map(|i| (i * i) as f32 * 0.37 - 3.0).collect();
+            let mut features = state.clone();
+            relative_to_leader(&mut features, drones, payload, leader);
+            let origins = leader_origins(dim, drones, payload, leader);
+            for j in 0..dim {
+                let expected = match origins[j] {
+                    Some(o) => state[j] - state[o],
+                    None => state[j],
+                };
+                assert_eq!(expected.to_bits(), features[j].to_bits(), "value {j}");
+            }
+        }
+    }
     use super::*;
 
     #[test]

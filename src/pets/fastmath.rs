@@ -111,9 +111,29 @@ impl LogVarBound {
     #[inline(always)]
     pub fn spread(&self, raw: &[f32], out: &mut [f32]) {
         for (((o, r), l), hi) in out.iter_mut().zip(raw).zip(&self.low).zip(&self.high_inv) {
-            *o = (l + 1.0 / (hi + exp(-r))).sqrt();
+            *o = sigma(*l, *hi, *r);
         }
     }
+
+    /// `eˡᵒ` and `e^−hi` of value `j` (what [`sigma`] takes beside the raw output).
+    #[inline(always)]
+    pub fn of(&self, j: usize) -> (f32, f32) {
+        (self.low[j], self.high_inv[j])
+    }
+}
+
+/// σ of one raw log-variance under a bound of `low = eˡᵒ`, `high_inv = e^−hi`:
+/// `√(low + 1 / (high_inv + e^−raw))`. `e^−raw` is cut at `e^80`: beyond it the division's
+/// result falls below f32's normal range, and subnormal results cost a microcode assist per
+/// lane on Intel cores (a random 4 × 200 model's rollouts drove 15 % of the planner's tile
+/// there). The cut gives the same bits wherever `low > 10⁻²⁷` (the quotient is then below half
+/// an ulp of `low` either way; a learned `lo` is above −62) and a NaN raw gives what it gave.
+#[inline(always)]
+pub fn sigma(low: f32, high_inv: f32, raw: f32) -> f32 {
+    let x = -raw;
+    let x = if x > -87.0 { x } else { -87.0 };
+    let x = if x < 80.0 { x } else { 80.0 };
+    (low + 1.0 / (high_inv + exp(x))).sqrt()
 }
 
 /// 4/π and π/4 split in three (Cephes' DP1..3), for the reduction of sine and cosine.
@@ -245,6 +265,22 @@ mod tests {
             assert!(close(exp(x), libm::expf(x), 0.0), "exp({x})");
             let y = libm::expf(x / 3.0);
             assert!(close(ln(y), libm::logf(y), 1e-7), "ln({y})");
+        }
+    }
+
+    #[test]
+    fn the_cut_spread_is_the_uncut_one_where_low_is_not_tiny() {
+        let uncut = |low: f32, high_inv: f32, raw: f32| (low + 1.0 / (high_inv + exp(-raw))).sqrt();
+        for low in [-60.0f32, -20.0, -10.0, 0.0].map(libm::expf) {
+            for raw in grid(-120.0, 120.0, 48_001).chain([f32::NAN, f32::INFINITY, -f32::INFINITY])
+            {
+                let high_inv = libm::expf(-0.5);
+                let (a, b) = (sigma(low, high_inv, raw), uncut(low, high_inv, raw));
+                assert!(
+                    a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                    "low {low}, raw {raw}: {a} vs {b}"
+                );
+            }
         }
     }
 

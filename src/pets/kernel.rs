@@ -295,6 +295,164 @@ pub fn forward<'b>(
     &a.as_slice()[..rows * member.output_stride()]
 }
 
+/// Rows are computed in lanes of this many (a vector of the widest path).
+pub const LANE_BLOCK: usize = 16;
+/// Outputs computed side by side by the lanes kernel (the last block of a layer holds the rest).
+const LANE_OUTPUTS: usize = 6;
+/// Inputs summed per pass of the lanes kernel: a pass's inputs of 64 rows (25 KB) stay in L1
+/// while every block of outputs reads them; the partial sums wait in the output between passes
+/// (stored exactly, so the chains and their bits are those of one pass).
+const LANE_INPUTS_PER_PASS: usize = 128;
+
+/// One layer packed for [`forward_lanes`]: the weights of each block of [`LANE_OUTPUTS`]
+/// outputs side by side, input after input, so that a block reads them in one stream.
+#[derive(Debug, Clone)]
+pub struct LanesLayer {
+    /// Inputs.
+    pub inputs: usize,
+    /// Outputs.
+    pub outputs: usize,
+    /// Block `o0` (width `w`) holds weight (k, o0 + j) at `o0 · inputs + k · w + j`.
+    panels: Aligned,
+    bias: Vec<f32>,
+    silu: bool,
+}
+
+impl LanesLayer {
+    fn pack(l: &PackedLayer) -> LanesLayer {
+        let mut panels = vec![0.0f32; l.inputs * l.outputs];
+        for o0 in (0..l.outputs).step_by(LANE_OUTPUTS) {
+            let width = LANE_OUTPUTS.min(l.outputs - o0);
+            for k in 0..l.inputs {
+                for j in 0..width {
+                    panels[o0 * l.inputs + k * width + j] =
+                        l.weights.as_slice()[k * l.padded + o0 + j];
+                }
+            }
+        }
+        LanesLayer {
+            inputs: l.inputs,
+            outputs: l.outputs,
+            panels: Aligned::from_slice(&panels),
+            bias: l.bias.as_slice()[..l.outputs].to_vec(),
+            silu: l.silu,
+        }
+    }
+
+    /// The weight of input `k` in output `o`.
+    fn weight(&self, k: usize, o: usize) -> f32 {
+        let o0 = o - o % LANE_OUTPUTS;
+        let width = LANE_OUTPUTS.min(self.outputs - o0);
+        self.panels.as_slice()[o0 * self.inputs + k * width + (o - o0)]
+    }
+}
+
+/// One ensemble member packed for [`forward_lanes`].
+#[derive(Debug, Clone)]
+pub struct LanesMember {
+    /// Layers, input first.
+    pub layers: Vec<LanesLayer>,
+}
+
+impl LanesMember {
+    /// The same member in the lanes kernel's layout.
+    pub fn pack(member: &PackedMember) -> LanesMember {
+        LanesMember {
+            layers: member.layers.iter().map(LanesLayer::pack).collect(),
+        }
+    }
+
+    /// The widest layer.
+    pub fn max_outputs(&self) -> usize {
+        self.layers.iter().map(|l| l.outputs).max().unwrap_or(0)
+    }
+}
+
+/// [`forward`] with the rows in lanes: input `k` of row `r` is `x_t[k · stride + r]` and output
+/// `o` of row `r` comes back at `[o · stride + r]`, for `r < rows` rounded up to
+/// [`LANE_BLOCK`] (at most `stride`, a multiple of it). Every output is the same fused
+/// multiply-add chain as in [`forward`], so the same bits; vectorized along the rows instead of
+/// the outputs, it needs no padded outputs and no transposition of a planner tile's lanes.
+pub fn forward_lanes<'b>(
+    path: KernelPath,
+    member: &LanesMember,
+    x_t: &[f32],
+    stride: usize,
+    rows: usize,
+    buffers: &'b mut Buffers,
+) -> &'b [f32] {
+    let width = member.max_outputs();
+    let Buffers { a, b } = buffers;
+    if a.len() < stride * width {
+        *a = Aligned::zeros(stride * width);
+        *b = Aligned::zeros(stride * width);
+    }
+    for (i, l) in member.layers.iter().enumerate() {
+        if i == 0 {
+            gemm_lanes(path, l, x_t, stride, rows, a.as_mut_slice());
+        } else {
+            gemm_lanes(path, l, a.as_slice(), stride, rows, b.as_mut_slice());
+            std::mem::swap(a, b);
+        }
+    }
+    let outputs = member.layers.last().map(|l| l.outputs).unwrap_or(0);
+    &a.as_slice()[..outputs * stride]
+}
+
+/// One layer of [`forward_lanes`]: `y_t[o · stride + r] = act(bias_o + Σ_k x_t[k · stride + r] ·
+/// w_ko)`, the sum in the order k = 0, 1, ….
+pub fn gemm_lanes(
+    path: KernelPath,
+    l: &LanesLayer,
+    x_t: &[f32],
+    stride: usize,
+    rows: usize,
+    y_t: &mut [f32],
+) {
+    let rows = rows.div_ceil(LANE_BLOCK) * LANE_BLOCK;
+    if rows == 0 {
+        return;
+    }
+    assert!(rows <= stride && stride.is_multiple_of(LANE_BLOCK));
+    assert!(x_t.len() >= l.inputs * stride && y_t.len() >= l.outputs * stride);
+    assert!(
+        path.supported(),
+        "kernel path {} not supported here",
+        path.name()
+    );
+    match path {
+        KernelPath::Scalar => {
+            for o in 0..l.outputs {
+                for r in 0..rows {
+                    let mut acc = l.bias[o];
+                    for k in 0..l.inputs {
+                        acc = x_t[k * stride + r].mul_add(l.weight(k, o), acc);
+                    }
+                    y_t[o * stride + r] = if l.silu { silu(acc) } else { acc };
+                }
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU runs the path (asserted) and the sizes are checked above.
+        KernelPath::Avx2 => unsafe { x86::lanes_avx2(l, x_t, stride, rows, y_t) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        KernelPath::Avx512 => unsafe { x86::lanes_avx512(l, x_t, stride, rows, y_t) },
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => unreachable!("vector paths exist on x86-64 only"),
+    }
+}
+
+/// The passes over the inputs: `(first, end)` of each, of equal size, at most
+/// [`LANE_INPUTS_PER_PASS`] each.
+fn input_passes(inputs: usize) -> impl Iterator<Item = (usize, usize)> {
+    let passes = inputs.div_ceil(LANE_INPUTS_PER_PASS).max(1);
+    let per = inputs.div_ceil(passes).max(1);
+    (0..inputs)
+        .step_by(per)
+        .map(move |k0| (k0, (k0 + per).min(inputs)))
+}
+
 /// `y (rows × l.padded) = act(bias + x · W)` for `rows` rows of `x` (stride `x_stride`).
 pub fn layer(
     path: KernelPath,
@@ -432,10 +590,13 @@ fn gemm_scalar<const XT: bool>(g: &Gemm, x: &[f32], x_stride: usize, rows: usize
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::super::fastmath::{EXP_POLY, LN2_HI, LN2_LO, LOG2E};
-    use super::Gemm;
+    use super::{Gemm, LanesLayer};
     use std::arch::x86_64::*;
 
-    /// `fastmath::silu` on 16 lanes, operation for operation.
+    /// `fastmath::silu` on 16 lanes, the same bits: `floor(y)` in one rounding instruction
+    /// where `fastmath::exp` truncates and corrects (the same integer for |y| < 2²³), and
+    /// `p · 2ⁿ` by `vscalefps` where it multiplies by the power of two built from n's bits (both
+    /// are the exact product, rounded once).
     #[inline]
     #[target_feature(enable = "avx512f")]
     fn silu16(z: __m512) -> __m512 {
@@ -444,10 +605,7 @@ mod x86 {
         let x = _mm512_max_ps(x, _mm512_set1_ps(-87.0));
         let x = _mm512_min_ps(x, _mm512_set1_ps(88.0));
         let y = _mm512_add_ps(_mm512_mul_ps(x, _mm512_set1_ps(LOG2E)), _mm512_set1_ps(0.5));
-        let t = _mm512_cvttps_epi32(y);
-        let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(_mm512_cvtepi32_ps(t), y);
-        let n = _mm512_mask_sub_epi32(t, above, t, _mm512_set1_epi32(1));
-        let nf = _mm512_cvtepi32_ps(n);
+        let nf = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(y);
         let r = _mm512_sub_ps(
             _mm512_sub_ps(x, _mm512_mul_ps(nf, _mm512_set1_ps(LN2_HI))),
             _mm512_mul_ps(nf, _mm512_set1_ps(LN2_LO)),
@@ -458,15 +616,11 @@ mod x86 {
             p = _mm512_add_ps(_mm512_mul_ps(p, r), _mm512_set1_ps(*c));
         }
         let p = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(p, zz), r), _mm512_set1_ps(1.0));
-        let scale = _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_add_epi32(
-            n,
-            _mm512_set1_epi32(127),
-        )));
-        let e = _mm512_mul_ps(p, scale);
+        let e = _mm512_scalef_ps(p, nf);
         _mm512_div_ps(z, _mm512_add_ps(_mm512_set1_ps(1.0), e))
     }
 
-    /// `fastmath::silu` on 8 lanes, operation for operation.
+    /// `fastmath::silu` on 8 lanes, the same bits (floor as in [`silu16`]).
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     fn silu8(z: __m256) -> __m256 {
@@ -474,11 +628,9 @@ mod x86 {
         let x = _mm256_max_ps(x, _mm256_set1_ps(-87.0));
         let x = _mm256_min_ps(x, _mm256_set1_ps(88.0));
         let y = _mm256_add_ps(_mm256_mul_ps(x, _mm256_set1_ps(LOG2E)), _mm256_set1_ps(0.5));
-        let t = _mm256_cvttps_epi32(y);
-        // The comparison's all-ones lanes are −1: adding them subtracts one where t > y.
-        let above = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_cvtepi32_ps(t), y));
-        let n = _mm256_add_epi32(t, above);
-        let nf = _mm256_cvtepi32_ps(n);
+        // floor(y) in one rounding instruction (the integer `fastmath::exp` makes).
+        let nf = _mm256_floor_ps(y);
+        let n = _mm256_cvttps_epi32(nf);
         let r = _mm256_sub_ps(
             _mm256_sub_ps(x, _mm256_mul_ps(nf, _mm256_set1_ps(LN2_HI))),
             _mm256_mul_ps(nf, _mm256_set1_ps(LN2_LO)),
@@ -621,6 +773,176 @@ mod x86 {
         }
     }
 
+    /// `NO` outputs from `o0` × `RV` vectors of 16 rows from `r0`, inputs `k0..k1`, rows in
+    /// lanes: the sums start from the bias (first pass) or the partial sums in `y_t`, and SiLU
+    /// is applied after the last pass.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn lanes_block512<const RV: usize, const NO: usize, const FIRST: bool>(
+        l: &LanesLayer,
+        (k0, k1): (usize, usize),
+        x_t: *const f32,
+        stride: usize,
+        y_t: *mut f32,
+        o0: usize,
+        r0: usize,
+    ) {
+        let mut acc = [[_mm512_setzero_ps(); RV]; NO];
+        if FIRST {
+            for (j, outs) in acc.iter_mut().enumerate() {
+                let b = _mm512_set1_ps(l.bias[o0 + j]);
+                for v in outs.iter_mut() {
+                    *v = b;
+                }
+            }
+        } else {
+            for (j, outs) in acc.iter_mut().enumerate() {
+                for (i, v) in outs.iter_mut().enumerate() {
+                    *v = _mm512_loadu_ps(y_t.add((o0 + j) * stride + r0 + 16 * i));
+                }
+            }
+        }
+        let w = l.panels.as_slice().as_ptr().add(o0 * l.inputs);
+        for k in k0..k1 {
+            let mut xv = [_mm512_setzero_ps(); RV];
+            for (i, v) in xv.iter_mut().enumerate() {
+                *v = _mm512_loadu_ps(x_t.add(k * stride + r0 + 16 * i));
+            }
+            let wk = w.add(k * NO);
+            for (j, outs) in acc.iter_mut().enumerate() {
+                let wv = _mm512_set1_ps(*wk.add(j));
+                for i in 0..RV {
+                    outs[i] = _mm512_fmadd_ps(xv[i], wv, outs[i]);
+                }
+            }
+        }
+        let silu = l.silu && k1 == l.inputs;
+        for (j, outs) in acc.iter().enumerate() {
+            for (i, v) in outs.iter().enumerate() {
+                let v = if silu { silu16(*v) } else { *v };
+                _mm512_storeu_ps(y_t.add((o0 + j) * stride + r0 + 16 * i), v);
+            }
+        }
+    }
+
+    /// `$block::<$rv, NO>` over a layer: for each pass over the inputs, its outputs in blocks
+    /// of `LANE_OUTPUTS`, then the rest in one block (so that its chains still fill the pipes).
+    macro_rules! lanes_layer {
+        // One pass; whether it is the first is a constant of the block, so that its
+        // accumulators stay in registers (with a run-time choice LLVM kept the 4 × 6 block's in
+        // memory, a store after every FMA: half the speed).
+        (@pass $block:ident, $rv:literal, $first:literal, $l:expr, $pass:expr, $x:expr, $s:expr, $y:expr, $r0:expr) => {{
+            let mut o0 = 0;
+            while o0 + super::LANE_OUTPUTS <= $l.outputs {
+                $block::<$rv, { super::LANE_OUTPUTS }, $first>($l, $pass, $x, $s, $y, o0, $r0);
+                o0 += super::LANE_OUTPUTS;
+            }
+            match $l.outputs - o0 {
+                0 => {}
+                1 => $block::<$rv, 1, $first>($l, $pass, $x, $s, $y, o0, $r0),
+                2 => $block::<$rv, 2, $first>($l, $pass, $x, $s, $y, o0, $r0),
+                3 => $block::<$rv, 3, $first>($l, $pass, $x, $s, $y, o0, $r0),
+                4 => $block::<$rv, 4, $first>($l, $pass, $x, $s, $y, o0, $r0),
+                _ => $block::<$rv, 5, $first>($l, $pass, $x, $s, $y, o0, $r0),
+            }
+        }};
+        ($block:ident, $rv:literal, $l:expr, $x:expr, $s:expr, $y:expr, $r0:expr) => {{
+            for pass in super::input_passes($l.inputs) {
+                if pass.0 == 0 {
+                    lanes_layer!(@pass $block, $rv, true, $l, pass, $x, $s, $y, $r0);
+                } else {
+                    lanes_layer!(@pass $block, $rv, false, $l, pass, $x, $s, $y, $r0);
+                }
+            }
+        }};
+    }
+
+    /// The AVX-512 layer with rows in lanes: up to 64 rows (4 vectors) × 6 outputs at a time,
+    /// 24 accumulators in registers; per input 4 row loads and 6 broadcast weights.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn lanes_avx512(
+        l: &LanesLayer,
+        x_t: &[f32],
+        stride: usize,
+        rows: usize,
+        y_t: &mut [f32],
+    ) {
+        let (x, y) = (x_t.as_ptr(), y_t.as_mut_ptr());
+        for r0 in (0..rows).step_by(64) {
+            match (rows - r0) / 16 {
+                1 => lanes_layer!(lanes_block512, 1, l, x, stride, y, r0),
+                2 => lanes_layer!(lanes_block512, 2, l, x, stride, y, r0),
+                3 => lanes_layer!(lanes_block512, 3, l, x, stride, y, r0),
+                _ => lanes_layer!(lanes_block512, 4, l, x, stride, y, r0),
+            }
+        }
+    }
+
+    /// `NO` outputs × `RV` vectors of 8 rows, rows in lanes (as [`lanes_block512`]).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn lanes_block256<const RV: usize, const NO: usize, const FIRST: bool>(
+        l: &LanesLayer,
+        (k0, k1): (usize, usize),
+        x_t: *const f32,
+        stride: usize,
+        y_t: *mut f32,
+        o0: usize,
+        r0: usize,
+    ) {
+        let mut acc = [[_mm256_setzero_ps(); RV]; NO];
+        if FIRST {
+            for (j, outs) in acc.iter_mut().enumerate() {
+                let b = _mm256_set1_ps(l.bias[o0 + j]);
+                for v in outs.iter_mut() {
+                    *v = b;
+                }
+            }
+        } else {
+            for (j, outs) in acc.iter_mut().enumerate() {
+                for (i, v) in outs.iter_mut().enumerate() {
+                    *v = _mm256_loadu_ps(y_t.add((o0 + j) * stride + r0 + 8 * i));
+                }
+            }
+        }
+        let w = l.panels.as_slice().as_ptr().add(o0 * l.inputs);
+        for k in k0..k1 {
+            let mut xv = [_mm256_setzero_ps(); RV];
+            for (i, v) in xv.iter_mut().enumerate() {
+                *v = _mm256_loadu_ps(x_t.add(k * stride + r0 + 8 * i));
+            }
+            let wk = w.add(k * NO);
+            for (j, outs) in acc.iter_mut().enumerate() {
+                let wv = _mm256_set1_ps(*wk.add(j));
+                for i in 0..RV {
+                    outs[i] = _mm256_fmadd_ps(xv[i], wv, outs[i]);
+                }
+            }
+        }
+        let silu = l.silu && k1 == l.inputs;
+        for (j, outs) in acc.iter().enumerate() {
+            for (i, v) in outs.iter().enumerate() {
+                let v = if silu { silu8(*v) } else { *v };
+                _mm256_storeu_ps(y_t.add((o0 + j) * stride + r0 + 8 * i), v);
+            }
+        }
+    }
+
+    /// The AVX2 layer with rows in lanes: 16 rows (2 vectors) × 6 outputs at a time.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn lanes_avx2(
+        l: &LanesLayer,
+        x_t: &[f32],
+        stride: usize,
+        rows: usize,
+        y_t: &mut [f32],
+    ) {
+        let (x, y) = (x_t.as_ptr(), y_t.as_mut_ptr());
+        for r0 in (0..rows).step_by(16) {
+            lanes_layer!(lanes_block256, 2, l, x, stride, y, r0);
+        }
+    }
+
     /// The AVX2 layer: rows in groups of 6, columns in blocks of 16 (12 accumulators).
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn gemm_avx2<const XT: bool>(
@@ -657,6 +979,53 @@ mod tests {
     fn silu_handles_extremes() {
         assert!(silu(f32::NAN).is_nan());
         assert_eq!(silu(f32::INFINITY), f32::INFINITY);
+    }
+
+    #[test]
+    fn the_lanes_kernel_gives_the_rows_kernels_bits_on_every_path() {
+        // 150 inputs take two passes of the lanes kernel; 37 and 50 outputs leave blocks of
+        // 1 and 2 beside the blocks of 6; 23 and 40 rows end inside a vector of 16.
+        let model = Ensemble::random(140, 5, 2, true, &[37, 150, 50], 2, 9);
+        let in_dim = 145;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for rows in [23, 40, 64] {
+            let stride = 64;
+            let x: Vec<f32> = (0..rows * in_dim)
+                .map(|_| rng.random_range(-3.0..3.0))
+                .collect();
+            let mut x_t = vec![0.0f32; in_dim * stride];
+            for r in 0..rows {
+                for k in 0..in_dim {
+                    x_t[k * stride + r] = x[r * in_dim + k];
+                }
+            }
+            for member in 0..2 {
+                let packed = PackedMember::pack(&model.members[member]);
+                let lanes = LanesMember::pack(&packed);
+                let mut buffers = Buffers::default();
+                let rows_out =
+                    forward(KernelPath::Scalar, &packed, &x, in_dim, rows, &mut buffers).to_vec();
+                let outputs = packed.layers.last().unwrap().outputs;
+                for path in KernelPath::supported_paths() {
+                    let mut buffers = Buffers::default();
+                    let out = forward_lanes(path, &lanes, &x_t, stride, rows, &mut buffers);
+                    for r in 0..rows {
+                        for o in 0..outputs {
+                            let (a, b) = (
+                                rows_out[r * packed.output_stride() + o],
+                                out[o * stride + r],
+                            );
+                            assert_eq!(
+                                a.to_bits(),
+                                b.to_bits(),
+                                "{}: {rows} rows, row {r} output {o}: {a} vs {b}",
+                                path.name()
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]

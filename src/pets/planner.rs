@@ -319,16 +319,18 @@ pub struct MpcController {
     leader: usize,
     rng: ChaCha8Rng,
     mean: Vec<[f32; 4]>,
-    /// The members packed for the kernel (empty for the simulator).
-    packed: std::sync::Arc<Vec<PackedMember>>,
+    /// The members packed for the lanes kernel (empty for the simulator).
+    packed: std::sync::Arc<Vec<kernel::LanesMember>>,
     /// The members packed for AMX (empty unless the precision is bf16).
     bf16: std::sync::Arc<Vec<amx::Bf16Member>>,
     kernel: KernelPath,
     /// Threads the rollouts are split over; the plan is the same bits for any count.
     threads: usize,
     tiles: Vec<TileScratch>,
-    /// The state values that are angles (wrapped after each imagined step).
-    angle_indices: Vec<usize>,
+    /// Whether each state value is an angle (wrapped after each imagined step).
+    is_angle: Vec<bool>,
+    /// For each model input, the value its feature subtracts (`dataset::leader_origins`).
+    leader_origins: Vec<Option<usize>>,
     /// Where CEM's search starts: the leader's hover stick, or no correction (`residual`).
     hover: [f32; 4],
     /// Heading the leader holds, rad, and the gain that holds it.
@@ -451,7 +453,11 @@ impl MpcController {
             leader: s.team.leader,
             rewards,
             packed: std::sync::Arc::new(match &dynamics {
-                Dynamics::Learned(m) => m.members.iter().map(PackedMember::pack).collect(),
+                Dynamics::Learned(m) => m
+                    .members
+                    .iter()
+                    .map(|member| kernel::LanesMember::pack(&PackedMember::pack(member)))
+                    .collect(),
                 Dynamics::Simulator(_) => Vec::new(),
             }),
             bf16: std::sync::Arc::new(match (&dynamics, cfg.precision) {
@@ -467,9 +473,15 @@ impl MpcController {
                 cfg.threads
             },
             tiles: Vec::new(),
-            angle_indices: (0..template.dim())
-                .filter(|j| is_angle(*j, s.team.drones))
+            is_angle: (0..template.dim())
+                .map(|j| is_angle(j, s.team.drones))
                 .collect(),
+            leader_origins: match &dynamics {
+                Dynamics::Learned(m) => {
+                    super::dataset::leader_origins(m.state_dim, m.drones, m.payload, m.leader)
+                }
+                Dynamics::Simulator(_) => Vec::new(),
+            },
             dynamics,
             cfg,
             dt_s: s.world.control_dt_s,
@@ -817,9 +829,8 @@ const MEMBER_WORD: u64 = 1 << 32;
 /// One tile's working memory (one per thread, reused across plans).
 #[derive(Default)]
 struct TileScratch {
-    /// The rows' states, row after row (what the network reads and the update writes).
-    states: Vec<f32>,
-    /// The same states in lanes, value after value (what the law and the reward read).
+    /// The rows' states in lanes, value after value (what the law, the reward and the update
+    /// work on).
     lanes: Vec<Lane>,
     /// The leader's planned roll, pitch and throttle of every row.
     plan: Vec<Lane>,
@@ -827,12 +838,21 @@ struct TileScratch {
     sticks: Vec<Lane>,
     /// Every row's summed reward.
     total: Vec<Lane>,
+    /// The network's predicted mean and raw log-variance of every value, in lanes.
+    mean: Vec<Lane>,
+    raw: Vec<Lane>,
+    /// Every row's normals of this step, in lanes.
+    noise: Vec<Lane>,
+    /// Every row's random stream of this step.
+    streams: Vec<streams::RowStream>,
     members: Vec<usize>,
+    /// The network's normalized inputs in lanes, and (for bf16) row after row.
+    inputs_t: Vec<Lane>,
     inputs: Vec<f32>,
+    /// The inputs of one member's rows where a tile holds several members.
+    gathered_t: Vec<Lane>,
     gathered: Vec<f32>,
     index: Vec<usize>,
-    noise: Vec<f32>,
-    spread: Vec<f32>,
     buffers: kernel::Buffers,
     amx: amx::Bf16Buffers,
 }
@@ -884,9 +904,10 @@ impl Rollouts<'_> {
     }
 
     /// Rolls a tile of rows through the whole horizon; `out` gets each row's summed reward.
-    /// The states are kept twice: row after row for the network and its update, and in lanes
-    /// (one array of the tile's rows per state value) for the formation law and the reward,
-    /// which vectorize across rows. One transposition per step links them.
+    /// The states are kept in lanes (one array of the tile's rows per state value): the
+    /// features, the formation law, the spread, the noise, the update and the reward all run
+    /// across the rows, so every loop vectorizes without a remainder. Only the network reads
+    /// and writes row after row (one transposition each way per step).
     #[inline(always)]
     fn tile_body(&self, rows: &[usize], out: &mut [f32], sc: &mut TileScratch) {
         let mpc = self.planner;
@@ -897,40 +918,43 @@ impl Rollouts<'_> {
         let in_dim = s_dim + a_dim;
         let (h, p) = (mpc.cfg.horizon, mpc.cfg.particles);
         let members = model.members.len();
-        let drones = model.drones;
         let count = rows.len();
-        debug_assert!(count <= LANES);
+        debug_assert!(count <= LANES && count > 0);
         let TileScratch {
-            states,
             lanes,
             plan,
             sticks,
             total,
+            mean,
+            raw,
+            noise,
+            streams: row_streams,
             members: member_of,
+            inputs_t,
             inputs,
+            gathered_t,
             gathered,
             index,
-            noise,
-            spread,
             buffers,
             amx: amx_buffers,
         } = sc;
-        states.clear();
-        for _ in 0..count {
-            states.extend_from_slice(self.state);
-        }
-        // Lanes past `count` keep the start state: computed, never read.
+        // Lanes past `count` start from the start state and are computed, never read.
         lanes.clear();
         lanes.extend(self.state.iter().map(|v| [*v; LANES]));
         plan.resize(3, [0.0; LANES]);
         sticks.resize(a_dim, [0.0; LANES]);
         total.clear();
         total.push([0.0; LANES]);
+        for v in [&mut *mean, &mut *raw, &mut *noise] {
+            v.clear();
+            v.resize(s_dim, [0.0; LANES]);
+        }
         member_of.resize(count, 0);
+        inputs_t.resize(in_dim, [0.0; LANES]);
         inputs.resize(count * in_dim, 0.0);
-        noise.resize(s_dim, 0.0);
-        spread.resize(s_dim, 0.0);
         let plan: &mut [Lane; 3] = plan.as_mut_slice().try_into().expect("three plan lanes");
+        let (sn, an) = (&model.state_norm, &model.action_norm);
+        let (dm, ds) = (&model.delta_norm.mean, &model.delta_norm.std);
         for t in 0..h {
             let step_key = streams::key(&[self.key, t as u64]);
             // Joint actions: the candidate's leader action, the formation law for followers.
@@ -940,8 +964,9 @@ impl Rollouts<'_> {
             }
             let base = mpc.base_step.as_ref().map(|b| (&b.law, &b.references[t]));
             mpc.imagined.joint_actions(lanes, plan, base, sticks);
-            // Members and the network's normalized inputs.
-            let (sn, an) = (&model.state_norm, &model.action_norm);
+            // Members and the network's normalized inputs: the features (positions relative to
+            // the leader's, `dataset::relative_to_leader`) and `Normalizer::apply`, value by
+            // value across the rows, then written row after row.
             for (i, &r) in rows.iter().enumerate() {
                 member_of[i] = match mpc.cfg.propagation {
                     Propagation::TsInf => (r % p) % members,
@@ -949,15 +974,34 @@ impl Rollouts<'_> {
                         streams::RowStream::new(step_key, r as u64).index(MEMBER_WORD, members)
                     }
                 };
-                let (xs, xa) = inputs[i * in_dim..(i + 1) * in_dim].split_at_mut(s_dim);
-                xs.copy_from_slice(&states[i * s_dim..(i + 1) * s_dim]);
-                super::dataset::relative_to_leader(xs, drones, model.payload, model.leader);
-                // `Normalizer::apply` written over the slices, so that it vectorizes.
-                for ((x, m), sd) in xs.iter_mut().zip(&sn.mean).zip(&sn.std) {
-                    *x = (*x - m) / sd;
+            }
+            // f32 runs the network on the lanes themselves (`kernel::forward_lanes`); bf16's
+            // tile unit takes rows, so its inputs are also written row after row.
+            let in_lanes = mpc.cfg.precision == Precision::F32;
+            for j in 0..in_dim {
+                let (value, m, sd) = if j < s_dim {
+                    (&lanes[j], sn.mean[j], sn.std[j])
+                } else {
+                    (&sticks[j - s_dim], an.mean[j - s_dim], an.std[j - s_dim])
+                };
+                let feature = &mut inputs_t[j];
+                match mpc.leader_origins.get(j).copied().flatten() {
+                    Some(o) => {
+                        let origin = &lanes[o];
+                        for i in 0..LANES {
+                            feature[i] = (value[i] - origin[i] - m) / sd;
+                        }
+                    }
+                    None => {
+                        for i in 0..LANES {
+                            feature[i] = (value[i] - m) / sd;
+                        }
+                    }
                 }
-                for (k, x) in xa.iter_mut().enumerate() {
-                    *x = (sticks[k][i] - an.mean[k]) / an.std[k];
+                if !in_lanes {
+                    for (i, f) in feature.iter().take(count).enumerate() {
+                        inputs[i * in_dim + j] = *f;
+                    }
                 }
             }
             for member in 0..members {
@@ -966,51 +1010,89 @@ impl Rollouts<'_> {
                 if index.is_empty() {
                     continue;
                 }
-                let x: &[f32] = if index.len() == count {
-                    inputs
-                } else {
-                    gathered.clear();
-                    for &i in index.iter() {
-                        gathered.extend_from_slice(&inputs[i * in_dim..(i + 1) * in_dim]);
-                    }
-                    gathered
-                };
-                let (y, stride) = match mpc.cfg.precision {
+                let all = index.len() == count;
+                match mpc.cfg.precision {
                     Precision::F32 => {
+                        let x_t: &[f32] = if all {
+                            inputs_t.as_flattened()
+                        } else {
+                            gathered_t.resize(in_dim, [0.0; LANES]);
+                            for (g, x) in gathered_t.iter_mut().zip(inputs_t.iter()) {
+                                for (k, &i) in index.iter().enumerate() {
+                                    g[k] = x[i];
+                                }
+                            }
+                            gathered_t.as_flattened()
+                        };
                         let packed = &mpc.packed[member];
-                        let y =
-                            kernel::forward(mpc.kernel, packed, x, in_dim, index.len(), buffers);
-                        (y, packed.output_stride())
+                        let y = kernel::forward_lanes(
+                            mpc.kernel,
+                            packed,
+                            x_t,
+                            LANES,
+                            index.len(),
+                            buffers,
+                        );
+                        for j in 0..s_dim {
+                            let ym = &y[j * LANES..(j + 1) * LANES];
+                            let yr = &y[(s_dim + j) * LANES..(s_dim + j + 1) * LANES];
+                            if all {
+                                mean[j][..count].copy_from_slice(&ym[..count]);
+                                raw[j][..count].copy_from_slice(&yr[..count]);
+                            } else {
+                                for (k, &i) in index.iter().enumerate() {
+                                    (mean[j][i], raw[j][i]) = (ym[k], yr[k]);
+                                }
+                            }
+                        }
                     }
                     Precision::Bf16 => {
+                        let x: &[f32] = if all {
+                            inputs
+                        } else {
+                            gathered.clear();
+                            for &i in index.iter() {
+                                gathered.extend_from_slice(&inputs[i * in_dim..(i + 1) * in_dim]);
+                            }
+                            gathered
+                        };
                         let packed = &mpc.bf16[member];
                         let y = amx::forward(packed, x, in_dim, index.len(), amx_buffers);
-                        (y, packed.output_stride())
-                    }
-                };
-                for (k, &i) in index.iter().enumerate() {
-                    let mean = &y[k * stride..k * stride + s_dim];
-                    let raw = &y[k * stride + s_dim..k * stride + 2 * s_dim];
-                    mpc.bound.spread(raw, spread);
-                    streams::RowStream::new(step_key, rows[i] as u64).fill_normals(0, noise);
-                    let st = &mut states[i * s_dim..(i + 1) * s_dim];
-                    // `Normalizer::invert` written over the slices, so that it vectorizes; the
-                    // angles are wrapped after.
-                    let (dm, ds) = (&model.delta_norm.mean, &model.delta_norm.std);
-                    let terms = mean.iter().zip(spread.iter()).zip(noise.iter());
-                    for (((x, ((m, sp), n)), d_std), d_mean) in
-                        st.iter_mut().zip(terms).zip(ds).zip(dm)
-                    {
-                        *x += (m + sp * n) * d_std + d_mean;
-                    }
-                    for &j in &mpc.angle_indices {
-                        st[j] = fastmath::wrap_angle(st[j]);
+                        let stride = packed.output_stride();
+                        for (k, &i) in index.iter().enumerate() {
+                            let row = &y[k * stride..k * stride + 2 * s_dim];
+                            for j in 0..s_dim {
+                                mean[j][i] = row[j];
+                                raw[j][i] = row[s_dim + j];
+                            }
+                        }
                     }
                 }
             }
-            for (j, lane) in lanes.iter_mut().enumerate() {
-                for (i, v) in lane.iter_mut().take(count).enumerate() {
-                    *v = states[i * s_dim + j];
+            // Every row's normals, then the update: the next state is the mean plus σ times
+            // the noise, `Normalizer::invert`ed, the angles wrapped.
+            row_streams.clear();
+            row_streams.extend(
+                (0..LANES)
+                    .map(|i| streams::RowStream::new(step_key, rows[i.min(count - 1)] as u64)),
+            );
+            let row_streams: &[streams::RowStream; LANES] = row_streams
+                .as_slice()
+                .try_into()
+                .expect("a stream per lane");
+            streams::fill_normal_lanes(row_streams, 0, noise);
+            for j in 0..s_dim {
+                let (low, high_inv) = mpc.bound.of(j);
+                let (d_std, d_mean) = (ds[j], dm[j]);
+                let (state, m, r, n) = (&mut lanes[j], &mean[j], &raw[j], &noise[j]);
+                for i in 0..LANES {
+                    let sp = fastmath::sigma(low, high_inv, r[i]);
+                    state[i] += (m[i] + sp * n[i]) * d_std + d_mean;
+                }
+                if mpc.is_angle[j] {
+                    for v in state.iter_mut() {
+                        *v = fastmath::wrap_angle(*v);
+                    }
                 }
             }
             mpc.imagined

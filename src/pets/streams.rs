@@ -67,6 +67,28 @@ impl RowStream {
     }
 }
 
+/// [`RowStream::fill_normals`] of `N` rows at once, value by value: `out[j][i]` is value `j` of
+/// row `i`'s normals (stream `rows[i]`), the same bits, with every loop across the rows (so that
+/// it vectorizes without a remainder).
+#[inline(always)]
+pub fn fill_normal_lanes<const N: usize>(rows: &[RowStream; N], first: u64, out: &mut [[f32; N]]) {
+    let half = out.len().div_ceil(2);
+    let (front, back) = out.split_at_mut(half);
+    for (j, (a, b)) in front.iter_mut().zip(back.iter_mut()).enumerate() {
+        for i in 0..N {
+            (a[i], b[i]) = normal_pair(rows[i].word(first + j as u64));
+        }
+    }
+    if front.len() > back.len() {
+        let word = first + back.len() as u64;
+        if let Some(last) = front.last_mut() {
+            for i in 0..N {
+                last[i] = normal_pair(rows[i].word(word)).0;
+            }
+        }
+    }
+}
+
 /// Two independent standard normals from 64 random bits (Box–Muller): 24 bits for the radius's
 /// uniform in (0, 1], 2 for the quadrant and 24 for the angle within it. Tails end at 5.8 σ.
 #[inline(always)]
@@ -145,6 +167,27 @@ mod tests {
         // The same words: the odd fill is the even one without the last word's second value.
         assert_eq!(&odd[..23], &even[..23]);
         assert_eq!(&odd[23..], &even[23..45]);
+    }
+
+    #[test]
+    fn normals_in_lanes_are_each_rows_normals() {
+        let k = key(&[5, 6]);
+        let rows: [RowStream; 8] = std::array::from_fn(|i| RowStream::new(k, 3 * i as u64));
+        for n in [45, 46, 1] {
+            let mut lanes = vec![[f32::NAN; 8]; n];
+            fill_normal_lanes(&rows, 7, &mut lanes);
+            for (i, row) in rows.iter().enumerate() {
+                let mut each = vec![0.0f32; n];
+                row.fill_normals(7, &mut each);
+                for (j, v) in each.iter().enumerate() {
+                    assert_eq!(
+                        v.to_bits(),
+                        lanes[j][i].to_bits(),
+                        "{n} values: row {i} value {j}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
