@@ -906,8 +906,9 @@ impl Rollouts<'_> {
     /// Rolls a tile of rows through the whole horizon; `out` gets each row's summed reward.
     /// The states are kept in lanes (one array of the tile's rows per state value): the
     /// features, the formation law, the spread, the noise, the update and the reward all run
-    /// across the rows, so every loop vectorizes without a remainder. Only the network reads
-    /// and writes row after row (one transposition each way per step).
+    /// across the rows, so every loop vectorizes without a remainder. The f32 network reads
+    /// and writes the lanes too (`kernel::forward_lanes`); bf16's tile unit takes rows, one
+    /// transposition each way per step.
     #[inline(always)]
     fn tile_body(&self, rows: &[usize], out: &mut [f32], sc: &mut TileScratch) {
         let mpc = self.planner;
