@@ -21,7 +21,9 @@ fn endpoint(base: u16) -> String {
 /// A dashboard simulation publishing as session `id`, and a client subscribed to its events
 /// before it starts.
 struct Watched {
-    sim: SimulationThread,
+    dashboard: Arc<std::sync::Mutex<skyhaul::tui::dashboard::Dashboard>>,
+    tx: std::sync::mpsc::Sender<SimCommand>,
+    sim: std::thread::JoinHandle<Result<Option<std::path::PathBuf>, skyhaul::tui::TuiError>>,
     client: zenoh::Session,
     events: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
 }
@@ -45,8 +47,16 @@ fn watched_dashboard(id: &str, port_base: u16, mut opts: LiveOptions) -> Watched
         .unwrap();
     std::thread::sleep(Duration::from_millis(300));
     opts.bus = Some(Arc::new(bus));
+    let SimulationThread {
+        dashboard,
+        commands,
+        handle,
+        ..
+    } = spawn_simulation(opts).unwrap();
     Watched {
-        sim: spawn_simulation(opts).unwrap(),
+        dashboard,
+        tx: commands,
+        sim: handle,
         client,
         events,
     }
@@ -107,13 +117,9 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
         script: None,
     };
     let Watched {
-        sim:
-            SimulationThread {
-                dashboard,
-                commands: tx,
-                handle: sim,
-                ..
-            },
+        dashboard,
+        tx,
+        sim,
         client,
         events,
     } = watched_dashboard("dash", 40000, opts);
@@ -200,13 +206,9 @@ fn the_operator_fails_a_drone_and_the_team_flies_on() {
         script: None,
     };
     let Watched {
-        sim:
-            SimulationThread {
-                dashboard,
-                commands: tx,
-                handle: sim,
-                ..
-            },
+        dashboard,
+        tx,
+        sim,
         client,
         events,
     } = watched_dashboard("fail", 45000, opts);

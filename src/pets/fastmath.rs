@@ -106,15 +106,6 @@ impl LogVarBound {
         }
     }
 
-    /// σ of each value of `raw` into `out`. Inlined, so that it is compiled for the
-    /// instruction set of the caller.
-    #[inline(always)]
-    pub fn spread(&self, raw: &[f32], out: &mut [f32]) {
-        for (((o, r), l), hi) in out.iter_mut().zip(raw).zip(&self.low).zip(&self.high_inv) {
-            *o = sigma(*l, *hi, *r);
-        }
-    }
-
     /// `eˡᵒ` and `e^−hi` of value `j` (what [`sigma`] takes beside the raw output).
     #[inline(always)]
     pub fn of(&self, j: usize) -> (f32, f32) {
@@ -295,8 +286,15 @@ mod tests {
         };
         let raw: Vec<f32> = grid(-30.0, 30.0, 100_001).collect();
         let (lo, hi) = (vec![-10.0f32; raw.len()], vec![0.5f32; raw.len()]);
-        let mut got = vec![0.0; raw.len()];
-        LogVarBound::new(&lo, &hi).spread(&raw, &mut got);
+        let bound = LogVarBound::new(&lo, &hi);
+        let got: Vec<f32> = raw
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let (low, high_inv) = bound.of(i);
+                sigma(low, high_inv, *r)
+            })
+            .collect();
         for (i, r) in raw.iter().enumerate() {
             let lv = hi[i] - softplus_libm(hi[i] - r);
             let want = libm::expf(0.5 * (lo[i] + softplus_libm(lv - lo[i])));

@@ -773,57 +773,85 @@ mod x86 {
         }
     }
 
-    /// `NO` outputs from `o0` × `RV` vectors of 16 rows from `r0`, inputs `k0..k1`, rows in
-    /// lanes: the sums start from the bias (first pass) or the partial sums in `y_t`, and SiLU
-    /// is applied after the last pass.
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn lanes_block512<const RV: usize, const NO: usize, const FIRST: bool>(
-        l: &LanesLayer,
-        (k0, k1): (usize, usize),
-        x_t: *const f32,
-        stride: usize,
-        y_t: *mut f32,
-        o0: usize,
-        r0: usize,
-    ) {
-        let mut acc = [[_mm512_setzero_ps(); RV]; NO];
-        if FIRST {
-            for (j, outs) in acc.iter_mut().enumerate() {
-                let b = _mm512_set1_ps(l.bias[o0 + j]);
-                for v in outs.iter_mut() {
-                    *v = b;
+    /// A block of the lanes kernel for one vector width: `NO` outputs from `o0` × `RV` vectors
+    /// of `$w` rows from `r0`, inputs `k0..k1`. The sums start from the bias (first pass) or the
+    /// partial sums in `y_t`, and SiLU is applied after the last pass.
+    macro_rules! lanes_block {
+        ($name:ident, $feature:literal, $w:literal, $zero:ident, $set1:ident, $load:ident,
+         $fmadd:ident, $store:ident, $silu:ident) => {
+            #[inline]
+            #[target_feature(enable = $feature)]
+            unsafe fn $name<const RV: usize, const NO: usize, const FIRST: bool>(
+                l: &LanesLayer,
+                (k0, k1): (usize, usize),
+                x_t: *const f32,
+                stride: usize,
+                y_t: *mut f32,
+                o0: usize,
+                r0: usize,
+            ) {
+                let mut acc = [[$zero(); RV]; NO];
+                if FIRST {
+                    for (j, outs) in acc.iter_mut().enumerate() {
+                        let b = $set1(l.bias[o0 + j]);
+                        for v in outs.iter_mut() {
+                            *v = b;
+                        }
+                    }
+                } else {
+                    for (j, outs) in acc.iter_mut().enumerate() {
+                        for (i, v) in outs.iter_mut().enumerate() {
+                            *v = $load(y_t.add((o0 + j) * stride + r0 + $w * i));
+                        }
+                    }
+                }
+                let w = l.panels.as_slice().as_ptr().add(o0 * l.inputs);
+                for k in k0..k1 {
+                    let mut xv = [$zero(); RV];
+                    for (i, v) in xv.iter_mut().enumerate() {
+                        *v = $load(x_t.add(k * stride + r0 + $w * i));
+                    }
+                    let wk = w.add(k * NO);
+                    for (j, outs) in acc.iter_mut().enumerate() {
+                        let wv = $set1(*wk.add(j));
+                        for i in 0..RV {
+                            outs[i] = $fmadd(xv[i], wv, outs[i]);
+                        }
+                    }
+                }
+                let silu = l.silu && k1 == l.inputs;
+                for (j, outs) in acc.iter().enumerate() {
+                    for (i, v) in outs.iter().enumerate() {
+                        let v = if silu { $silu(*v) } else { *v };
+                        $store(y_t.add((o0 + j) * stride + r0 + $w * i), v);
+                    }
                 }
             }
-        } else {
-            for (j, outs) in acc.iter_mut().enumerate() {
-                for (i, v) in outs.iter_mut().enumerate() {
-                    *v = _mm512_loadu_ps(y_t.add((o0 + j) * stride + r0 + 16 * i));
-                }
-            }
-        }
-        let w = l.panels.as_slice().as_ptr().add(o0 * l.inputs);
-        for k in k0..k1 {
-            let mut xv = [_mm512_setzero_ps(); RV];
-            for (i, v) in xv.iter_mut().enumerate() {
-                *v = _mm512_loadu_ps(x_t.add(k * stride + r0 + 16 * i));
-            }
-            let wk = w.add(k * NO);
-            for (j, outs) in acc.iter_mut().enumerate() {
-                let wv = _mm512_set1_ps(*wk.add(j));
-                for i in 0..RV {
-                    outs[i] = _mm512_fmadd_ps(xv[i], wv, outs[i]);
-                }
-            }
-        }
-        let silu = l.silu && k1 == l.inputs;
-        for (j, outs) in acc.iter().enumerate() {
-            for (i, v) in outs.iter().enumerate() {
-                let v = if silu { silu16(*v) } else { *v };
-                _mm512_storeu_ps(y_t.add((o0 + j) * stride + r0 + 16 * i), v);
-            }
-        }
+        };
     }
+
+    lanes_block!(
+        lanes_block512,
+        "avx512f",
+        16,
+        _mm512_setzero_ps,
+        _mm512_set1_ps,
+        _mm512_loadu_ps,
+        _mm512_fmadd_ps,
+        _mm512_storeu_ps,
+        silu16
+    );
+    lanes_block!(
+        lanes_block256,
+        "avx2,fma",
+        8,
+        _mm256_setzero_ps,
+        _mm256_set1_ps,
+        _mm256_loadu_ps,
+        _mm256_fmadd_ps,
+        _mm256_storeu_ps,
+        silu8
+    );
 
     /// `$block::<$rv, NO>` over a layer: for each pass over the inputs, its outputs in blocks
     /// of `LANE_OUTPUTS`, then the rest in one block (so that its chains still fill the pipes).
@@ -874,56 +902,6 @@ mod x86 {
                 2 => lanes_layer!(lanes_block512, 2, l, x, stride, y, r0),
                 3 => lanes_layer!(lanes_block512, 3, l, x, stride, y, r0),
                 _ => lanes_layer!(lanes_block512, 4, l, x, stride, y, r0),
-            }
-        }
-    }
-
-    /// `NO` outputs × `RV` vectors of 8 rows, rows in lanes (as [`lanes_block512`]).
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn lanes_block256<const RV: usize, const NO: usize, const FIRST: bool>(
-        l: &LanesLayer,
-        (k0, k1): (usize, usize),
-        x_t: *const f32,
-        stride: usize,
-        y_t: *mut f32,
-        o0: usize,
-        r0: usize,
-    ) {
-        let mut acc = [[_mm256_setzero_ps(); RV]; NO];
-        if FIRST {
-            for (j, outs) in acc.iter_mut().enumerate() {
-                let b = _mm256_set1_ps(l.bias[o0 + j]);
-                for v in outs.iter_mut() {
-                    *v = b;
-                }
-            }
-        } else {
-            for (j, outs) in acc.iter_mut().enumerate() {
-                for (i, v) in outs.iter_mut().enumerate() {
-                    *v = _mm256_loadu_ps(y_t.add((o0 + j) * stride + r0 + 8 * i));
-                }
-            }
-        }
-        let w = l.panels.as_slice().as_ptr().add(o0 * l.inputs);
-        for k in k0..k1 {
-            let mut xv = [_mm256_setzero_ps(); RV];
-            for (i, v) in xv.iter_mut().enumerate() {
-                *v = _mm256_loadu_ps(x_t.add(k * stride + r0 + 8 * i));
-            }
-            let wk = w.add(k * NO);
-            for (j, outs) in acc.iter_mut().enumerate() {
-                let wv = _mm256_set1_ps(*wk.add(j));
-                for i in 0..RV {
-                    outs[i] = _mm256_fmadd_ps(xv[i], wv, outs[i]);
-                }
-            }
-        }
-        let silu = l.silu && k1 == l.inputs;
-        for (j, outs) in acc.iter().enumerate() {
-            for (i, v) in outs.iter().enumerate() {
-                let v = if silu { silu8(*v) } else { *v };
-                _mm256_storeu_ps(y_t.add((o0 + j) * stride + r0 + 8 * i), v);
             }
         }
     }

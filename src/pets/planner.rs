@@ -843,8 +843,6 @@ struct TileScratch {
     raw: Vec<Lane>,
     /// Every row's normals of this step, in lanes.
     noise: Vec<Lane>,
-    /// Every row's random stream of this step.
-    streams: Vec<streams::RowStream>,
     members: Vec<usize>,
     /// The network's normalized inputs in lanes, and (for bf16) row after row.
     inputs_t: Vec<Lane>,
@@ -929,7 +927,6 @@ impl Rollouts<'_> {
             mean,
             raw,
             noise,
-            streams: row_streams,
             members: member_of,
             inputs_t,
             inputs,
@@ -1072,16 +1069,10 @@ impl Rollouts<'_> {
             }
             // Every row's normals, then the update: the next state is the mean plus σ times
             // the noise, `Normalizer::invert`ed, the angles wrapped.
-            row_streams.clear();
-            row_streams.extend(
-                (0..LANES)
-                    .map(|i| streams::RowStream::new(step_key, rows[i.min(count - 1)] as u64)),
-            );
-            let row_streams: &[streams::RowStream; LANES] = row_streams
-                .as_slice()
-                .try_into()
-                .expect("a stream per lane");
-            streams::fill_normal_lanes(row_streams, 0, noise);
+            let row_streams: [streams::RowStream; LANES] = std::array::from_fn(|i| {
+                streams::RowStream::new(step_key, rows[i.min(count - 1)] as u64)
+            });
+            streams::fill_normal_lanes(&row_streams, 0, noise);
             for j in 0..s_dim {
                 let (low, high_inv) = mpc.bound.of(j);
                 let (d_std, d_mean) = (ds[j], dm[j]);
