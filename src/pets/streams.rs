@@ -49,27 +49,12 @@ impl RowStream {
     pub fn index(&self, i: u64, n: usize) -> usize {
         (((self.word(i) >> 32) * n as u64) >> 32) as usize
     }
-
-    /// Standard normals into `out`, two per word from word `first` on: word j gives value j of
-    /// the first half and value j of the second (so that the loop vectorizes; an odd length
-    /// leaves the last word's second value unused).
-    #[inline(always)]
-    pub fn fill_normals(&self, first: u64, out: &mut [f32]) {
-        let (front, back) = out.split_at_mut(out.len().div_ceil(2));
-        for (j, (a, b)) in front.iter_mut().zip(back.iter_mut()).enumerate() {
-            (*a, *b) = normal_pair(self.word(first + j as u64));
-        }
-        if front.len() > back.len() {
-            if let Some(last) = front.last_mut() {
-                *last = normal_pair(self.word(first + back.len() as u64)).0;
-            }
-        }
-    }
 }
 
-/// [`RowStream::fill_normals`] of `N` rows at once, value by value: `out[j][i]` is value `j` of
-/// row `i`'s normals (stream `rows[i]`), the same bits, with every loop across the rows (so that
-/// it vectorizes without a remainder).
+/// Standard normals of `N` rows at once, value by value: `out[j][i]` is value `j` of row `i`
+/// (stream `rows[i]`). Two per word from word `first` on: word j gives value j of the first
+/// half and value j of the second (an odd length leaves the last word's second value unused).
+/// Every loop runs across the rows, so that it vectorizes without a remainder.
 #[inline(always)]
 pub fn fill_normal_lanes<const N: usize>(rows: &[RowStream; N], first: u64, out: &mut [[f32; N]]) {
     let half = out.len().div_ceil(2);
@@ -132,11 +117,17 @@ mod tests {
         assert_ne!(a.word(3), a.word(4));
     }
 
+    /// `n` normals of one row's stream from word `first` on.
+    fn row_normals(s: RowStream, first: u64, n: usize) -> Vec<f32> {
+        let mut lanes = vec![[0.0f32; 1]; n];
+        fill_normal_lanes(&[s], first, &mut lanes);
+        lanes.iter().map(|v| v[0]).collect()
+    }
+
     #[test]
     fn normals_have_unit_moments_and_no_correlation() {
         let s = RowStream::new(key(&[9]), 0);
-        let mut xs = vec![0.0f32; 200_000];
-        s.fill_normals(0, &mut xs);
+        let xs = row_normals(s, 0, 200_000);
         let n = xs.len() as f64;
         let mean = xs.iter().map(|x| *x as f64).sum::<f64>() / n;
         let var = xs.iter().map(|x| (*x as f64 - mean).powi(2)).sum::<f64>() / n;
@@ -159,11 +150,9 @@ mod tests {
     #[test]
     fn an_odd_count_fills_every_value() {
         let s = RowStream::new(key(&[4]), 2);
-        let mut odd = vec![f32::NAN; 45];
-        s.fill_normals(0, &mut odd);
+        let odd = row_normals(s, 0, 45);
         assert!(odd.iter().all(|x| x.is_finite()));
-        let mut even = vec![0.0f32; 46];
-        s.fill_normals(0, &mut even);
+        let even = row_normals(s, 0, 46);
         // The same words: the odd fill is the even one without the last word's second value.
         assert_eq!(&odd[..23], &even[..23]);
         assert_eq!(&odd[23..], &even[23..45]);
@@ -177,8 +166,18 @@ mod tests {
             let mut lanes = vec![[f32::NAN; 8]; n];
             fill_normal_lanes(&rows, 7, &mut lanes);
             for (i, row) in rows.iter().enumerate() {
-                let mut each = vec![0.0f32; n];
-                row.fill_normals(7, &mut each);
+                // Row i alone, by the rule: word j gives values j and ⌈n/2⌉ + j.
+                let half = n.div_ceil(2);
+                let each: Vec<f32> = (0..n)
+                    .map(|j| {
+                        let (a, b) = normal_pair(row.word(7 + (j % half) as u64));
+                        if j < half {
+                            a
+                        } else {
+                            b
+                        }
+                    })
+                    .collect();
                 for (j, v) in each.iter().enumerate() {
                     assert_eq!(
                         v.to_bits(),
