@@ -565,14 +565,14 @@ pub fn bench_planning(
     let fma_peak_gflops_one_thread = measure_fma_peak(1, 0.3);
     let fma_peak_gflops = measure_fma_peak(threads, 0.3);
     let time_plans = |cfg: PlannerConfig, peak_gflops: f64| -> Result<PlanTiming, BenchError> {
-        let rows = (cfg.sequences * cfg.particles * cfg.horizon) as f64;
-        let evaluations = match cfg.optimizer {
-            Optimizer::Random => 1.0,
-            Optimizer::Cem => cfg.iterations.max(1) as f64,
-        };
+        let row_steps_per_sequence = (cfg.particles * cfg.horizon) as f64;
         let mut mpc = MpcController::new(&s, model.clone(), cfg)?;
         mpc.set_threads(threads);
         mpc.plan(&start_state, goal);
+        // Every optimizer says how many sequences a plan evaluated (iCEM's population shrinks).
+        let sequences = crate::control::Controller::diagnostics(&mpc)["sequences"]
+            .as_u64()
+            .unwrap_or(0) as f64;
         let calls_ms: Vec<f64> = (0..plans.max(1))
             .map(|_| {
                 let t = Instant::now();
@@ -583,7 +583,7 @@ pub fn bench_planning(
         let mut sorted = calls_ms.clone();
         sorted.sort_by(f64::total_cmp);
         let median_ms = sorted[sorted.len() / 2];
-        let gflop_per_plan = rows * evaluations * flops_per_row / 1e9;
+        let gflop_per_plan = sequences * row_steps_per_sequence * flops_per_row / 1e9;
         let gflops = gflop_per_plan / (median_ms / 1e3);
         Ok(PlanTiming {
             median_ms,
@@ -797,7 +797,7 @@ pub fn bench_live_mpc(
         BenchError::Other,
         "live MPC is measured over at least one episode (--mpc-episodes)"
     );
-    let mut iterations = 0u64;
+    let (mut iterations, mut sequences) = (0u64, 0u64);
     let mut successes = 0;
     let mut held_at_end = 0;
     let started = Instant::now();
@@ -809,7 +809,9 @@ pub fn bench_live_mpc(
             let t = Instant::now();
             let report = runner.step(&mut mpc, &[])?;
             steps_ms.push(t.elapsed().as_secs_f64() * 1e3);
-            iterations += mpc.diagnostics()["iterations"].as_u64().unwrap_or(0);
+            let d = mpc.diagnostics();
+            iterations += d["iterations"].as_u64().unwrap_or(0);
+            sequences += d["sequences"].as_u64().unwrap_or(0);
             if report.termination.is_some() {
                 let summary = runner.summary();
                 successes += u64::from(summary.success);
@@ -824,7 +826,7 @@ pub fn bench_live_mpc(
     let quantile =
         |q: f64| steps_ms[((steps_ms.len() as f64 * q) as usize).min(steps_ms.len() - 1)];
     let period_ms = s.world.control_dt_s as f64 * 1e3;
-    let row_steps = (cfg.sequences * cfg.particles * cfg.horizon) as f64;
+    let row_steps_per_sequence = (cfg.particles * cfg.horizon) as f64;
     Ok(LiveMpcBenchResult {
         planner: cfg,
         network,
@@ -835,7 +837,7 @@ pub fn bench_live_mpc(
         step_ms_max: steps_ms[steps_ms.len() - 1],
         steps_over_period: steps_ms.iter().filter(|t| **t > period_ms).count(),
         mean_iterations: iterations as f64 / steps_ms.len() as f64,
-        mean_row_steps_per_plan: iterations as f64 / steps_ms.len() as f64 * row_steps,
+        mean_row_steps_per_plan: sequences as f64 / steps_ms.len() as f64 * row_steps_per_sequence,
         steps: steps_ms.len(),
         realtime_factor: sim_s / wall,
         episodes,

@@ -3,7 +3,7 @@
 //! [`run_episode`] runs it to the end.
 
 use crate::control::{Controller, OperatorInput, Stick, TeamDecision};
-use crate::metrics::{step_metrics, StepMetrics};
+use crate::metrics::{step_metrics, StepMetrics, Transport, TransportTracker};
 use crate::reward::RewardModel;
 use crate::scenario::Scenario;
 use crate::sim::fault::{Fault, FaultKind};
@@ -36,6 +36,10 @@ pub struct EpisodeSummary {
     /// Largest swing of any cable during the episode, degrees.
     #[schemars(with = "Option<f32>")]
     pub max_swing_deg: f32,
+    /// Settle time, pendulum angle, tail speed and RMS error (zero in recordings made before
+    /// they existed).
+    #[serde(flatten)]
+    pub transport: Transport,
     /// Follower distance from slot, averaged over followers and steps, m.
     #[schemars(with = "Option<f32>")]
     pub mean_formation_error_m: f32,
@@ -148,6 +152,9 @@ pub struct StepReport {
     pub return_: f32,
     /// Metrics of the true state after the step.
     pub metrics: StepMetrics,
+    /// Since when the carried point has stayed within the settle radius, s (None while it is
+    /// outside).
+    pub settled_since_s: Option<f64>,
     /// The goal during the step.
     pub goal_m: Vec3,
     /// The wind during the step's last physics step, m/s.
@@ -190,6 +197,12 @@ pub fn episode_goal(s: &Scenario, episode: u64, seed: u64) -> Vec3 {
     )
 }
 
+/// The control period of a scenario as the summaries count time, s (the f32 period read as its
+/// nearest nanosecond, so that 500 steps of 0.05 s read 25 s).
+fn control_dt_s(s: &Scenario) -> f64 {
+    (s.world.control_dt_s as f64 * 1e9).round() * 1e-9
+}
+
 /// The reward model of a scenario for a simulation's cable geometry.
 pub fn reward_model(s: &Scenario, sim: &Simulation) -> RewardModel {
     RewardModel::new(s, sim.cable_geometry().clone())
@@ -209,6 +222,7 @@ pub struct EpisodeRunner {
     held: u64,
     succeeded: bool,
     max_swing_deg: f32,
+    transport: TransportTracker,
     formation_sum: f64,
     return_: f64,
     steps: u64,
@@ -243,6 +257,7 @@ impl EpisodeRunner {
             held: 0,
             succeeded: false,
             max_swing_deg: 0.0,
+            transport: TransportTracker::new(s.episode.settle_radius_m, control_dt_s(s)),
             formation_sum: 0.0,
             return_: 0.0,
             steps: 0,
@@ -479,12 +494,16 @@ impl EpisodeRunner {
         }
         events.extend(decided);
         let state = self.sim.true_state();
+        let holding: Vec<bool> = (0..state.drones.len())
+            .map(|i| self.sim.is_attached(i))
+            .collect();
         let mut metrics = step_metrics(
             &state,
             self.sim.cable_geometry(),
             &self.offsets_m,
             leader,
             self.goal_m,
+            &holding,
         );
         let intact = self.flying.iter().all(|f| *f);
         for (i, swing) in metrics.swing_deg.iter_mut().enumerate() {
@@ -524,6 +543,8 @@ impl EpisodeRunner {
             self.return_ += reward as f64;
         }
         self.steps += 1;
+        self.transport
+            .add(&metrics, self.steps as f64 * self.transport.dt_s());
         if ended.is_some() {
             self.termination = ended;
         } else {
@@ -550,6 +571,7 @@ impl EpisodeRunner {
             reward,
             return_: self.return_ as f32,
             metrics,
+            settled_since_s: self.transport.settled_since_s(),
             goal_m: self.goal_m,
             wind_m_s: self.sim.wind_m_s(),
             cables_taut: self.sim.cables_taut(),
@@ -564,7 +586,7 @@ impl EpisodeRunner {
     /// The summary so far (final once the episode is done).
     pub fn summary(&self) -> EpisodeSummary {
         let termination = self.termination.clone().unwrap_or(Termination::Timeout);
-        let dt = (self.scenario.world.control_dt_s as f64 * 1e9).round() * 1e-9;
+        let dt = control_dt_s(&self.scenario);
         EpisodeSummary {
             episode: self.episode,
             seed: self.seed,
@@ -577,6 +599,10 @@ impl EpisodeRunner {
                 && self.final_error_m < self.scenario.episode.success_radius_m,
             final_payload_error_m: self.final_error_m,
             max_swing_deg: self.max_swing_deg,
+            transport: self.transport.finish(
+                self.steps_max as f64 * dt,
+                termination.is_failure() || self.sim.payload_touched_ground(),
+            ),
             mean_formation_error_m: if self.steps > 0 {
                 (self.formation_sum / self.steps as f64) as f32
             } else {

@@ -23,6 +23,41 @@ pub struct RewardModel {
     pub collision_radius_m: f32,
     /// The leader's position minus the payload's in hover, m.
     pub leader_from_payload_m: Vec3,
+    /// The distance from the drones' centroid down to the payload in hover, m: the pendulum's
+    /// length (1 without a payload).
+    pub pendulum_length_m: f32,
+    /// Gravitational acceleration, m/s².
+    pub gravity_m_s2: f32,
+}
+
+/// The payload's pendulum under the whole team: its angle from the vertical (from the drones'
+/// centroid, rad) and its horizontal velocity relative to the centroid, m/s. None without a
+/// payload.
+pub fn pendulum_of(state: &TeamState) -> Option<(f32, Vec3)> {
+    let p = state.payload.as_ref()?;
+    let n = state.drones.len() as f32;
+    let centroid = state.drones.iter().map(|d| d.position_m).sum::<Vec3>() / n;
+    let centroid_v = state.drones.iter().map(|d| d.velocity_m_s).sum::<Vec3>() / n;
+    let down = p.position_m - centroid;
+    let len = down.length();
+    let angle = if len < 1e-6 {
+        0.0
+    } else {
+        libm::acosf((-down.z / len).clamp(-1.0, 1.0))
+    };
+    let rel = p.velocity_m_s - centroid_v;
+    Some((angle, Vec3::new(rel.x, rel.y, 0.0)))
+}
+
+/// The approach field's velocity at `from` for `goal_m`: toward the goal at `gain` × the
+/// distance, at most `top_speed`.
+pub fn approach_velocity(from: Vec3, goal_m: Vec3, gain: f32, top_speed: f32) -> Vec3 {
+    let to_go = goal_m - from;
+    let d = to_go.length();
+    if d < 1e-6 {
+        return Vec3::ZERO;
+    }
+    to_go * ((gain * d).min(top_speed) / d)
 }
 
 impl RewardModel {
@@ -37,7 +72,73 @@ impl RewardModel {
             leader_from_payload_m: crate::scenario::layout::hover_layout(s)
                 .map(|l| l.leader_from_payload_m)
                 .unwrap_or(Vec3::ZERO),
+            pendulum_length_m: crate::scenario::layout::hover_layout(s)
+                .ok()
+                .and_then(|l| {
+                    let n = l.drone_positions_m.len() as f32;
+                    let centroid = l.drone_positions_m.iter().copied().sum::<Vec3>() / n;
+                    l.payload_position_m.map(|p| centroid.distance(p))
+                })
+                .filter(|l| *l > 1e-3)
+                .unwrap_or(1.0),
+            gravity_m_s2: s.world.gravity_m_s2,
         }
+    }
+
+    /// The terms every kind shares beyond its own: the pendulum's angle and rate (with a
+    /// payload, all but navigation) and the approach field, as a cost (≥ 0).
+    fn motion_cost(&self, state: &TeamState, goal_m: Vec3) -> f32 {
+        let c = &self.cfg;
+        let mut cost = 0.0;
+        let pendulum = c.pendulum_weight != 0.0 || c.pendulum_rate_weight != 0.0;
+        if pendulum && c.kind != RewardKind::Navigation {
+            if let Some((angle, rel)) = pendulum_of(state) {
+                let rate_sq =
+                    rel.length_squared() / (self.pendulum_length_m * self.pendulum_length_m);
+                cost += c.pendulum_weight * angle * angle + c.pendulum_rate_weight * rate_sq;
+            }
+        }
+        if c.approach_weight != 0.0 {
+            let (p, v) = self.carried(state);
+            let want = approach_velocity(p, goal_m, c.approach_gain_1_s, c.approach_speed_m_s);
+            cost += c.approach_weight * ((v - want) / c.velocity_scale_m_s).length_squared();
+        }
+        cost
+    }
+
+    /// Position and velocity of what must reach the goal: the payload, or the leader for
+    /// navigation and without a payload.
+    fn carried(&self, state: &TeamState) -> (Vec3, Vec3) {
+        match (&state.payload, self.cfg.kind) {
+            (Some(p), RewardKind::Team | RewardKind::Payload) => (p.position_m, p.velocity_m_s),
+            _ => {
+                let l = &state.drones[self.leader];
+                (l.position_m, l.velocity_m_s)
+            }
+        }
+    }
+
+    /// A planner's terminal reward for ending its horizon in `state` with the goal at `goal_m`
+    /// (≤ 0): minus `terminal_weight` × (the squared difference of the carried point's velocity
+    /// from the approach field's + the pendulum's squared relative speed + 2 g ℓ (1 − cos θ))
+    /// over `velocity_scale_m_s`²: twice the kinetic energy it has beyond the field's — all of
+    /// it at the goal — and the pendulum's energy, per unit mass, normalized. What is left to
+    /// damp after the horizon.
+    pub fn terminal(&self, state: &TeamState, goal_m: Vec3) -> f32 {
+        let c = &self.cfg;
+        if c.terminal_weight == 0.0 {
+            return 0.0;
+        }
+        let (p, v) = self.carried(state);
+        let field = approach_velocity(p, goal_m, c.approach_gain_1_s, c.approach_speed_m_s);
+        let mut energy = (v - field).length_squared();
+        if c.kind != RewardKind::Navigation {
+            if let Some((angle, rel)) = pendulum_of(state) {
+                energy += rel.length_squared()
+                    + 2.0 * self.gravity_m_s2 * self.pendulum_length_m * (1.0 - libm::cosf(angle));
+            }
+        }
+        -c.terminal_weight * energy / (c.velocity_scale_m_s * c.velocity_scale_m_s)
     }
 
     /// The reward of being in `state` with `actions` applied, for `goal_m` (higher is better, ≤ 0).
@@ -56,68 +157,70 @@ impl RewardModel {
             c.leader_weight * scaled_sq(leader.position_m - (goal_m + self.leader_from_payload_m))
         };
         let vel_term = |v: Vec3| (v / c.velocity_scale_m_s).length_squared();
-        match c.kind {
-            // Eq. 3.6: −(p − p_goal)² − 0.1 v² − 0.001 u², normalized positions and velocities.
-            RewardKind::Navigation => {
-                -pos_term(leader.position_m)
-                    - c.velocity_weight * vel_term(leader.velocity_m_s)
-                    - c.action_weight * action_sq(&actions[self.leader])
-            }
-            // Eq. 3.7: eq. 3.6 for the carried payload's drone plus the swing of its cable; the
-            // payload is what must reach the goal, and the drone's own distance to the point
-            // over the goal (leader_weight) is what a short horizon sees.
-            RewardKind::Payload => {
-                let swing = swing_angles_rad(state, &self.cables)
-                    .get(self.leader)
-                    .copied()
-                    .unwrap_or(0.0);
-                let carried = state.carried_position_m(self.leader);
-                -pos_term(carried)
-                    - leader_slot_term()
-                    - c.velocity_weight * vel_term(leader.velocity_m_s)
-                    - c.action_weight * action_sq(&actions[self.leader])
-                    - c.swing_weight * swing
-            }
-            // The team: payload to goal, payload speed, every action, mean swing, formation.
-            RewardKind::Team => {
-                let carried = state.carried_position_m(self.leader);
-                let speed = state
-                    .payload
-                    .map(|p| p.velocity_m_s)
-                    .unwrap_or(leader.velocity_m_s);
-                let swings = swing_angles_rad(state, &self.cables);
-                let mean_swing = if swings.is_empty() {
-                    0.0
-                } else {
-                    swings.iter().sum::<f32>() / swings.len() as f32
-                };
-                let formation: f32 = formation_errors_m(state, &self.offsets_m, self.leader)
-                    .iter()
-                    .map(|e| e * e)
-                    .sum();
-                let actions_sq: f32 =
-                    actions.iter().map(action_sq).sum::<f32>() / actions.len() as f32;
-                let mut proximity = 0.0;
-                if c.proximity_weight > 0.0 {
-                    let near = 3.0 * self.collision_radius_m;
-                    for (i, a) in state.drones.iter().enumerate() {
-                        for b in &state.drones[i + 1..] {
-                            let d = a.position_m.distance(b.position_m);
-                            if d < near {
-                                proximity += (1.0 - d / near).powi(2);
+        let motion = self.motion_cost(state, goal_m);
+        -motion
+            + match c.kind {
+                // Eq. 3.6: −(p − p_goal)² − 0.1 v² − 0.001 u², normalized positions and velocities.
+                RewardKind::Navigation => {
+                    -pos_term(leader.position_m)
+                        - c.velocity_weight * vel_term(leader.velocity_m_s)
+                        - c.action_weight * action_sq(&actions[self.leader])
+                }
+                // Eq. 3.7: eq. 3.6 for the carried payload's drone plus the swing of its cable; the
+                // payload is what must reach the goal, and the drone's own distance to the point
+                // over the goal (leader_weight) is what a short horizon sees.
+                RewardKind::Payload => {
+                    let swing = swing_angles_rad(state, &self.cables)
+                        .get(self.leader)
+                        .copied()
+                        .unwrap_or(0.0);
+                    let carried = state.carried_position_m(self.leader);
+                    -pos_term(carried)
+                        - leader_slot_term()
+                        - c.velocity_weight * vel_term(leader.velocity_m_s)
+                        - c.action_weight * action_sq(&actions[self.leader])
+                        - c.swing_weight * swing
+                }
+                // The team: payload to goal, payload speed, every action, mean swing, formation.
+                RewardKind::Team => {
+                    let carried = state.carried_position_m(self.leader);
+                    let speed = state
+                        .payload
+                        .map(|p| p.velocity_m_s)
+                        .unwrap_or(leader.velocity_m_s);
+                    let swings = swing_angles_rad(state, &self.cables);
+                    let mean_swing = if swings.is_empty() {
+                        0.0
+                    } else {
+                        swings.iter().sum::<f32>() / swings.len() as f32
+                    };
+                    let formation: f32 = formation_errors_m(state, &self.offsets_m, self.leader)
+                        .iter()
+                        .map(|e| e * e)
+                        .sum();
+                    let actions_sq: f32 =
+                        actions.iter().map(action_sq).sum::<f32>() / actions.len() as f32;
+                    let mut proximity = 0.0;
+                    if c.proximity_weight > 0.0 {
+                        let near = 3.0 * self.collision_radius_m;
+                        for (i, a) in state.drones.iter().enumerate() {
+                            for b in &state.drones[i + 1..] {
+                                let d = a.position_m.distance(b.position_m);
+                                if d < near {
+                                    proximity += (1.0 - d / near).powi(2);
+                                }
                             }
                         }
                     }
+                    -pos_term(carried)
+                        - leader_slot_term()
+                        - c.velocity_weight * vel_term(speed)
+                        - c.action_weight * actions_sq
+                        - c.swing_weight * mean_swing
+                        - c.formation_weight * formation / state.drones.len() as f32
+                        - c.proximity_weight * proximity
                 }
-                -pos_term(carried)
-                    - leader_slot_term()
-                    - c.velocity_weight * vel_term(speed)
-                    - c.action_weight * actions_sq
-                    - c.swing_weight * mean_swing
-                    - c.formation_weight * formation / state.drones.len() as f32
-                    - c.proximity_weight * proximity
             }
-        }
     }
 }
 

@@ -73,6 +73,57 @@ pub struct PlannerArgs {
     /// The starting spread of the throttle correction (default: the library's, 0.01).
     #[arg(long)]
     pub residual_throttle: Option<f32>,
+    /// CEM/iCEM: draw the perturbations every this many control steps and interpolate between
+    /// (1: every step).
+    #[arg(long, default_value_t = DEFAULT_PLANNER.knot_steps)]
+    pub knot_steps: usize,
+    /// iCEM: exponent β of the noise's spectrum along the horizon (0 white, 2 smooth).
+    #[arg(long, default_value_t = DEFAULT_PLANNER.icem.noise_beta)]
+    pub icem_beta: f32,
+    /// iCEM: share of an iteration's elites kept into the next.
+    #[arg(long, default_value_t = DEFAULT_PLANNER.icem.keep_elites)]
+    pub icem_keep: f32,
+    /// iCEM: share of the last plan's elites shifted into the next plan.
+    #[arg(long, default_value_t = DEFAULT_PLANNER.icem.shift_elites)]
+    pub icem_shift: f32,
+    /// iCEM: the population shrinks by this factor per iteration.
+    #[arg(long, default_value_t = DEFAULT_PLANNER.icem.population_decay)]
+    pub icem_decay: f32,
+    /// With corrections: put the PID team's own closed loop (no correction) into every
+    /// population, so the plan is never worse than the PID under the model.
+    #[arg(long, num_args = 0..=1, default_missing_value = "true", default_value_t = DEFAULT_PLANNER.inject_base)]
+    pub inject_pid: bool,
+    /// Score a sequence by its particles' mean return less this many standard deviations of
+    /// them (0: the mean).
+    #[arg(long, default_value_t = DEFAULT_PLANNER.risk)]
+    pub risk: f32,
+    /// With corrections: their cost per unit of squared stick, summed over the horizon.
+    #[arg(long, default_value_t = DEFAULT_PLANNER.correction_weight)]
+    pub correction_weight: f32,
+    /// Rollouts without the model's predicted spread: each particle follows its member's mean
+    /// prediction (the particles differ only in their members).
+    #[arg(long)]
+    pub mean_rollouts: bool,
+    /// Common random numbers: every sequence of a plan meets the same draws per particle.
+    #[arg(long)]
+    pub common_noise: bool,
+    /// Plan the leader's reference (its acceleration, within this spread of m/s² to start
+    /// with) instead of its stick; the PID team's law tracks it (0: off, the default).
+    #[arg(long, default_value_t = 0.0)]
+    pub plan_reference: f32,
+    /// With `--plan-reference`: the vertical spread, m/s² (default: half the horizontal).
+    #[arg(long)]
+    pub plan_reference_vertical: Option<f32>,
+    /// With `--plan-reference`: planned accelerations are clipped to ± this, m/s².
+    #[arg(long, default_value_t = 2.0)]
+    pub plan_reference_max_accel: f32,
+    /// With `--plan-reference`: the planned reference's top speed, m/s.
+    #[arg(long, default_value_t = 3.0)]
+    pub plan_reference_max_speed: f32,
+    /// Plan with planner version 3 (per-row random streams; the plans of recordings made
+    /// before version 4) instead of the current one.
+    #[arg(long, default_value_t = DEFAULT_PLANNER.version)]
+    pub planner_version: u32,
 }
 
 /// The library's planner defaults, which the flags' defaults are.
@@ -120,7 +171,31 @@ impl PlannerArgs {
                 _ => None,
             },
             precision: self.precision,
+            knot_steps: self.knot_steps,
+            icem: crate::pets::planner::IcemConfig {
+                noise_beta: self.icem_beta,
+                keep_elites: self.icem_keep,
+                shift_elites: self.icem_shift,
+                population_decay: self.icem_decay,
+            },
+            inject_base: self.inject_pid,
+            risk: self.risk,
+            correction_weight: self.correction_weight,
+            sample_noise: !self.mean_rollouts,
+            common_noise: self.common_noise,
+            version: self.planner_version,
+            reference_plan: (self.plan_reference > 0.0).then(|| {
+                crate::pets::planner::ReferencePlan {
+                    spread_m_s2: self.plan_reference,
+                    vertical_spread_m_s2: self
+                        .plan_reference_vertical
+                        .unwrap_or(0.5 * self.plan_reference),
+                    max_accel_m_s2: self.plan_reference_max_accel,
+                    max_speed_m_s: self.plan_reference_max_speed,
+                }
+            }),
             residual: match self.residual_tilt {
+                _ if self.plan_reference > 0.0 => None,
                 Some(v) if v <= 0.0 => None,
                 tilt => base.residual.map(|r| crate::pets::planner::ResidualSpread {
                     tilt: tilt.unwrap_or(r.tilt),

@@ -118,6 +118,25 @@ pub struct LeaderLaw {
 }
 
 impl LeaderLaw {
+    /// The accelerations, m/s², by which the law's own reference would move over the next
+    /// `steps` control steps from where it is (each step's change of velocity over the step):
+    /// the PID's reference profile, for a planner that plans references.
+    pub fn reference_accelerations(&self, steps: usize) -> Vec<Vec3> {
+        let mut r = self.reference;
+        (0..steps)
+            .map(|_| {
+                let v = r.velocity_m_s;
+                r.advance(
+                    self.target_m,
+                    self.reference_speed_m_s,
+                    self.reference_accel_m_s2,
+                    self.dt_s,
+                );
+                (r.velocity_m_s - v) / self.dt_s
+            })
+            .collect()
+    }
+
     /// The reference at each of the next `steps` control steps, the present one first.
     pub fn references(&self, steps: usize) -> Vec<Reference> {
         let mut r = self.reference;
@@ -138,9 +157,19 @@ impl LeaderLaw {
 }
 
 impl TeamController {
+    /// The leader's reference now (`None` before the first [`Controller::act`]).
+    pub fn reference(&self) -> Option<Reference> {
+        self.reference
+    }
+
     /// The leader's law after the last [`Controller::act`] (`None` before the first).
     pub fn leader_law(&self, goal_m: Vec3) -> Option<LeaderLaw> {
-        Some(LeaderLaw {
+        self.reference.map(|r| self.leader_law_at(goal_m, r))
+    }
+
+    /// The leader's law as it stands, with `reference` as its reference.
+    pub fn leader_law_at(&self, goal_m: Vec3, reference: Reference) -> LeaderLaw {
+        LeaderLaw {
             pid: self.leader_pid.config().clone(),
             integral_terms_m_s2: self.leader_pid.integral_terms(),
             swing_damping: if self.has_payload {
@@ -149,12 +178,12 @@ impl TeamController {
                 0.0
             },
             mapper: *self.leader_pid.mapper(),
-            reference: self.reference?,
+            reference,
             target_m: self.leader_target_m(goal_m),
             reference_speed_m_s: self.reference_speed_m_s,
             reference_accel_m_s2: self.reference_accel_m_s2,
             dt_s: self.dt_s,
-        })
+        }
     }
 }
 
@@ -178,6 +207,22 @@ impl Controller for TeamController {
     }
 
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
+        self.act_with(state, goal_m, None, actions);
+    }
+}
+
+impl TeamController {
+    /// [`Controller::act`], with the leader tracking `planned` — a reference (position and
+    /// velocity after this step) and its acceleration, added as feed-forward — instead of
+    /// advancing its own; the planned reference becomes the controller's, so the PID carries
+    /// on from it. The followers, the payload loop and the swing damping are as in `act`.
+    pub fn act_with(
+        &mut self,
+        state: &TeamState,
+        goal_m: Vec3,
+        planned: Option<(Reference, Vec3)>,
+        actions: &mut [Stick],
+    ) {
         if let Some(p) = &state.payload {
             let error = goal_m - p.position_m;
             // Integrate only near the goal: in transit the error is the route, not a bias.
@@ -189,17 +234,25 @@ impl Controller for TeamController {
         }
         let leader = state.drones[self.leader];
         let target = self.leader_target_m(goal_m);
-        // The leader follows a smooth reference from where it is to the target.
-        let reference = self
-            .reference
-            .get_or_insert(Reference::at(leader.position_m));
-        reference.advance(
-            target,
-            self.reference_speed_m_s,
-            self.reference_accel_m_s2,
-            self.dt_s,
-        );
-        let reference = *reference;
+        let (reference, feed_forward) = match planned {
+            Some((r, a)) => {
+                self.reference = Some(r);
+                (r, a)
+            }
+            None => {
+                // The leader follows a smooth reference from where it is to the target.
+                let reference = self
+                    .reference
+                    .get_or_insert(Reference::at(leader.position_m));
+                reference.advance(
+                    target,
+                    self.reference_speed_m_s,
+                    self.reference_accel_m_s2,
+                    self.dt_s,
+                );
+                (*reference, Vec3::ZERO)
+            }
+        };
         // Swing damping: move with the payload's motion relative to the leader, which damps the
         // pendulum (its angular rate is that relative velocity over the cable length).
         let damping = match &state.payload {
@@ -207,6 +260,12 @@ impl Controller for TeamController {
                 .truncate()
                 .extend(0.0),
             None => Vec3::ZERO,
+        };
+        // (Adding a zero feed-forward leaves the damping's bits as they were.)
+        let damping = if planned.is_some() {
+            damping + feed_forward
+        } else {
+            damping
         };
         for (i, action) in actions.iter_mut().enumerate() {
             if !self.flying[i] {

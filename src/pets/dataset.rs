@@ -86,11 +86,11 @@ pub fn state_delta(state: &[f32], next: &[f32], drones: usize) -> Vec<f32> {
 }
 
 /// A stable hash of the scenario's text (FNV-1a), stored with datasets and models. The episode
-/// length is left out: it changes nothing a model learns (`learn --episode-s` and
-/// `fly --duration` shorten episodes of the same world).
+/// section (length, success and settle rules) is left out: it changes nothing a model learns
+/// (`learn --episode-s` and `fly --duration` shorten episodes of the same world).
 pub fn scenario_hash(s: &Scenario) -> u64 {
     let mut canonical = s.clone();
-    canonical.episode.duration_s = Scenario::default().episode.duration_s;
+    canonical.episode = Scenario::default().episode;
     // Failures and the response to them do not change the dynamics a model learns.
     canonical.faults.clear();
     canonical.failover = Scenario::default().failover;

@@ -78,14 +78,15 @@ impl ImaginedTeam {
     /// The joint action of every row: the leader's planned roll, pitch and throttle
     /// (`plan[0..3]`) with its heading held, the followers' formation law. `sticks[4·d + k]` is
     /// value k (roll, pitch, yaw rate, throttle) of drone d's stick.
-    /// With `base`, the leader's stick is its PID law (held integrators, the reference of this
-    /// step) plus the plan as a correction.
+    /// With `base`, the leader's stick is its PID law (held integrators) tracking the
+    /// reference of this step — the PID's own, plus the plan as a correction; or each row's
+    /// planned reference (`LeaderReference::Rows`), the plan having made it.
     #[inline(always)]
     pub fn joint_actions(
         &self,
         state: &[Lane],
         plan: &[Lane; 3],
-        base: Option<(&LeaderLaw, &Reference)>,
+        base: Option<(&LeaderLaw, LeaderReference)>,
         sticks: &mut [Lane],
     ) {
         let (lead_pos, lead_vel, lead_att) = Self::body(state, DRONE_STATE_DIM * self.leader);
@@ -97,9 +98,13 @@ impl ImaginedTeam {
                     .payload
                     .then(|| Self::body(state, DRONE_STATE_DIM * self.drones).1);
                 leader_sticks(law, reference, lead_pos, lead_vel, lead_att, payload, out);
-                for (k, p) in [(0, 0), (1, 1), (3, 2)] {
-                    for i in 0..LANES {
-                        out[k][i] = (out[k][i] + plan[p][i]).clamp(-1.0, 1.0);
+                // A shared reference: the plan corrects the law's stick. A planned reference
+                // is the plan itself, the stick the law's.
+                if let LeaderReference::Shared(_) = reference {
+                    for (k, p) in [(0, 0), (1, 1), (3, 2)] {
+                        for i in 0..LANES {
+                            out[k][i] = (out[k][i] + plan[p][i]).clamp(-1.0, 1.0);
+                        }
                     }
                 }
             } else {
@@ -257,7 +262,135 @@ impl ImaginedTeam {
                 }
             }
         }
+        self.sub_motion_cost(state, goal, &mut acc);
         for (t, a) in total.iter_mut().zip(acc) {
+            *t += if a.is_finite() { a } else { -1e6 };
+        }
+    }
+
+    /// `RewardModel::motion_cost` of every row, taken from `acc`: the pendulum's angle and
+    /// rate, and the approach field.
+    #[inline(always)]
+    fn sub_motion_cost(&self, state: &[Lane], goal: Vec3, acc: &mut Lane) {
+        let r = &self.reward;
+        let c = &r.cfg;
+        let pendulum = (c.pendulum_weight != 0.0 || c.pendulum_rate_weight != 0.0)
+            && self.payload
+            && c.kind != RewardKind::Navigation;
+        if pendulum {
+            let inv_len_sq = 1.0 / (r.pendulum_length_m * r.pendulum_length_m);
+            let mut angle = [0.0f32; LANES];
+            let mut rate_sq = [0.0f32; LANES];
+            self.pendulum_lanes(state, &mut angle, &mut rate_sq);
+            for i in 0..LANES {
+                acc[i] -= c.pendulum_weight * angle[i] * angle[i]
+                    + c.pendulum_rate_weight * (rate_sq[i] * inv_len_sq);
+            }
+        }
+        if c.approach_weight != 0.0 {
+            let (pos, vel) = self.carried_lanes(state);
+            let inv_v = 1.0 / c.velocity_scale_m_s;
+            for i in 0..LANES {
+                let (dx, dy, dz) = (
+                    goal.x - pos.0[0][i],
+                    goal.y - pos.0[1][i],
+                    goal.z - pos.0[2][i],
+                );
+                let d = sq3(dx, dy, dz).sqrt();
+                let speed = (c.approach_gain_1_s * d).min(c.approach_speed_m_s);
+                let k = if d < 1e-6 { 0.0 } else { speed / d };
+                let e = sq3(
+                    (vel.0[0][i] - dx * k) * inv_v,
+                    (vel.0[1][i] - dy * k) * inv_v,
+                    (vel.0[2][i] - dz * k) * inv_v,
+                );
+                acc[i] -= c.approach_weight * e;
+            }
+        }
+    }
+
+    /// Position and velocity lanes of what must reach the goal (`RewardModel::carried`).
+    #[inline(always)]
+    fn carried_lanes<'a>(&self, state: &'a [Lane]) -> (Lanes3<'a>, Lanes3<'a>) {
+        let base = if self.payload && self.reward.cfg.kind != RewardKind::Navigation {
+            DRONE_STATE_DIM * self.drones
+        } else {
+            DRONE_STATE_DIM * self.leader
+        };
+        let (p, v, _) = Self::body(state, base);
+        (p, v)
+    }
+
+    /// Every row's pendulum (`reward::pendulum_of`): the angle from the vertical, rad, and the
+    /// squared horizontal speed of the payload relative to the drones' centroid, (m/s)².
+    #[inline(always)]
+    fn pendulum_lanes(&self, state: &[Lane], angle: &mut Lane, rate_sq: &mut Lane) {
+        let n = self.drones as f32;
+        let mut c = [[0.0f32; LANES]; 3];
+        let mut cv = [[0.0f32; LANES]; 2];
+        for d in 0..self.drones {
+            let (pos, vel, _) = Self::body(state, DRONE_STATE_DIM * d);
+            for i in 0..LANES {
+                for k in 0..3 {
+                    c[k][i] += pos.0[k][i];
+                }
+                for k in 0..2 {
+                    cv[k][i] += vel.0[k][i];
+                }
+            }
+        }
+        let (ppos, pvel, _) = Self::body(state, DRONE_STATE_DIM * self.drones);
+        for i in 0..LANES {
+            let down = [
+                ppos.0[0][i] - c[0][i] / n,
+                ppos.0[1][i] - c[1][i] / n,
+                ppos.0[2][i] - c[2][i] / n,
+            ];
+            let len = sq3(down[0], down[1], down[2]).sqrt();
+            let cos = (-down[2] / len).clamp(-1.0, 1.0);
+            angle[i] = if len < 1e-6 { 0.0 } else { acos(cos) };
+            let (rx, ry) = (pvel.0[0][i] - cv[0][i] / n, pvel.0[1][i] - cv[1][i] / n);
+            rate_sq[i] = rx * rx + ry * ry;
+        }
+    }
+
+    /// Adds every row's terminal reward (`RewardModel::terminal`) for ending in `state`.
+    #[inline(always)]
+    pub fn add_terminal(&self, state: &[Lane], goal: Vec3, total: &mut Lane) {
+        let r = &self.reward;
+        let c = &r.cfg;
+        if c.terminal_weight == 0.0 {
+            return;
+        }
+        let (pos, vel) = self.carried_lanes(state);
+        let mut energy = [0.0f32; LANES];
+        for i in 0..LANES {
+            let (dx, dy, dz) = (
+                goal.x - pos.0[0][i],
+                goal.y - pos.0[1][i],
+                goal.z - pos.0[2][i],
+            );
+            let d = sq3(dx, dy, dz).sqrt();
+            let speed = (c.approach_gain_1_s * d).min(c.approach_speed_m_s);
+            let k = if d < 1e-6 { 0.0 } else { speed / d };
+            energy[i] = sq3(
+                vel.0[0][i] - dx * k,
+                vel.0[1][i] - dy * k,
+                vel.0[2][i] - dz * k,
+            );
+        }
+        if self.payload && c.kind != RewardKind::Navigation {
+            let mut angle = [0.0f32; LANES];
+            let mut rate_sq = [0.0f32; LANES];
+            self.pendulum_lanes(state, &mut angle, &mut rate_sq);
+            let lift = 2.0 * r.gravity_m_s2 * r.pendulum_length_m;
+            for i in 0..LANES {
+                energy[i] += rate_sq[i] + lift * (1.0 - sin_cos(angle[i]).1);
+            }
+        }
+        let w = c.terminal_weight / (c.velocity_scale_m_s * c.velocity_scale_m_s);
+        for (t, e) in total.iter_mut().zip(energy) {
+            let a = -w * e;
             *t += if a.is_finite() { a } else { -1e6 };
         }
     }
@@ -320,13 +453,80 @@ fn mapped_stick(
     ]
 }
 
+/// What the leader's PID law tracks in a tile: the PID's own reference, the same for every row,
+/// or each row's planned reference with its acceleration as feed-forward
+/// (`PlannerConfig::reference_plan`).
+#[derive(Clone, Copy)]
+pub enum LeaderReference<'a> {
+    /// One reference for every row.
+    Shared(&'a Reference),
+    /// Each row's reference position and velocity (x, y, z lanes) and acceleration.
+    Rows {
+        /// Position lanes, m.
+        position: [&'a Lane; 3],
+        /// Velocity lanes, m/s.
+        velocity: [&'a Lane; 3],
+        /// Acceleration lanes, m/s² (feed-forward).
+        accel: [&'a Lane; 3],
+    },
+}
+
 /// `PositionPid::stick_tracking` of the team's leader (`TeamController::act`: the reference,
-/// the swing damping as feed-forward) with its integrators held, and `StickMapper::stick`, over
-/// the lanes. The yaw stick is left for the caller.
+/// the swing damping as feed-forward, and with a planned reference its acceleration) with its
+/// integrators held, and `StickMapper::stick`, over the lanes. The yaw stick is left for the
+/// caller.
 #[inline(always)]
 fn leader_sticks(
     law: &LeaderLaw,
-    reference: &Reference,
+    reference: LeaderReference,
+    pos: Lanes3,
+    vel: Lanes3,
+    att: Lanes3,
+    payload_vel: Option<Lanes3>,
+    out: &mut [Lane],
+) {
+    match reference {
+        LeaderReference::Shared(r) => {
+            let (p, v) = (r.position_m, r.velocity_m_s);
+            leader_sticks_with::<false>(
+                law,
+                |_| ([p.x, p.y, p.z], [v.x, v.y, v.z], [0.0; 3]),
+                pos,
+                vel,
+                att,
+                payload_vel,
+                out,
+            )
+        }
+        LeaderReference::Rows {
+            position,
+            velocity,
+            accel,
+        } => leader_sticks_with::<true>(
+            law,
+            |i| {
+                (
+                    [position[0][i], position[1][i], position[2][i]],
+                    [velocity[0][i], velocity[1][i], velocity[2][i]],
+                    [accel[0][i], accel[1][i], accel[2][i]],
+                )
+            },
+            pos,
+            vel,
+            att,
+            payload_vel,
+            out,
+        ),
+    }
+}
+
+/// [`leader_sticks`] for a row's reference from `row(i)` (position, velocity, acceleration);
+/// `FEED_FORWARD` adds the acceleration (left out, the shared reference's bits stay as they
+/// were before planned references existed).
+#[inline(always)]
+fn leader_sticks_with<const FEED_FORWARD: bool>(
+    law: &LeaderLaw,
+    row: impl Fn(usize) -> ([f32; 3], [f32; 3], [f32; 3]),
     pos: Lanes3,
     vel: Lanes3,
     att: Lanes3,
@@ -336,7 +536,6 @@ fn leader_sticks(
     let c = &law.pid;
     let (h, v) = (c.horizontal, c.vertical);
     let [i_fwd, i_left, i_up] = law.integral_terms_m_s2;
-    let (target, target_v) = (reference.position_m, reference.velocity_m_s);
     let damping = if payload_vel.is_some() {
         law.swing_damping
     } else {
@@ -346,25 +545,30 @@ fn leader_sticks(
         unreachable!("a stick has four values")
     };
     for i in 0..LANES {
+        let (target, target_v, accel) = row(i);
         let (ex, ey, _) = clamp_length(
-            target.x - pos.0[0][i],
-            target.y - pos.0[1][i],
+            target[0] - pos.0[0][i],
+            target[1] - pos.0[1][i],
             0.0,
             c.max_position_error_m,
         );
-        let ez = (target.z - pos.0[2][i]).clamp(-c.max_vertical_error_m, c.max_vertical_error_m);
+        let ez = (target[2] - pos.0[2][i]).clamp(-c.max_vertical_error_m, c.max_vertical_error_m);
         let (vx, vy, vz) = (
-            vel.0[0][i] - target_v.x,
-            vel.0[1][i] - target_v.y,
-            vel.0[2][i] - target_v.z,
+            vel.0[0][i] - target_v[0],
+            vel.0[1][i] - target_v[1],
+            vel.0[2][i] - target_v[2],
         );
-        let (fx, fy) = match payload_vel {
+        let (mut fx, mut fy) = match payload_vel {
             Some(p) => (
                 (p.0[0][i] - vel.0[0][i]) * damping,
                 (p.0[1][i] - vel.0[1][i]) * damping,
             ),
             None => (0.0, 0.0),
         };
+        if FEED_FORWARD {
+            fx += accel[0];
+            fy += accel[1];
+        }
         let (sin_yaw, cos_yaw) = sin_cos(att.0[2][i]);
         let body = |x: f32, y: f32| (cos_yaw * x + sin_yaw * y, -sin_yaw * x + cos_yaw * y);
         let (e_f, e_l) = body(ex, ey);
@@ -376,8 +580,11 @@ fn leader_sticks(
             0.0,
             c.max_horizontal_accel_m_s2,
         );
-        let az = (v.kp * ez + i_up - v.kd * vz)
-            .clamp(-c.max_vertical_accel_m_s2, c.max_vertical_accel_m_s2);
+        let mut az = v.kp * ez + i_up - v.kd * vz;
+        if FEED_FORWARD {
+            az += accel[2];
+        }
+        let az = az.clamp(-c.max_vertical_accel_m_s2, c.max_vertical_accel_m_s2);
         // The mapper's yaw frame is the drone's own, where the law's output already is.
         [ro[i], po[i], to[i]] = mapped_stick(&law.mapper, forward, left, az, att, i);
     }
@@ -512,7 +719,12 @@ mod tests {
             assert!(reference.velocity_m_s.length() > 0.0);
             let zero = [[0.0f32; LANES]; 3];
             let mut lane_sticks = vec![[0.0f32; LANES]; 4 * s.team.drones];
-            team.joint_actions(&lanes, &zero, Some((&law, &reference)), &mut lane_sticks);
+            team.joint_actions(
+                &lanes,
+                &zero,
+                Some((&law, LeaderReference::Shared(&reference))),
+                &mut lane_sticks,
+            );
             let leader = s.team.leader;
             let mapper = crate::control::team::stick_mappers(&s)[leader];
             for (i, st) in states.iter().enumerate() {
@@ -544,6 +756,63 @@ mod tests {
         }
     }
 
+    /// With each row's own planned reference, the law in lanes is `PositionPid::stick_tracking`
+    /// of that reference with its acceleration added to the feed-forward (vertical too).
+    #[test]
+    fn the_leader_law_tracks_each_rows_planned_reference() {
+        let mut s = Scenario::embedded_default();
+        s.pid.horizontal.ki = 0.0;
+        s.pid.vertical.ki = 0.0;
+        s.pid.swing_damping = 0.3;
+        let (team, states) = rows(&s);
+        let lanes = lanes_of(&states);
+        let mut pid = crate::control::team::TeamController::new(&s);
+        let goal = Vec3::new(3.0, -2.0, 2.5);
+        let mut decoded = TeamState::from_vector(&states[0], s.team.drones, true).unwrap();
+        let mut sticks = vec![Stick::from_array([0.0; 4]); s.team.drones];
+        use crate::control::Controller;
+        pid.act(&decoded, goal, &mut sticks);
+        let law = pid.leader_law(goal).unwrap();
+        let lane = |f: &dyn Fn(usize) -> f32| -> Lane { std::array::from_fn(f) };
+        let position: [Lane; 3] =
+            std::array::from_fn(|k| lane(&|i| states[i][k] + 0.3 * ((i * 5 + k) % 7) as f32 - 0.9));
+        let velocity: [Lane; 3] =
+            std::array::from_fn(|k| lane(&|i| 0.2 * ((i * 3 + k) % 5) as f32 - 0.4));
+        let accel: [Lane; 3] =
+            std::array::from_fn(|k| lane(&|i| 0.5 * ((i + 2 * k) % 4) as f32 - 0.75));
+        let planned = LeaderReference::Rows {
+            position: [&position[0], &position[1], &position[2]],
+            velocity: [&velocity[0], &velocity[1], &velocity[2]],
+            accel: [&accel[0], &accel[1], &accel[2]],
+        };
+        let zero = [[0.0f32; LANES]; 3];
+        let mut lane_sticks = vec![[0.0f32; LANES]; 4 * s.team.drones];
+        team.joint_actions(&lanes, &zero, Some((&law, planned)), &mut lane_sticks);
+        let mapper = crate::control::team::stick_mappers(&s)[s.team.leader];
+        for (i, st) in states.iter().enumerate() {
+            decoded.fill_from_vector(st);
+            let lead = decoded.drones[s.team.leader];
+            let p = decoded.payload.unwrap();
+            let ff = ((p.velocity_m_s - lead.velocity_m_s) * 0.3)
+                .truncate()
+                .extend(0.0)
+                + Vec3::new(accel[0][i], accel[1][i], accel[2][i]);
+            let want = crate::control::pid::PositionPid::new(&s.pid, mapper)
+                .stick_tracking(
+                    &lead,
+                    Vec3::new(position[0][i], position[1][i], position[2][i]),
+                    Vec3::new(velocity[0][i], velocity[1][i], velocity[2][i]),
+                    ff,
+                    s.world.control_dt_s,
+                )
+                .to_array();
+            for k in [0, 1, 3] {
+                let got = lane_sticks[4 * s.team.leader + k][i];
+                assert!(close(got, want[k]), "row {i} stick {k}: {got} vs {want:?}");
+            }
+        }
+    }
+
     #[test]
     fn lanes_agree_with_the_scalar_law_and_reward() {
         let base = Scenario::embedded_default();
@@ -558,6 +827,10 @@ mod tests {
             s.reward.formation_weight = 0.7;
             s.reward.proximity_weight = 2.0;
             s.reward.precision_weight = 0.5;
+            s.reward.pendulum_weight = 2.0;
+            s.reward.pendulum_rate_weight = 0.3;
+            s.reward.approach_weight = 0.4;
+            s.reward.terminal_weight = 1.5;
             kinds.push(s);
         }
         for file in ["single.toml", "single_payload.toml", "quad.toml"] {
@@ -576,6 +849,8 @@ mod tests {
             team.joint_actions(&lanes, &plan, None, &mut sticks);
             let mut total = [0.0f32; LANES];
             team.add_rewards(&lanes, &sticks, Vec3::new(3.0, -2.0, 2.5), &mut total);
+            let mut terminal = [0.0f32; LANES];
+            team.add_terminal(&lanes, Vec3::new(3.0, -2.0, 2.5), &mut terminal);
             let laws = formation_laws(&s);
             let mut decoded =
                 TeamState::from_vector(&states[0], s.team.drones, s.payload.enabled).unwrap();
@@ -618,6 +893,13 @@ mod tests {
                     "{:?} row {i}: reward {} vs {want}",
                     s.reward.kind,
                     total[i]
+                );
+                let want = team.reward.terminal(&decoded, Vec3::new(3.0, -2.0, 2.5));
+                assert!(
+                    (terminal[i] - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                    "{:?} row {i}: terminal {} vs {want}",
+                    s.reward.kind,
+                    terminal[i]
                 );
             }
         }

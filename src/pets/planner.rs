@@ -12,11 +12,12 @@
 
 use super::amx;
 use super::dataset::is_angle;
-use super::imagined::{ImaginedTeam, Lane, LANES};
+use super::imagined::{ImaginedTeam, Lane, LeaderReference, LANES};
 use super::kernel::{self, KernelPath, PackedMember};
 use super::model::Ensemble;
 use super::{fastmath, streams};
 use crate::control::formation::FormationLaw;
+use crate::control::pid::Reference;
 use crate::control::team::{formation_laws, LeaderLaw, TeamController};
 use crate::control::{Controller, Stick};
 use crate::reward::RewardModel;
@@ -37,6 +38,10 @@ pub enum Optimizer {
     Random,
     /// Cross-entropy method: a Gaussian refined towards its elites (the PETS paper).
     Cem,
+    /// Improved CEM (Pinneri et al. 2020): colored noise along the horizon, elites kept across
+    /// iterations and shifted into the next plan, a shrinking population, the mean tried in the
+    /// last iteration, and the best sequence seen flown (see [`IcemConfig`]).
+    Icem,
 }
 
 /// How particles move through the ensemble.
@@ -111,6 +116,106 @@ pub struct PlannerConfig {
     /// The values are CEM's starting spread of the corrections. `None`: the stick itself.
     #[serde(default)]
     pub residual: Option<ResidualSpread>,
+    /// iCEM and knots (version 4): the perturbations are drawn at every `knot_steps`-th step
+    /// of the horizon and interpolated linearly between, so a long horizon is searched over few
+    /// values (1: a value per step).
+    #[serde(default = "one")]
+    pub knot_steps: usize,
+    /// iCEM's settings ([`Optimizer::Icem`]).
+    #[serde(default)]
+    pub icem: IcemConfig,
+    /// With `residual`: the PID team's own closed loop (no correction) is a member of every
+    /// plan's population, so the plan flown is never worse than the PID team's under the
+    /// model (with iCEM, which flies the best sequence it saw).
+    #[serde(default)]
+    pub inject_base: bool,
+    /// A sequence's score is the mean of its particles' returns less this many standard
+    /// deviations of them (0: the mean, as PETS): plans the ensemble disagrees on lose.
+    #[serde(default)]
+    pub risk: f32,
+    /// Corrections (`residual`) cost this × the sum over the horizon of their squared roll,
+    /// pitch and throttle (stick units): the PID team's own closed loop is preferred unless the
+    /// model promises more than that.
+    #[serde(default)]
+    pub correction_weight: f32,
+    /// Whether a particle's step adds a draw of the model's predicted spread (PETS, the
+    /// default) or follows its member's mean prediction alone (deterministic rollouts: the
+    /// particles differ only in their members, and a plan cannot be chosen for the luck of its
+    /// draws).
+    #[serde(default = "yes")]
+    pub sample_noise: bool,
+    /// Common random numbers: every sequence of a plan meets the same draws for its particle k
+    /// (keyed by plan, step and particle, not by row and iteration), so two sequences differ
+    /// only by their actions. Measured worse (docs/experiments.md, 2026-12-17): with few
+    /// particles the search answers the particular draws, which change at every plan.
+    #[serde(default)]
+    pub common_noise: bool,
+    /// Plan the leader's reference instead of its stick (version 4): each planned step is the
+    /// reference's acceleration (world x, y, z in the plan's roll, pitch and throttle places,
+    /// m/s²), integrated into a reference the leader's PID law tracks, the acceleration added
+    /// as feed-forward — in every imagined step and in flight. The PID's own reference profile
+    /// is the injected sequence (`inject_base`). `None`: the stick or its correction.
+    #[serde(default)]
+    pub reference_plan: Option<ReferencePlan>,
+}
+
+/// The settings of [`PlannerConfig::reference_plan`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReferencePlan {
+    /// The search's starting spread of the horizontal accelerations, m/s².
+    pub spread_m_s2: f32,
+    /// ... and of the vertical, m/s².
+    pub vertical_spread_m_s2: f32,
+    /// Planned accelerations are clipped to ± this per axis, m/s².
+    pub max_accel_m_s2: f32,
+    /// The planned reference's speed is clipped to this, m/s.
+    pub max_speed_m_s: f32,
+}
+
+impl ReferencePlan {
+    /// The reference one control step of `dt_s` on from `r` with acceleration `a`: the
+    /// velocity first (clipped to the top speed), then the position, as `Reference::advance`
+    /// moves.
+    pub fn advance(&self, r: &Reference, a: Vec3, dt_s: f32) -> Reference {
+        let velocity_m_s = (r.velocity_m_s + a * dt_s).clamp_length_max(self.max_speed_m_s);
+        Reference {
+            position_m: r.position_m + velocity_m_s * dt_s,
+            velocity_m_s,
+        }
+    }
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn one() -> usize {
+    1
+}
+
+/// The settings of [`Optimizer::Icem`] (the defaults are the iCEM paper's).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct IcemConfig {
+    /// Exponent β of the noise's power spectrum along the horizon, 1/f^β (0: white; 2: the
+    /// smooth noise of the paper).
+    pub noise_beta: f32,
+    /// Share of an iteration's elites put into the next iteration's population.
+    pub keep_elites: f32,
+    /// Share of the last plan's elites, shifted one step, put into the first population.
+    pub shift_elites: f32,
+    /// Population of iteration i: `sequences` / γ^i (at least twice the elites).
+    pub population_decay: f32,
+}
+
+impl Default for IcemConfig {
+    fn default() -> Self {
+        IcemConfig {
+            noise_beta: 2.0,
+            keep_elites: 0.3,
+            shift_elites: 0.2,
+            population_decay: 1.25,
+        }
+    }
 }
 
 /// The default planner's spread of corrections (docs/experiments.md, 2026-12-16: 0.01 to 0.2
@@ -163,8 +268,14 @@ pub struct ReferenceLimits {
 /// one sequential ChaCha stream. 2: the fixed-order kernel and counter-based streams per row,
 /// the same bits on any thread count and kernel path. 3: the imagined team's formation law and
 /// reward in lanes (`pets::imagined`, polynomial trigonometry) and the log-variance bound with
-/// one exp.
-pub const PLANNER_VERSION: u32 = 3;
+/// one exp. 4: settings version 3 did not have (iCEM, knots, the injected PID, the terminal
+/// cost, risk, mean rollouts, common random numbers), each off by default, so a version 3
+/// plan is still made (and replayed) bit for bit; a build of version 3 refuses version 4
+/// settings instead of ignoring what it does not know.
+pub const PLANNER_VERSION: u32 = 4;
+
+/// The oldest planner version this build still plans with, bit for bit.
+pub const OLDEST_PLANNER_VERSION: u32 = 3;
 
 fn first_version() -> u32 {
     1
@@ -206,6 +317,14 @@ impl Default for PlannerConfig {
             precision: Precision::F32,
             integral: None,
             residual: None,
+            knot_steps: 1,
+            icem: IcemConfig::default(),
+            inject_base: false,
+            risk: 0.0,
+            correction_weight: 0.0,
+            sample_noise: true,
+            common_noise: false,
+            reference_plan: None,
         }
     }
 }
@@ -339,9 +458,11 @@ pub struct MpcController {
     /// The control period, s (the reference's step).
     dt_s: f32,
     /// The moving reference the plans are scored against, if the config asks for one.
-    reference: Option<crate::control::pid::Reference>,
+    reference: Option<Reference>,
     /// The integral correction of the aim point, m (zero without integral action).
     correction_m: Vec3,
+    /// The goal of the present plan (its terminal cost's approach field), m.
+    goal_m: Vec3,
     /// The PID team whose leader law the plans correct (`residual`), and what the present
     /// plan's rollouts fly of it.
     base: Option<TeamController>,
@@ -352,6 +473,14 @@ pub struct MpcController {
     last_iterations: usize,
     /// The iterations the next plan must run (a replay of a recorded step).
     recorded_iterations: Option<usize>,
+    /// iCEM: the last plan's elites, best first, to be shifted into the next plan.
+    last_elites: Vec<Vec<[f32; 4]>>,
+    /// Sequences the last plan evaluated.
+    last_sequences: usize,
+    /// Whether the last plan flew the PID team's own closed loop (the injected sequence won),
+    /// and that sequence's expected return.
+    last_base_won: bool,
+    last_base_return: Option<f32>,
     template: TeamState,
 }
 
@@ -364,7 +493,14 @@ impl MpcController {
 
     /// An MPC that plans with the simulator as its model (see [`Dynamics::Simulator`]).
     pub fn with_simulator(s: &Scenario, cfg: PlannerConfig) -> super::Result<MpcController> {
-        Self::with_dynamics(s, Dynamics::Simulator(std::sync::Arc::new(s.clone())), cfg)
+        // Mean rollouts plan in the mean world: no gusts (the mean wind only) and no sensor
+        // noise, so every rollout of a sequence is the same.
+        let mut world = s.clone();
+        if !cfg.sample_noise {
+            world.wind.gust_std_m_s = 0.0;
+            world.sensor_noise.enabled = false;
+        }
+        Self::with_dynamics(s, Dynamics::Simulator(std::sync::Arc::new(world)), cfg)
     }
 
     fn with_dynamics(
@@ -377,11 +513,46 @@ impl MpcController {
             "empty planner"
         );
         super::ensure!(
-            cfg.version == PLANNER_VERSION,
-            "the plans were made by planner version {} and this build plans with version {}: \
+            (OLDEST_PLANNER_VERSION..=PLANNER_VERSION).contains(&cfg.version),
+            "the plans were made by planner version {} and this build plans with versions {}–{}: \
              its arithmetic and random streams differ, so the plans cannot be re-made bit for bit",
             cfg.version,
+            OLDEST_PLANNER_VERSION,
             PLANNER_VERSION
+        );
+        super::ensure!(cfg.knot_steps >= 1, "knot_steps must be at least 1");
+        super::ensure!(
+            cfg.version >= 4
+                || (cfg.knot_steps == 1
+                    && !cfg.inject_base
+                    && cfg.optimizer != Optimizer::Icem
+                    && cfg.risk == 0.0
+                    && cfg.correction_weight == 0.0
+                    && cfg.sample_noise
+                    && !cfg.common_noise
+                    && cfg.reference_plan.is_none()),
+            "iCEM, knots, the injected PID, risk, correction costs, mean rollouts, common \
+             random numbers and planned references need planner version 4"
+        );
+        super::ensure!(
+            !(cfg.residual.is_some() && cfg.reference_plan.is_some()),
+            "a planner plans corrections of the PID's stick or its reference, not both"
+        );
+        if let Some(r) = cfg.reference_plan {
+            super::ensure!(
+                r.max_accel_m_s2 > 0.0
+                    && r.max_speed_m_s > 0.0
+                    && r.spread_m_s2 >= 0.0
+                    && r.vertical_spread_m_s2 >= 0.0,
+                "a planned reference needs a positive top acceleration and speed"
+            );
+        }
+        super::ensure!(
+            cfg.icem.population_decay >= 1.0
+                && (0.0..=1.0).contains(&cfg.icem.keep_elites)
+                && (0.0..=1.0).contains(&cfg.icem.shift_elites)
+                && cfg.icem.noise_beta.is_finite(),
+            "iCEM needs a population decay ≥ 1 and shares of elites in [0, 1]"
         );
         if cfg.precision == Precision::Bf16 {
             super::ensure!(
@@ -420,11 +591,23 @@ impl MpcController {
             attitude_rad: Vec3::ZERO,
             body_rates_rad_s: Vec3::ZERO,
         };
-        let residual_base = cfg.residual.map(|_| TeamController::new(s));
-        // Corrections start at none; the stick itself at hover.
-        let hover = match cfg.residual {
-            Some(_) => [0.0; 4],
-            None => mapper.stick(Vec3::ZERO, 0.0, &level).to_array(),
+        // The PID team the corrections act on. From version 4 its leader follows the planner's
+        // reference (the one plans are scored against), so a planner asked to move faster than
+        // the PID does not fight the PID's own slower reference.
+        let on_pid = cfg.residual.is_some() || cfg.reference_plan.is_some();
+        let residual_base = on_pid.then(|| {
+            let mut base = s.clone();
+            if let (Some(r), true) = (cfg.reference, cfg.version >= 4) {
+                base.pid.reference_speed_m_s = r.speed_m_s;
+                base.pid.reference_accel_m_s2 = r.accel_m_s2;
+            }
+            TeamController::new(&base)
+        });
+        // Corrections and reference accelerations start at none; the stick itself at hover.
+        let hover = if on_pid {
+            [0.0; 4]
+        } else {
+            mapper.stick(Vec3::ZERO, 0.0, &level).to_array()
         };
         let laws = formation_laws(s);
         let yaw_setpoint_rad = s.pid.yaw_setpoint_deg.to_radians();
@@ -487,12 +670,17 @@ impl MpcController {
             dt_s: s.world.control_dt_s,
             reference: None,
             correction_m: Vec3::ZERO,
+            goal_m: Vec3::ZERO,
             base: residual_base,
             base_step: None,
             plans: 0,
             last_best_return: 0.0,
             last_iterations: 0,
             recorded_iterations: None,
+            last_elites: Vec::new(),
+            last_sequences: 0,
+            last_base_won: false,
+            last_base_return: None,
             template,
         })
     }
@@ -550,13 +738,25 @@ impl MpcController {
         n: usize,
         iteration: u64,
     ) -> Vec<f32> {
-        match &self.dynamics {
+        let mut scores = match &self.dynamics {
             Dynamics::Learned(_) => self.evaluate_learned(state, targets, seqs, n, iteration),
             Dynamics::Simulator(s) => {
                 let s = std::sync::Arc::clone(s);
                 self.evaluate_simulated(&s, state, targets, seqs, n)
             }
+        };
+        let w = self.cfg.correction_weight;
+        if w != 0.0 && self.cfg.residual.is_some() {
+            let h = self.cfg.horizon;
+            for (c, score) in scores.iter_mut().enumerate() {
+                let size: f32 = seqs[c * h..(c + 1) * h]
+                    .iter()
+                    .map(|a| a[0] * a[0] + a[1] * a[1] + a[3] * a[3])
+                    .sum();
+                *score -= w * size;
+            }
         }
+        scores
     }
 
     /// The scoring target of each step of the horizon toward `goal`: the goal, or the
@@ -578,9 +778,7 @@ impl MpcController {
             return vec![goal; h];
         };
         let dt = self.dt_s;
-        let reference = self
-            .reference
-            .get_or_insert_with(|| crate::control::pid::Reference::at(carried));
+        let reference = self.reference.get_or_insert_with(|| Reference::at(carried));
         let mut ahead = *reference;
         let targets = (0..h)
             .map(|_| {
@@ -592,7 +790,9 @@ impl MpcController {
         targets
     }
 
-    /// Returns with the simulator as the model: every row a fresh world set to `state`.
+    /// Returns with the simulator as the model: every row a fresh world set to `state`, the
+    /// sequences split over the planner's threads (a row's return depends on the row alone).
+    /// Each sequence's particles differ in their world's seed (wind, noise).
     fn evaluate_simulated(
         &self,
         s: &Scenario,
@@ -604,46 +804,85 @@ impl MpcController {
         let (h, p) = (self.cfg.horizon, self.cfg.particles);
         let mut start = self.template.clone();
         start.fill_from_vector(state);
-        let mut sticks = Vec::new();
-        (0..n)
-            .map(|c| {
-                let mut total = 0.0f32;
-                for particle in 0..p {
-                    let seed = self.cfg.seed ^ (self.plans << 8) ^ particle as u64;
-                    let Ok(mut sim) = crate::sim::Simulation::new(s, seed) else {
-                        return f32::NEG_INFINITY;
-                    };
-                    sim.set_state(&start);
-                    // With `residual`, the team's PID as it was before this step, flying on.
-                    let mut team = self
-                        .base_step
-                        .as_ref()
-                        .map(|b| (b.before.clone(), b.goal_m));
-                    for t in 0..h {
+        let row = |c: usize, particle: usize, sticks: &mut Vec<Stick>| -> f32 {
+            let mut total = 0.0f32;
+            let seed = self.cfg.seed ^ (self.plans << 8) ^ particle as u64;
+            let Ok(mut sim) = crate::sim::Simulation::new(s, seed) else {
+                return f32::NEG_INFINITY;
+            };
+            sim.set_state(&start);
+            // With `residual`, the team's PID as it was before this step, flying on.
+            let mut team = self
+                .base_step
+                .as_ref()
+                .map(|b| (b.before.clone(), b.goal_m, b.start()));
+            for t in 0..h {
+                let now = sim.true_state();
+                let a = seqs[c * h + t];
+                match (&mut team, self.cfg.reference_plan) {
+                    (Some((team, goal, reference)), Some(plan)) => {
+                        let accel = Vec3::new(a[0], a[1], a[3]);
+                        *reference = plan.advance(reference, accel, self.dt_s);
+                        sticks.resize(now.drones.len(), Stick::from_array([0.0; 4]));
+                        team.act_with(&now, *goal, Some((*reference, accel)), sticks);
+                    }
+                    (Some((team, goal, _)), None) => {
+                        sticks.resize(now.drones.len(), Stick::from_array([0.0; 4]));
+                        team.act(&now, *goal, sticks);
+                        correct(&mut sticks[self.leader], a);
+                    }
+                    (None, _) => self.joint_action(&now, a, sticks),
+                }
+                match sim.step_control(sticks) {
+                    Ok(None) => {
                         let now = sim.true_state();
-                        let a = seqs[c * h + t];
-                        match &mut team {
-                            Some((team, goal)) => {
-                                sticks.resize(now.drones.len(), Stick::from_array([0.0; 4]));
-                                team.act(&now, *goal, &mut sticks);
-                                correct(&mut sticks[self.leader], a);
-                            }
-                            None => self.joint_action(&now, a, &mut sticks),
+                        let mut r = self.rewards.reward(&now, sticks, targets[t]);
+                        if t + 1 == h {
+                            r += self.rewards.terminal(&now, self.goal_m);
                         }
-                        match sim.step_control(&sticks) {
-                            Ok(None) => {
-                                let r = self.rewards.reward(&sim.true_state(), &sticks, targets[t]);
-                                total += if r.is_finite() { r } else { -1e6 };
-                            }
-                            // A crash costs as much as the worst imaginable rest of the horizon.
-                            _ => {
-                                total -= 100.0 * (h - t) as f32;
-                                break;
-                            }
-                        }
+                        total += if r.is_finite() { r } else { -1e6 };
+                    }
+                    // A crash costs as much as the worst imaginable rest of the horizon.
+                    _ => {
+                        total -= 100.0 * (h - t) as f32;
+                        break;
                     }
                 }
-                total / p as f32
+            }
+            total
+        };
+        let mut returns = vec![0.0f32; n * p];
+        let threads = self.threads.clamp(1, (n * p).max(1));
+        let chunk = (n * p).div_ceil(threads).max(1);
+        std::thread::scope(|scope| {
+            for (k, out) in returns.chunks_mut(chunk).enumerate() {
+                let row = &row;
+                scope.spawn(move || {
+                    let mut sticks = Vec::new();
+                    for (i, r) in out.iter_mut().enumerate() {
+                        let index = k * chunk + i;
+                        *r = row(index / p, index % p, &mut sticks);
+                    }
+                });
+            }
+        });
+        self.aggregate(&returns, n)
+    }
+
+    /// Each sequence's score from its particles' returns (`n × P`, sequence after sequence):
+    /// their mean, less `risk` × their standard deviation (a sequence the particles disagree
+    /// on is one the model cannot vouch for).
+    fn aggregate(&self, returns: &[f32], n: usize) -> Vec<f32> {
+        let p = self.cfg.particles;
+        (0..n)
+            .map(|c| {
+                let rs = &returns[c * p..(c + 1) * p];
+                let mean = rs.iter().sum::<f32>() / p as f32;
+                if self.cfg.risk == 0.0 || p < 2 {
+                    return mean;
+                }
+                let var = rs.iter().map(|r| (r - mean) * (r - mean)).sum::<f32>() / p as f32;
+                mean - self.cfg.risk * var.sqrt()
             })
             .collect()
     }
@@ -679,7 +918,13 @@ impl MpcController {
         let mut tiles = std::mem::take(&mut self.tiles);
         tiles.resize_with(threads, TileScratch::default);
         let mut in_order = vec![0.0f32; rows];
-        let key = streams::key(&[self.cfg.seed, self.plans, iteration]);
+        // Common random numbers: one key for all the plan's iterations, and each row's stream
+        // that of its particle (below), so every sequence meets the same noise.
+        let key = if self.cfg.common_noise {
+            streams::key(&[self.cfg.seed, self.plans])
+        } else {
+            streams::key(&[self.cfg.seed, self.plans, iteration])
+        };
         let job = Rollouts {
             planner: self,
             state,
@@ -707,14 +952,13 @@ impl MpcController {
         for (q, &r) in order.iter().enumerate() {
             returns[r] = in_order[q];
         }
-        (0..n)
-            .map(|c| returns[c * p..(c + 1) * p].iter().sum::<f32>() / p as f32)
-            .collect()
+        self.aggregate(&returns, n)
     }
 
     /// Plans from `state` and returns the leader's first action.
     pub fn plan(&mut self, state: &TeamState, goal: Vec3) -> [f32; 4] {
         self.plans += 1;
+        self.goal_m = goal;
         let h = self.cfg.horizon;
         let current = state.to_vector();
         let targets = self.targets(state, goal);
@@ -726,6 +970,7 @@ impl MpcController {
                     .collect();
                 let returns = self.evaluate(&current, &targets, &seqs, n, 0);
                 self.last_iterations = 1;
+                self.last_sequences = n;
                 let best = (0..n)
                     .max_by(|a, b| returns[*a].total_cmp(&returns[*b]))
                     .unwrap_or(0);
@@ -737,31 +982,17 @@ impl MpcController {
                 self.mean.rotate_left(1);
                 self.mean[h - 1] = self.hover;
                 // Roll, pitch, yaw rate, throttle: start near hover, search modestly.
-                let mut std = vec![
-                    match self.cfg.residual {
-                        Some(r) => [r.tilt, r.tilt, 0.0, r.throttle],
-                        None => [0.25f32, 0.25, 0.0, 0.15],
-                    };
-                    h
-                ];
+                let mut std = vec![self.initial_spread(); h];
                 let n = self.cfg.sequences;
                 let elites = self.cfg.elites.clamp(1, n);
+                let bound = self.plan_bound();
                 // The one reading of the wall clock in a controller: live flight's deadline. What
                 // it decided is recorded (`iterations` in the diagnostics) and replayed.
                 let started = self.cfg.deadline_s.map(|_| std::time::Instant::now());
                 let recorded = self.recorded_iterations.take();
                 let mut iterations = 0;
                 for iteration in 0..self.cfg.iterations.max(1) {
-                    let go_on = match (recorded, started, self.cfg.deadline_s) {
-                        _ if iteration == 0 => true,
-                        (Some(r), _, _) => iteration < r,
-                        (None, Some(t0), Some(limit)) => {
-                            let spent = t0.elapsed().as_secs_f32();
-                            spent + spent / iteration as f32 <= limit
-                        }
-                        _ => true,
-                    };
-                    if !go_on {
+                    if !self.iteration_runs(iteration, recorded, started) {
                         break;
                     }
                     iterations += 1;
@@ -772,7 +1003,7 @@ impl MpcController {
                             for k in 0..4 {
                                 a[k] = (self.mean[t][k]
                                     + std[t][k] * standard_normal(&mut self.rng))
-                                .clamp(-1.0, 1.0);
+                                .clamp(-bound, bound);
                             }
                             a
                         })
@@ -797,10 +1028,251 @@ impl MpcController {
                     }
                 }
                 self.last_iterations = iterations;
+                self.last_sequences = n * iterations;
                 self.mean[0]
             }
+            Optimizer::Icem => self.plan_icem(&current, &targets),
         }
     }
+
+    /// The CEM search's starting spread of each step: the correction's (`residual`) or the
+    /// stick's; the yaw rate is not searched.
+    fn initial_spread(&self) -> [f32; 4] {
+        match (self.cfg.residual, self.cfg.reference_plan) {
+            (Some(r), _) => [r.tilt, r.tilt, 0.0, r.throttle],
+            (_, Some(p)) => [p.spread_m_s2, p.spread_m_s2, 0.0, p.vertical_spread_m_s2],
+            _ => [0.25f32, 0.25, 0.0, 0.15],
+        }
+    }
+
+    /// Planned values are clipped to ± this: stick units, or a planned reference's top
+    /// acceleration.
+    fn plan_bound(&self) -> f32 {
+        self.cfg.reference_plan.map_or(1.0, |p| p.max_accel_m_s2)
+    }
+
+    /// The sequence of the PID team's own closed loop: no correction, or the PID's own
+    /// reference profile (with a planned reference).
+    fn base_sequence(&self) -> Vec<[f32; 4]> {
+        let h = self.cfg.horizon;
+        match (&self.base_step, self.cfg.reference_plan) {
+            (Some(b), Some(_)) => b
+                .law
+                .reference_accelerations(h)
+                .into_iter()
+                .map(|a| {
+                    let bound = self.plan_bound();
+                    [a.x, a.y, 0.0, a.z].map(|v| v.clamp(-bound, bound))
+                })
+                .collect(),
+            _ => vec![[0.0; 4]; h],
+        }
+    }
+
+    /// Whether a plan's iteration `iteration` runs: always the first; then as recorded (a
+    /// replay), or while one more iteration fits the live deadline.
+    fn iteration_runs(
+        &self,
+        iteration: usize,
+        recorded: Option<usize>,
+        started: Option<std::time::Instant>,
+    ) -> bool {
+        match (recorded, started, self.cfg.deadline_s) {
+            _ if iteration == 0 => true,
+            (Some(r), _, _) => iteration < r,
+            (None, Some(t0), Some(limit)) => {
+                let spent = t0.elapsed().as_secs_f32();
+                spent + spent / iteration as f32 <= limit
+            }
+            _ => true,
+        }
+    }
+
+    /// iCEM ([`Optimizer::Icem`]): returns the first action of the best sequence it saw.
+    fn plan_icem(&mut self, current: &[f32], targets: &[Vec3]) -> [f32; 4] {
+        let h = self.cfg.horizon;
+        let icem = self.cfg.icem;
+        let n0 = self.cfg.sequences.max(1);
+        let elites = self.cfg.elites.clamp(1, n0);
+        let alpha = self.cfg.alpha;
+        // Warm start: the previous mean and elites, shifted by one step.
+        self.mean.rotate_left(1);
+        self.mean[h - 1] = self.hover;
+        let mut std = vec![self.initial_spread(); h];
+        let shifted: Vec<Vec<[f32; 4]>> = {
+            let keep = (icem.shift_elites * elites as f32).ceil() as usize;
+            let last = self.mean[h - 1];
+            self.last_elites
+                .iter()
+                .take(keep)
+                .map(|e| {
+                    let mut e = e.clone();
+                    e.rotate_left(1);
+                    e[h - 1] = last;
+                    e
+                })
+                .collect()
+        };
+        let base = self.cfg.inject_base && self.base_step.is_some();
+        let base_sequence = base.then(|| self.base_sequence());
+        let bound = self.plan_bound();
+        self.last_base_return = None;
+        let started = self.cfg.deadline_s.map(|_| std::time::Instant::now());
+        let recorded = self.recorded_iterations.take();
+        let iterations_max = self.cfg.iterations.max(1);
+        let mut best: Option<(f32, Vec<[f32; 4]>, bool)> = None;
+        let mut kept: Vec<Vec<[f32; 4]>> = Vec::new();
+        let mut elite_set: Vec<Vec<[f32; 4]>> = Vec::new();
+        let (mut iterations, mut evaluated) = (0, 0);
+        let knots = (h - 1).div_ceil(self.cfg.knot_steps) + 1;
+        for iteration in 0..iterations_max {
+            if !self.iteration_runs(iteration, recorded, started) {
+                break;
+            }
+            iterations += 1;
+            let size = ((n0 as f32 / icem.population_decay.powi(iteration as i32)).round()
+                as usize)
+                .max(2 * elites)
+                .max(1);
+            // The population: the carried-over sequences first, then fresh samples.
+            let mut population: Vec<Vec<[f32; 4]>> = Vec::with_capacity(size + 2);
+            let mut base_at = None;
+            if iteration == 0 {
+                population.extend(shifted.iter().cloned());
+                if let Some(b) = &base_sequence {
+                    base_at = Some(population.len());
+                    population.push(b.clone());
+                }
+            } else {
+                population.append(&mut kept);
+            }
+            if iteration + 1 == iterations_max {
+                population.push(self.mean.clone());
+            }
+            population.truncate(size);
+            let fresh = size - population.len();
+            for _ in 0..fresh {
+                // Colored noise per planned value at the knots, interpolated along the steps.
+                let noise: [Vec<f32>; 3] =
+                    std::array::from_fn(|_| colored_noise(knots, icem.noise_beta, &mut self.rng));
+                let seq = (0..h)
+                    .map(|t| {
+                        let (j, frac) = (
+                            t / self.cfg.knot_steps,
+                            (t % self.cfg.knot_steps) as f32 / self.cfg.knot_steps as f32,
+                        );
+                        let mut a = self.mean[t];
+                        for (v, k) in [(0usize, 0usize), (1, 1), (2, 3)] {
+                            let z = noise[v][j] * (1.0 - frac)
+                                + noise[v][(j + 1).min(knots - 1)] * frac;
+                            a[k] = (a[k] + std[t][k] * z).clamp(-bound, bound);
+                        }
+                        a
+                    })
+                    .collect();
+                population.push(seq);
+            }
+            let n = population.len();
+            let seqs: Vec<[f32; 4]> = population.iter().flatten().copied().collect();
+            let returns = self.evaluate(current, targets, &seqs, n, iteration as u64);
+            evaluated += n;
+            let mut order: Vec<usize> = (0..n).collect();
+            order.sort_by(|a, b| returns[*b].total_cmp(&returns[*a]));
+            let top = order[0];
+            if let Some(b) = base_at.filter(|b| *b < n) {
+                self.last_base_return = Some(returns[b]);
+            }
+            if best.as_ref().is_none_or(|(r, _, _)| returns[top] > *r) {
+                best = Some((returns[top], population[top].clone(), base_at == Some(top)));
+            }
+            let e = elites.min(n);
+            elite_set = order[..e].iter().map(|&c| population[c].clone()).collect();
+            for t in 0..h {
+                for k in [0usize, 1, 3] {
+                    let vals: Vec<f32> = elite_set.iter().map(|s| s[t][k]).collect();
+                    let m = vals.iter().sum::<f32>() / e as f32;
+                    let v = vals.iter().map(|x| (x - m).powi(2)).sum::<f32>() / e as f32;
+                    self.mean[t][k] = alpha * self.mean[t][k] + (1.0 - alpha) * m;
+                    std[t][k] = alpha * std[t][k] + (1.0 - alpha) * v.sqrt();
+                }
+            }
+            let keep = (icem.keep_elites * e as f32).ceil() as usize;
+            kept = elite_set.iter().take(keep).cloned().collect();
+        }
+        self.last_elites = elite_set;
+        self.last_iterations = iterations;
+        self.last_sequences = evaluated;
+        let (r, seq, is_base) = best.expect("at least one iteration ran");
+        self.last_best_return = r;
+        self.last_base_won = is_base;
+        seq[0]
+    }
+}
+
+/// `n` values of Gaussian noise with power spectrum ∝ 1/f^β (unit variance), drawn from `rng`:
+/// the `colorednoise` package's algorithm (Timmer & König 1995: Gaussian Fourier coefficients
+/// scaled by f^(−β/2), an inverse real DFT) written out directly, in f64 with libm's cosine
+/// and sine (the same bits on every CPU).
+pub fn colored_noise(n: usize, beta: f32, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    if n == 0 {
+        return Vec::new();
+    }
+    if n == 1 || beta == 0.0 {
+        return (0..n).map(|_| standard_normal(rng)).collect();
+    }
+    let half = n / 2;
+    let fmin = 1.0 / n as f64;
+    // Frequencies 0, 1/n, …, ⌊n/2⌋/n; the scale f^(−β/2), the zero frequency at fmin's.
+    let scale: Vec<f64> = (0..=half)
+        .map(|k| ((k as f64 / n as f64).max(fmin)).powf(-(beta as f64) / 2.0))
+        .collect();
+    // The variance of every y_t below (the same for all t): (2 s₀² + 4 Σ s_k² + 2 s²_{n/2}) / n²,
+    // the last for even n only. Dividing by its root gives unit variance, the mean included
+    // (the package's normalization leaves the zero frequency out, which for short horizons
+    // and β = 2 gives samples of variance ≈ 1.4).
+    let variance = (0..=half)
+        .map(|k| {
+            let weight = if k == 0 || (n.is_multiple_of(2) && k == half) {
+                2.0
+            } else {
+                4.0
+            };
+            weight * scale[k] * scale[k]
+        })
+        .sum::<f64>()
+        / (n * n) as f64;
+    let sigma = variance.sqrt();
+    let mut re: Vec<f64> = scale
+        .iter()
+        .map(|s| standard_normal(rng) as f64 * s)
+        .collect();
+    let mut im: Vec<f64> = scale
+        .iter()
+        .map(|s| standard_normal(rng) as f64 * s)
+        .collect();
+    if n.is_multiple_of(2) {
+        im[half] = 0.0;
+        re[half] *= std::f64::consts::SQRT_2;
+    }
+    im[0] = 0.0;
+    re[0] *= std::f64::consts::SQRT_2;
+    // The inverse real DFT: y_t = (1/n) Σ_k c_k (Re X_k cos(2πkt/n) − Im X_k sin(2πkt/n)),
+    // with c_k = 1 at 0 (and n/2 for even n), 2 elsewhere.
+    (0..n)
+        .map(|t| {
+            let mut y = 0.0;
+            for k in 0..=half {
+                let c = if k == 0 || (n.is_multiple_of(2) && k == half) {
+                    1.0
+                } else {
+                    2.0
+                };
+                let phase = 2.0 * std::f64::consts::PI * (k * t % n) as f64 / n as f64;
+                y += c * (re[k] * libm::cos(phase) - im[k] * libm::sin(phase));
+            }
+            (y / n as f64 / sigma) as f32
+        })
+        .collect()
 }
 
 /// What a plan's rollouts fly of the PID team with `residual`: its leader law after the
@@ -809,9 +1281,44 @@ impl MpcController {
 /// copies of it).
 struct BaseStep {
     law: LeaderLaw,
-    references: Vec<crate::control::pid::Reference>,
+    references: Vec<Reference>,
     before: TeamController,
     goal_m: Vec3,
+}
+
+impl BaseStep {
+    /// With a planned reference: where the plan starts, the leader's reference before this
+    /// step.
+    fn start(&self) -> Reference {
+        self.law.reference
+    }
+}
+
+/// [`ReferencePlan::advance`] of every row's reference (`reference`: position then velocity
+/// lanes) by the rows' planned accelerations (`plan`: x, y, z lanes).
+#[inline(always)]
+fn advance_reference_lanes(p: &ReferencePlan, reference: &mut [Lane], plan: &[Lane; 3], dt: f32) {
+    let (pos, vel) = reference.split_at_mut(3);
+    let max = p.max_speed_m_s;
+    for i in 0..LANES {
+        let (vx, vy, vz) = (
+            vel[0][i] + plan[0][i] * dt,
+            vel[1][i] + plan[1][i] * dt,
+            vel[2][i] + plan[2][i] * dt,
+        );
+        // glam's `clamp_length_max`.
+        let l2 = vx * vx + vy * vy + vz * vz;
+        let (vx, vy, vz) = if l2 > max * max {
+            let len = l2.sqrt();
+            (max * (vx / len), max * (vy / len), max * (vz / len))
+        } else {
+            (vx, vy, vz)
+        };
+        (vel[0][i], vel[1][i], vel[2][i]) = (vx, vy, vz);
+        pos[0][i] += vx * dt;
+        pos[1][i] += vy * dt;
+        pos[2][i] += vz * dt;
+    }
 }
 
 /// Adds a planned correction (roll, pitch, —, throttle) to a stick, within the stick's range.
@@ -832,8 +1339,11 @@ struct TileScratch {
     /// The rows' states in lanes, value after value (what the law, the reward and the update
     /// work on).
     lanes: Vec<Lane>,
-    /// The leader's planned roll, pitch and throttle of every row.
+    /// The leader's planned roll, pitch and throttle of every row (or its reference's
+    /// acceleration).
     plan: Vec<Lane>,
+    /// Every row's planned reference: position and velocity lanes (x, y, z each).
+    reference: Vec<Lane>,
     /// Every drone's stick of every row, `4·drone + value`.
     sticks: Vec<Lane>,
     /// Every row's summed reward.
@@ -922,6 +1432,7 @@ impl Rollouts<'_> {
         let TileScratch {
             lanes,
             plan,
+            reference,
             sticks,
             total,
             mean,
@@ -951,6 +1462,26 @@ impl Rollouts<'_> {
         inputs_t.resize(in_dim, [0.0; LANES]);
         inputs.resize(count * in_dim, 0.0);
         let plan: &mut [Lane; 3] = plan.as_mut_slice().try_into().expect("three plan lanes");
+        // A planned reference starts, in every row, at the leader's reference before the step.
+        let planned = match (mpc.cfg.reference_plan, &mpc.base_step) {
+            (Some(p), Some(b)) => {
+                let r = b.start();
+                reference.clear();
+                for v in [r.position_m, r.velocity_m_s] {
+                    reference.extend([[v.x; LANES], [v.y; LANES], [v.z; LANES]]);
+                }
+                Some(p)
+            }
+            _ => None,
+        };
+        // The stream of a row: its own, or its particle's (common random numbers).
+        let stream_of = |r: usize| -> u64 {
+            if mpc.cfg.common_noise {
+                (r % p) as u64
+            } else {
+                r as u64
+            }
+        };
         let (sn, an) = (&model.state_norm, &model.action_norm);
         let (dm, ds) = (&model.delta_norm.mean, &model.delta_norm.std);
         for t in 0..h {
@@ -960,7 +1491,22 @@ impl Rollouts<'_> {
                 let a = self.seqs[(r / p) * h + t];
                 (plan[0][i], plan[1][i], plan[2][i]) = (a[0], a[1], a[3]);
             }
-            let base = mpc.base_step.as_ref().map(|b| (&b.law, &b.references[t]));
+            if let Some(p) = planned {
+                advance_reference_lanes(&p, reference, plan, mpc.dt_s);
+            }
+            let base = mpc.base_step.as_ref().map(|b| {
+                let to = if planned.is_some() {
+                    let (pos, vel) = reference.split_at(3);
+                    LeaderReference::Rows {
+                        position: [&pos[0], &pos[1], &pos[2]],
+                        velocity: [&vel[0], &vel[1], &vel[2]],
+                        accel: [&plan[0], &plan[1], &plan[2]],
+                    }
+                } else {
+                    LeaderReference::Shared(&b.references[t])
+                };
+                (&b.law, to)
+            });
             mpc.imagined.joint_actions(lanes, plan, base, sticks);
             // Members and the network's normalized inputs: the features (positions relative to
             // the leader's, `dataset::relative_to_leader`) and `Normalizer::apply`, value by
@@ -969,7 +1515,7 @@ impl Rollouts<'_> {
                 member_of[i] = match mpc.cfg.propagation {
                     Propagation::TsInf => (r % p) % members,
                     Propagation::Ts1 => {
-                        streams::RowStream::new(step_key, r as u64).index(MEMBER_WORD, members)
+                        streams::RowStream::new(step_key, stream_of(r)).index(MEMBER_WORD, members)
                     }
                 };
             }
@@ -1070,9 +1616,11 @@ impl Rollouts<'_> {
             // Every row's normals, then the update: the next state is the mean plus σ times
             // the noise, `Normalizer::invert`ed, the angles wrapped.
             let row_streams: [streams::RowStream; LANES] = std::array::from_fn(|i| {
-                streams::RowStream::new(step_key, rows[i.min(count - 1)] as u64)
+                streams::RowStream::new(step_key, stream_of(rows[i.min(count - 1)]))
             });
-            streams::fill_normal_lanes(&row_streams, 0, noise);
+            if mpc.cfg.sample_noise {
+                streams::fill_normal_lanes(&row_streams, 0, noise);
+            }
             for j in 0..s_dim {
                 let (low, high_inv) = mpc.bound.of(j);
                 let (d_std, d_mean) = (ds[j], dm[j]);
@@ -1090,6 +1638,7 @@ impl Rollouts<'_> {
             mpc.imagined
                 .add_rewards(lanes, sticks, self.targets[t], &mut total[0]);
         }
+        mpc.imagined.add_terminal(lanes, mpc.goal_m, &mut total[0]);
         out.copy_from_slice(&total[0][..count]);
     }
 }
@@ -1109,11 +1658,33 @@ impl Controller for MpcController {
             team.reset();
         }
         self.base_step = None;
+        self.last_elites.clear();
         // A recorded iteration count is kept: a replayed switch into MPC resets the planner
         // after the count for that very step was given.
     }
 
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
+        if let (Some(team), Some(plan)) = (&self.base, self.cfg.reference_plan) {
+            // Plan the reference from the leader's present one (at the leader when none yet),
+            // then fly the PID team tracking the plan's first step.
+            let before = team.clone();
+            let start = team
+                .reference()
+                .unwrap_or_else(|| Reference::at(state.drones[self.leader].position_m));
+            self.base_step = Some(BaseStep {
+                law: team.leader_law_at(goal_m, start),
+                references: Vec::new(),
+                before,
+                goal_m,
+            });
+            let a = self.plan(state, goal_m);
+            let a = Vec3::new(a[0], a[1], a[3]);
+            let next = plan.advance(&start, a, self.dt_s);
+            if let Some(team) = &mut self.base {
+                team.act_with(state, goal_m, Some((next, a)), actions);
+            }
+            return;
+        }
         if let Some(team) = &mut self.base {
             let before = team.clone();
             team.act(state, goal_m, actions);
@@ -1141,6 +1712,9 @@ impl Controller for MpcController {
             "plans": self.plans,
             "best_expected_return": self.last_best_return,
             "iterations": self.last_iterations,
+            "sequences": self.last_sequences,
+            "base_won": self.last_base_won,
+            "base_return": self.last_base_return,
             "payload_correction_m": self.correction_m.to_array(),
         })
     }
@@ -1243,6 +1817,134 @@ mod tests {
         assert!(!fly(0.1), "a spread: corrections");
     }
 
+    /// Colored noise has unit variance; β = 2 makes neighbours alike, β = 0 leaves them
+    /// independent; the same seed gives the same draws.
+    #[test]
+    fn colored_noise_has_unit_variance_and_the_asked_correlation() {
+        let stats = |beta: f32, n: usize| {
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let (mut var, mut lag1, mut count) = (0.0f64, 0.0f64, 0.0f64);
+            for _ in 0..4000 {
+                let x = colored_noise(n, beta, &mut rng);
+                assert_eq!(x.len(), n);
+                var += x.iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / n as f64;
+                lag1 +=
+                    x.windows(2).map(|w| w[0] as f64 * w[1] as f64).sum::<f64>() / (n - 1) as f64;
+                count += 1.0;
+            }
+            (var / count, lag1 / count)
+        };
+        for n in [7, 8, 30] {
+            let (var, lag1) = stats(2.0, n);
+            assert!((var - 1.0).abs() < 0.1, "β 2, n {n}: variance {var}");
+            assert!(lag1 > 0.5, "β 2, n {n}: lag-1 correlation {lag1}");
+            let (var, lag1) = stats(0.0, n);
+            assert!((var - 1.0).abs() < 0.05, "β 0, n {n}: variance {var}");
+            assert!(lag1.abs() < 0.05, "β 0, n {n}: lag-1 correlation {lag1}");
+        }
+        let draw = || colored_noise(9, 2.0, &mut ChaCha8Rng::seed_from_u64(3));
+        assert_eq!(draw(), draw());
+    }
+
+    /// With common random numbers the same sequence twice in a population gets the same
+    /// return, in every iteration; without, each row has its own draws.
+    #[test]
+    fn common_random_numbers_give_every_sequence_the_same_noise() {
+        let s = Scenario::embedded_default();
+        let model = Ensemble::random(45, 12, 3, true, &[24], 3, 2);
+        let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+        let goal = Vec3::new(2.0, 1.0, 2.5);
+        let returns = |common_noise: bool| {
+            let cfg = PlannerConfig {
+                common_noise,
+                horizon: 6,
+                particles: 4,
+                ..PlannerConfig::default()
+            };
+            let mut mpc = MpcController::new(&s, model.clone(), cfg).unwrap();
+            let targets = mpc.targets(&state, goal);
+            let seq = [[0.1f32, -0.2, 0.0, 0.05]; 6];
+            let seqs: Vec<[f32; 4]> = seq.iter().chain(seq.iter()).copied().collect();
+            let a = mpc.evaluate(&state.to_vector(), &targets, &seqs, 2, 0);
+            let b = mpc.evaluate(&state.to_vector(), &targets, &seqs, 2, 1);
+            (a, b)
+        };
+        let (a, b) = returns(true);
+        assert_eq!(a[0].to_bits(), a[1].to_bits());
+        assert_eq!(a, b, "the same noise in every iteration");
+        let (a, _) = returns(false);
+        assert_ne!(a[0].to_bits(), a[1].to_bits());
+    }
+
+    /// iCEM on corrections with the PID team injected: with no spread it flies the PID team's
+    /// sticks exactly; with a spread, its plan's expected return is never below the PID's own
+    /// under the model, and the diagnostics say when the PID's closed loop won.
+    #[test]
+    fn icem_with_the_pid_injected_is_never_worse_than_the_pid_under_the_model() {
+        let s = Scenario::embedded_default();
+        let model = Ensemble::random(45, 12, 3, true, &[32], 2, 4);
+        let cfg = |tilt: f32| PlannerConfig {
+            optimizer: Optimizer::Icem,
+            residual: Some(ResidualSpread {
+                tilt,
+                throttle: tilt,
+            }),
+            inject_base: true,
+            horizon: 8,
+            knot_steps: 3,
+            sequences: 12,
+            elites: 3,
+            particles: 2,
+            iterations: 3,
+            ..PlannerConfig::for_scenario(&s, 7)
+        };
+        let mut mpc = MpcController::new(&s, model.clone(), cfg(0.0)).unwrap();
+        let mut pid = TeamController::new(&s);
+        let mut sims = [
+            crate::sim::Simulation::new(&s, 11).unwrap(),
+            crate::sim::Simulation::new(&s, 11).unwrap(),
+        ];
+        let goal = Vec3::new(2.0, -1.0, 2.5);
+        let mut sticks = vec![vec![Stick::from_array([0.0; 4]); 3]; 2];
+        for _ in 0..20 {
+            let state = sims[0].true_state();
+            mpc.act(&state, goal, &mut sticks[0]);
+            pid.act(&sims[1].true_state(), goal, &mut sticks[1]);
+            let bits = |v: &[Stick]| -> Vec<u32> {
+                v.iter()
+                    .flat_map(|s| s.to_array().map(f32::to_bits))
+                    .collect()
+            };
+            assert_eq!(bits(&sticks[0]), bits(&sticks[1]));
+            for k in 0..2 {
+                sims[k].step_control(&sticks[k]).unwrap();
+            }
+        }
+        let mut mpc = MpcController::new(&s, model, cfg(0.3)).unwrap();
+        let mut sim = crate::sim::Simulation::new(&s, 11).unwrap();
+        let (mut won, mut lost) = (0, 0);
+        for _ in 0..15 {
+            let state = sim.true_state();
+            let mut actions = vec![Stick::from_array([0.0; 4]); 3];
+            mpc.act(&state, goal, &mut actions);
+            let d = mpc.diagnostics();
+            let base = d["base_return"].as_f64().expect("the PID's return") as f32;
+            assert!(
+                mpc.last_best_return() >= base,
+                "{} < {base}",
+                mpc.last_best_return()
+            );
+            if d["base_won"] == true {
+                assert_eq!(mpc.last_best_return(), base);
+                won += 1;
+            } else {
+                lost += 1;
+            }
+            sim.step_control(&actions).unwrap();
+        }
+        assert!(lost > 0, "a spread finds something ({won} won)");
+    }
+
     #[test]
     fn a_reference_leads_from_the_payload_to_the_goal_within_its_limits() {
         let s = Scenario::embedded_default();
@@ -1340,19 +2042,23 @@ mod tests {
     fn plans_are_the_same_bits_on_every_thread_count_and_kernel_path() {
         // Odd sizes: tiles, row groups and vector widths all have remainders.
         let model = Ensemble::random(45, 12, 3, true, &[40, 24], 3, 11);
-        for (optimizer, propagation) in [
-            (Optimizer::Cem, Propagation::TsInf),
-            (Optimizer::Cem, Propagation::Ts1),
-            (Optimizer::Random, Propagation::TsInf),
+        for (optimizer, propagation, version) in [
+            (Optimizer::Cem, Propagation::TsInf, 3),
+            (Optimizer::Cem, Propagation::Ts1, 3),
+            (Optimizer::Random, Propagation::TsInf, 3),
+            (Optimizer::Cem, Propagation::Ts1, 4),
+            (Optimizer::Icem, Propagation::TsInf, 4),
         ] {
             let cfg = PlannerConfig {
                 optimizer,
                 propagation,
+                version,
                 horizon: 4,
                 sequences: 37,
                 particles: 5,
                 elites: 6,
                 iterations: 2,
+                knot_steps: if optimizer == Optimizer::Icem { 2 } else { 1 },
                 ..PlannerConfig::default()
             };
             let reference = plan_bits(&model, &cfg, KernelPath::Scalar, 1);

@@ -297,6 +297,17 @@ pub struct MetricsMsg {
     pub wind_m_s: [F32; 3],
     /// Whether each cable is taut.
     pub cables_taut: Vec<bool>,
+    /// The payload's pendulum angle under the team, degrees (absent in recordings made before
+    /// it existed).
+    #[serde(default)]
+    pub pendulum_deg: Option<F32>,
+    /// Speed of the carried point, m/s.
+    #[serde(default)]
+    pub carried_speed_m_s: Option<F32>,
+    /// Since when the carried point has stayed within the settle radius, s (null while it is
+    /// outside): the episode's `settle_s` if it stays.
+    #[serde(default)]
+    pub settled_since_s: Option<f64>,
 }
 
 impl MetricsMsg {
@@ -306,6 +317,8 @@ impl MetricsMsg {
             swing_deg: self.swing_deg.iter().map(|x| x.0).collect(),
             formation_error_m: self.formation_error_m.iter().map(|x| x.0).collect(),
             goal_error_m: self.goal_error_m.0,
+            pendulum_deg: self.pendulum_deg.map_or(f32::NAN, |x| x.0),
+            carried_speed_m_s: self.carried_speed_m_s.map_or(f32::NAN, |x| x.0),
         }
     }
 
@@ -332,6 +345,9 @@ impl MetricsMsg {
             goal_m: wide(r.goal_m),
             wind_m_s: wide(r.wind_m_s),
             cables_taut: r.cables_taut.clone(),
+            pendulum_deg: Some(F32(r.metrics.pendulum_deg)),
+            carried_speed_m_s: Some(F32(r.metrics.carried_speed_m_s)),
+            settled_since_s: r.settled_since_s,
         }
     }
 }

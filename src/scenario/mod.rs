@@ -313,6 +313,9 @@ pub struct EpisodeConfig {
     pub success_radius_m: f32,
     /// ... held for this long, s.
     pub success_hold_s: f32,
+    /// The carried point has settled once it stays within this distance of the goal to the
+    /// episode's end, m (the transport metric `settle_s`).
+    pub settle_radius_m: f32,
     /// End the episode as soon as it has succeeded (otherwise fly on to the time-out).
     pub stop_on_success: bool,
 }
@@ -388,6 +391,24 @@ pub struct RewardConfig {
     pub position_scale_m: f32,
     /// Velocities are divided by this before squaring, m/s.
     pub velocity_scale_m_s: f32,
+    /// Weight of the payload's squared pendulum angle under the team (from the drones'
+    /// centroid, the static splay left out), per rad².
+    pub pendulum_weight: f32,
+    /// Weight of the pendulum's squared rate: the payload's horizontal velocity relative to the
+    /// drones' centroid over the hover pendulum length, per (rad/s)².
+    pub pendulum_rate_weight: f32,
+    /// Weight of the carried point's squared velocity error (over `velocity_scale_m_s`) from an
+    /// approach field: toward the goal at `approach_gain_1_s` × its distance, at most
+    /// `approach_speed_m_s` — fast far away, slowing to rest at the goal.
+    pub approach_weight: f32,
+    /// The approach field's top speed, m/s.
+    pub approach_speed_m_s: f32,
+    /// The approach field's speed per metre of distance near the goal, 1/s.
+    pub approach_gain_1_s: f32,
+    /// A planner's terminal cost, at the end of its horizon only (not in an episode's return):
+    /// the carried point's kinetic energy plus the pendulum's energy relative to the team, per
+    /// unit mass, over ½ `velocity_scale_m_s`².
+    pub terminal_weight: f32,
 }
 
 /// Gains of one PID loop.
@@ -589,10 +610,14 @@ impl Scenario {
     /// sessions replay as they flew.
     pub fn from_recorded_toml(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
         /// Fields added after recordings began, with the value that means "not there".
-        const ADDED_LATER: [(&str, &str, f64); 3] = [
+        const ADDED_LATER: [(&str, &str, f64); 7] = [
             ("reward", "proximity_weight", 0.0),
             ("reward", "leader_weight", 0.0),
             ("reward", "precision_weight", 0.0),
+            ("reward", "pendulum_weight", 0.0),
+            ("reward", "pendulum_rate_weight", 0.0),
+            ("reward", "approach_weight", 0.0),
+            ("reward", "terminal_weight", 0.0),
         ];
         let Ok(mut table) = text.parse::<toml::Table>() else {
             return Scenario::from_toml_str(text, file);
@@ -915,6 +940,7 @@ impl Scenario {
         }
         positive("episode.success_radius_m", e.success_radius_m)?;
         non_negative("episode.success_hold_s", e.success_hold_s)?;
+        positive("episode.settle_radius_m", e.settle_radius_m)?;
 
         let g = &self.goal;
         let inside =
@@ -976,9 +1002,15 @@ impl Scenario {
             ("reward.formation_weight", rw.formation_weight),
             ("reward.proximity_weight", rw.proximity_weight),
             ("reward.leader_weight", rw.leader_weight),
+            ("reward.pendulum_weight", rw.pendulum_weight),
+            ("reward.pendulum_rate_weight", rw.pendulum_rate_weight),
+            ("reward.approach_weight", rw.approach_weight),
+            ("reward.terminal_weight", rw.terminal_weight),
         ] {
             non_negative(field, v)?;
         }
+        positive("reward.approach_speed_m_s", rw.approach_speed_m_s)?;
+        positive("reward.approach_gain_1_s", rw.approach_gain_1_s)?;
         positive("reward.position_scale_m", rw.position_scale_m)?;
         positive("reward.precision_radius_m", rw.precision_radius_m)?;
         positive("reward.velocity_scale_m_s", rw.velocity_scale_m_s)?;

@@ -1,5 +1,5 @@
-//! A sweep's summary: per grid cell, success, held at end, final error and swing with their
-//! spread over seeds; as a table, JSON and an SVG plot.
+//! A sweep's summary: per grid cell, success, held at end, settle time, pendulum, tail speed,
+//! final error and swing with their spread over seeds; as a table, JSON and an SVG plot.
 
 use super::{cell_name, JobResult, SweepError};
 use serde::Serialize;
@@ -47,6 +47,12 @@ pub struct CellSummary {
     pub success: Spread,
     /// Share held at the end.
     pub held_at_end: Spread,
+    /// Settle time, s (fly): when the carried point last left the settle radius.
+    pub settle_s: Option<Spread>,
+    /// Largest pendulum angle of each episode, degrees (fly).
+    pub pendulum_max_deg: Option<Spread>,
+    /// Speed RMS over each episode's last 5 s, m/s (fly).
+    pub tail_speed_rms_m_s: Option<Spread>,
     /// Final payload error, m.
     pub final_error_m: Option<Spread>,
     /// Largest swing of each episode, degrees (fly).
@@ -100,6 +106,9 @@ pub fn summarize(results: &[&JobResult]) -> Vec<CellSummary> {
                 })
             });
             let swing = collect(&|r| number(&r.result, "max_swing_deg"));
+            let settle = collect(&|r| number(&r.result, "settle_s"));
+            let pendulum = collect(&|r| number(&r.result, "pendulum_max_deg"));
+            let tail = collect(&|r| number(&r.result, "tail_speed_rms_m_s"));
             let detected = collect(&|r| number(&r.result, "detected_after_s"));
             let zero = Spread {
                 mean: 0.0,
@@ -111,6 +120,9 @@ pub fn summarize(results: &[&JobResult]) -> Vec<CellSummary> {
                 jobs: rs.len(),
                 success: Spread::of(&success).unwrap_or(zero),
                 held_at_end: Spread::of(&held).unwrap_or(zero),
+                settle_s: Spread::of(&settle),
+                pendulum_max_deg: Spread::of(&pendulum),
+                tail_speed_rms_m_s: Spread::of(&tail),
                 final_error_m: Spread::of(&final_error),
                 max_swing_deg: Spread::of(&swing),
                 detected_after_s: Spread::of(&detected),
@@ -120,32 +132,35 @@ pub fn summarize(results: &[&JobResult]) -> Vec<CellSummary> {
         .collect()
 }
 
-/// The summary as a Markdown table.
+/// The summary as a Markdown table: settle time first, then pendulum, tail speed, final error
+/// and swing (mean ± sample standard deviation over the cell's jobs).
 pub fn table(cells: &[CellSummary]) -> String {
     let detection = cells.iter().any(|c| c.detected_after_s.is_some());
-    let mut out =
-        String::from("| cell | jobs | success | held at end | final error (m) | max swing (°) |");
+    let mut out = String::from(
+        "| cell | jobs | success | held at end | settle (s) | pendulum max (°) | tail speed (m/s) \
+         | final error (m) | max swing (°) |",
+    );
     out.push_str(if detection {
         " detection (s) |\n"
     } else {
         "\n"
     });
-    out.push_str(if detection {
-        "|---|---|---|---|---|---|---|\n"
-    } else {
-        "|---|---|---|---|---|---|\n"
-    });
+    out.push_str(&"|---".repeat(9 + usize::from(detection)));
+    out.push_str("|\n");
     let spread = |s: &Option<Spread>, digits: usize| match s {
         Some(s) => format!("{:.d$} ± {:.d$}", s.mean, s.std, d = digits),
         None => "–".into(),
     };
     for c in cells {
         out.push_str(&format!(
-            "| {} | {} | {:.0} % | {:.0} % | {} | {} |",
+            "| {} | {} | {:.0} % | {:.0} % | {} | {} | {} | {} | {} |",
             c.cell,
             c.jobs,
             100.0 * c.success.mean,
             100.0 * c.held_at_end.mean,
+            spread(&c.settle_s, 2),
+            spread(&c.pendulum_max_deg, 1),
+            spread(&c.tail_speed_rms_m_s, 3),
             spread(&c.final_error_m, 3),
             spread(&c.max_swing_deg, 1),
         ));
@@ -157,19 +172,20 @@ pub fn table(cells: &[CellSummary]) -> String {
     out
 }
 
-/// Draws success and final error (mean ± one standard deviation over seeds) against the cells
-/// as an SVG file.
+/// Draws success, settle time and final error (mean ± one standard deviation over seeds) against
+/// the cells as an SVG file.
 pub fn plot(cells: &[CellSummary], title: &str, path: &Path) -> Result<(), SweepError> {
     use plotters::prelude::*;
     let err = |e: &dyn std::fmt::Display| SweepError::Other(format!("{}: {e}", path.display()));
     let n = cells.len().max(1);
     let width = (220 + 110 * n as u32).clamp(640, 1800);
-    let root = SVGBackend::new(path, (width, 720)).into_drawing_area();
+    let root = SVGBackend::new(path, (width, 1060)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let root = root
         .titled(title, ("sans-serif", 22))
         .map_err(|e| err(&e))?;
-    let (top, bottom) = root.split_vertically(340);
+    let (top, rest) = root.split_vertically(340);
+    let (middle, bottom) = rest.split_vertically(340);
     let labels: Vec<String> = cells.iter().map(|c| c.cell.clone()).collect();
     let x_label = |x: &f64| -> String {
         let i = x.round();
@@ -180,9 +196,11 @@ pub fn plot(cells: &[CellSummary], title: &str, path: &Path) -> Result<(), Sweep
         }
     };
     let success: Vec<Option<Spread>> = cells.iter().map(|c| Some(c.success)).collect();
+    let settle: Vec<Option<Spread>> = cells.iter().map(|c| c.settle_s).collect();
     let error: Vec<Option<Spread>> = cells.iter().map(|c| c.final_error_m).collect();
     let panels = [
         (&top, "success (share of episodes)", success),
+        (&middle, "settle time, s (mean ± std)", settle),
         (&bottom, "final error, m (mean ± std)", error),
     ];
     for (area, caption, values) in panels {
@@ -256,7 +274,8 @@ mod tests {
             sha256: String::new(),
             result: serde_json::json!({
                 "success": success, "held_at_end": true,
-                "final_payload_error_m": error, "max_swing_deg": 10.0
+                "final_payload_error_m": error, "max_swing_deg": 10.0,
+                "settle_s": 10.0 * error, "pendulum_max_deg": 4.0, "tail_speed_rms_m_s": 0.05
             }),
         }
     }
@@ -281,7 +300,10 @@ mod tests {
         assert_eq!(cells[1].final_error_m.unwrap().std, 0.0);
         let t = table(&cells);
         assert!(
-            t.contains("| controller=mpc | 2 | 50 % | 100 % | 0.200 ± 0.141 | 10.0 ± 0.0 |"),
+            t.contains(
+                "| controller=mpc | 2 | 50 % | 100 % | 2.00 ± 1.41 | 4.0 ± 0.0 | 0.050 ± 0.000 \
+                 | 0.200 ± 0.141 | 10.0 ± 0.0 |"
+            ),
             "{t}"
         );
         let dir = tempfile::tempdir().unwrap();

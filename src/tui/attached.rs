@@ -164,6 +164,7 @@ pub fn run_attached(
                             &cables,
                             m.cables_taut.clone(),
                         );
+                        d.settled_since_s = m.settled_since_s;
                     }
                     _ => {}
                 }

@@ -20,8 +20,8 @@ pub struct Sample {
     pub time_s: f64,
     /// Mean follower formation error, m.
     pub formation_error_m: f64,
-    /// Largest cable swing, degrees.
-    pub swing_deg: f64,
+    /// The payload's pendulum angle under the team, degrees.
+    pub pendulum_deg: f64,
     /// Reward of the step.
     pub reward: f64,
 }
@@ -84,6 +84,8 @@ pub struct Dashboard {
     pub teleop_axes: [f32; 4],
     /// Latest metrics.
     pub metrics: Option<StepMetrics>,
+    /// Since when the carried point has stayed within the settle radius, s (None: outside).
+    pub settled_since_s: Option<f64>,
     /// Return so far.
     pub return_: f64,
     /// A message for the operator (mode refused, episode ended, ...).
@@ -127,6 +129,7 @@ impl Dashboard {
             selected: scenario.team.leader,
             teleop_axes: [0.0; 4],
             metrics: None,
+            settled_since_s: None,
             return_: 0.0,
             message: String::new(),
             bounds_m: (
@@ -157,6 +160,7 @@ impl Dashboard {
         self.trail.clear();
         self.history.clear();
         self.metrics = None;
+        self.settled_since_s = None;
         self.goal_m = goal_m;
         self.cables = cable_segments(&state, cables);
         self.state = state;
@@ -187,7 +191,14 @@ impl Dashboard {
         self.history.push_back(Sample {
             time_s,
             formation_error_m: metrics.mean_follower_error_m(self.leader) as f64,
-            swing_deg: metrics.max_swing_deg() as f64,
+            pendulum_deg: if metrics.pendulum_deg.is_finite() {
+                metrics.pendulum_deg as f64
+            } else {
+                // A recording made before the metric existed: from the state.
+                let holding = vec![true; state.drones.len()];
+                crate::metrics::pendulum_angle_rad(&state, &holding)
+                    .map_or(0.0, |a| a.to_degrees() as f64)
+            },
             reward: reward as f64,
         });
         while self
@@ -257,6 +268,7 @@ impl Dashboard {
             cables,
             r.cables_taut.clone(),
         );
+        self.settled_since_s = r.settled_since_s;
     }
 }
 

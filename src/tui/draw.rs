@@ -262,7 +262,7 @@ fn draw_charts(frame: &mut Frame, area: Rect, d: &Dashboard) {
             .collect()
     };
     let formation = series(|s| s.formation_error_m);
-    let swing = series(|s| s.swing_deg);
+    let pendulum = series(|s| s.pendulum_deg);
     let reward = series(|s| s.reward);
     chart(
         frame,
@@ -276,8 +276,8 @@ fn draw_charts(frame: &mut Frame, area: Rect, d: &Dashboard) {
     chart(
         frame,
         b,
-        "max swing °",
-        &swing,
+        "pendulum °",
+        &pendulum,
         [t0, t1],
         Color::Yellow,
         false,
@@ -346,6 +346,10 @@ fn draw_status(frame: &mut Frame, area: Rect, d: &Dashboard) {
         ),
         None => ("–".into(), "–".into(), "–".into()),
     };
+    let settled = match d.settled_since_s {
+        Some(t) => format!("settled {t:.1} s"),
+        None => "settling".into(),
+    };
     let [ax_r, ax_p, ax_y, ax_c] = d.teleop_axes;
     let grey = Style::default().fg(Color::DarkGray);
     let recording = std::path::Path::new(&d.recording)
@@ -361,7 +365,9 @@ fn draw_status(frame: &mut Frame, area: Rect, d: &Dashboard) {
                 d.realtime_factor, d.speed, d.planning_ms, d.return_
             )),
         ]),
-        Line::from(format!("{lead}  goal err {goal_err}  swing {swing}  formation {formation}")),
+        Line::from(format!(
+            "goal err {goal_err} · {settled} · cable swing {swing} · formation {formation} · {lead}"
+        )),
         Line::from(vec![
             Span::styled("learning ", grey),
             Span::raw(d.learning.clone()),

@@ -36,6 +36,8 @@ pub struct ReplayFrame {
     pub goal_m: Vec3,
     /// Taut cables.
     pub cables_taut: Vec<bool>,
+    /// Since when the carried point had stayed within the settle radius, s.
+    pub settled_since_s: Option<f64>,
     /// The controller that flew it.
     pub controller: String,
 }
@@ -91,11 +93,14 @@ impl Player {
                         swing_deg: Vec::new(),
                         formation_error_m: Vec::new(),
                         goal_error_m: f32::NAN,
+                        pendulum_deg: f32::NAN,
+                        carried_speed_m_s: f32::NAN,
                     }),
                     reward: r.map(|r| r.reward.0).unwrap_or(f32::NAN),
                     return_: r.map(|r| r.return_.0).unwrap_or(f32::NAN),
                     goal_m: m.map(|m| m.goal()).unwrap_or(Vec3::ZERO),
                     cables_taut: m.map(|m| m.cables_taut.clone()).unwrap_or_default(),
+                    settled_since_s: m.and_then(|m| m.settled_since_s),
                     controller: actions
                         .get(&key(s.episode, s.step))
                         .map(|a| a.controller.clone())
@@ -148,6 +153,7 @@ impl Player {
                 &self.cables,
                 f.cables_taut.clone(),
             );
+            d.settled_since_s = f.settled_since_s;
         }
         d.message = format!("flown by {}", frame.controller.to_uppercase());
         d.replay_position = Some((index + 1, self.frames.len()));
