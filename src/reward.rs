@@ -90,12 +90,17 @@ impl RewardModel {
     fn motion_cost(&self, state: &TeamState, goal_m: Vec3) -> f32 {
         let c = &self.cfg;
         let mut cost = 0.0;
-        let pendulum = c.pendulum_weight != 0.0 || c.pendulum_rate_weight != 0.0;
+        let pendulum = c.pendulum_weight != 0.0
+            || c.pendulum_rate_weight != 0.0
+            || c.pendulum_excess_weight != 0.0;
         if pendulum && c.kind != RewardKind::Navigation {
             if let Some((angle, rel)) = pendulum_of(state) {
                 let rate_sq =
                     rel.length_squared() / (self.pendulum_length_m * self.pendulum_length_m);
-                cost += c.pendulum_weight * angle * angle + c.pendulum_rate_weight * rate_sq;
+                let excess = (angle - c.pendulum_limit_deg.to_radians()).max(0.0);
+                cost += c.pendulum_weight * angle * angle
+                    + c.pendulum_rate_weight * rate_sq
+                    + c.pendulum_excess_weight * excess * excess;
             }
         }
         if c.approach_weight != 0.0 {
@@ -273,5 +278,42 @@ mod tests {
         let steep = at(0.2) - at(0.4);
         let flat = quadratic(0.2) - quadratic(0.4);
         assert!(steep > 30.0 * flat, "{steep} vs {flat}");
+    }
+    #[test]
+    fn the_pendulum_limit_is_free_below_it_and_quadratic_above() {
+        // Drones at the origin, the payload 2 m down and `x` m aside: a known angle.
+        let cost = |x: f32, cfg: &RewardConfig| {
+            let s = Scenario {
+                reward: cfg.clone(),
+                ..Scenario::default()
+            };
+            let model = RewardModel::new(&s, CableGeometry::nominal(&s).unwrap());
+            let dim = state_dim(s.team.drones, s.payload.enabled);
+            let mut state = TeamState::from_vector(&vec![0.0; dim], s.team.drones, true).unwrap();
+            state.payload.as_mut().unwrap().position_m = Vec3::new(x, 0.0, -2.0);
+            let goal = state.payload.as_ref().unwrap().position_m;
+            model.motion_cost(&state, goal)
+        };
+        let limited = RewardConfig {
+            pendulum_excess_weight: 100.0,
+            pendulum_limit_deg: 10.0,
+            ..RewardConfig::default()
+        };
+        let below = 2.0 * 9f32.to_radians().tan();
+        assert_eq!(cost(below, &limited), 0.0);
+        let above = 2.0 * 20f32.to_radians().tan();
+        let want = 100.0 * 10f32.to_radians().powi(2);
+        assert!(
+            (cost(above, &limited) - want).abs() < 1e-3 * want,
+            "{}",
+            cost(above, &limited)
+        );
+        // The plain angle term, for comparison: θ² everywhere.
+        let plain = RewardConfig {
+            pendulum_weight: 1.0,
+            ..RewardConfig::default()
+        };
+        let want = 20f32.to_radians().powi(2);
+        assert!((cost(above, &plain) - want).abs() < 1e-3 * want);
     }
 }

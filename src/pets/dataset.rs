@@ -86,18 +86,46 @@ pub fn state_delta(state: &[f32], next: &[f32], drones: usize) -> Vec<f32> {
 }
 
 /// A stable hash of the scenario's text (FNV-1a), stored with datasets and models. The episode
-/// section (length, success and settle rules) is left out: it changes nothing a model learns
-/// (`learn --episode-s` and `fly --duration` shorten episodes of the same world).
+/// length is left out: it changes nothing a model learns (`learn --episode-s` and
+/// `fly --duration` shorten episodes of the same world).
 pub fn scenario_hash(s: &Scenario) -> u64 {
+    /// Fields added after models were shipped that do not change the dynamics (how an episode
+    /// is scored, reward terms): left out of the text, so the models learned before them still
+    /// match.
+    const UNHASHED: [(&str, &str); 9] = [
+        ("episode", "settle_radius_m"),
+        ("reward", "pendulum_weight"),
+        ("reward", "pendulum_rate_weight"),
+        ("reward", "pendulum_excess_weight"),
+        ("reward", "pendulum_limit_deg"),
+        ("reward", "approach_weight"),
+        ("reward", "approach_speed_m_s"),
+        ("reward", "approach_gain_1_s"),
+        ("reward", "terminal_weight"),
+    ];
     let mut canonical = s.clone();
-    canonical.episode = Scenario::default().episode;
+    canonical.episode.duration_s = Scenario::default().episode.duration_s;
     // Failures and the response to them do not change the dynamics a model learns.
     canonical.faults.clear();
     canonical.failover = Scenario::default().failover;
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in canonical.to_toml_string().bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
+    let mut section = "";
+    for line in canonical.to_toml_string().split_inclusive('\n') {
+        if let Some(name) = line
+            .trim()
+            .strip_prefix('[')
+            .and_then(|l| l.strip_suffix(']'))
+        {
+            section = name;
+        } else if let Some((key, _)) = line.split_once(" = ") {
+            if UNHASHED.contains(&(section, key.trim())) {
+                continue;
+            }
+        }
+        for b in line.bytes() {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
     }
     h
 }
@@ -499,6 +527,27 @@ mod tests {
         let mut heavier = s.clone();
         heavier.payload.mass_kg += 0.1;
         assert_ne!(scenario_hash(&s), scenario_hash(&heavier));
+        // Scoring fields added later stay out, so models shipped before them still match.
+        let mut scored = s.clone();
+        scored.episode.settle_radius_m = 0.5;
+        scored.reward.pendulum_weight = 3.0;
+        scored.reward.terminal_weight = 1.0;
+        assert_eq!(scenario_hash(&s), scenario_hash(&scored));
+    }
+
+    #[test]
+    fn shipped_models_match_their_scenarios() {
+        // Regression: adding the transport fields had changed every scenario's hash, and every
+        // shipped model then said it was learned on another version of its scenario.
+        for name in ["single", "single_payload", "default"] {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join(format!("scenarios/{name}.toml"));
+            let s = Scenario::from_file(&path).unwrap();
+            let model = crate::pets::model::Ensemble::shipped(name)
+                .unwrap()
+                .unwrap();
+            assert!(model.same_scenario(&s), "{name}");
+        }
     }
 
     #[test]

@@ -274,7 +274,9 @@ impl ImaginedTeam {
     fn sub_motion_cost(&self, state: &[Lane], goal: Vec3, acc: &mut Lane) {
         let r = &self.reward;
         let c = &r.cfg;
-        let pendulum = (c.pendulum_weight != 0.0 || c.pendulum_rate_weight != 0.0)
+        let pendulum = (c.pendulum_weight != 0.0
+            || c.pendulum_rate_weight != 0.0
+            || c.pendulum_excess_weight != 0.0)
             && self.payload
             && c.kind != RewardKind::Navigation;
         if pendulum {
@@ -282,9 +284,12 @@ impl ImaginedTeam {
             let mut angle = [0.0f32; LANES];
             let mut rate_sq = [0.0f32; LANES];
             self.pendulum_lanes(state, &mut angle, &mut rate_sq);
+            let limit = c.pendulum_limit_deg.to_radians();
             for i in 0..LANES {
+                let excess = (angle[i] - limit).max(0.0);
                 acc[i] -= c.pendulum_weight * angle[i] * angle[i]
-                    + c.pendulum_rate_weight * (rate_sq[i] * inv_len_sq);
+                    + c.pendulum_rate_weight * (rate_sq[i] * inv_len_sq)
+                    + c.pendulum_excess_weight * excess * excess;
             }
         }
         if c.approach_weight != 0.0 {
@@ -829,6 +834,8 @@ mod tests {
             s.reward.precision_weight = 0.5;
             s.reward.pendulum_weight = 2.0;
             s.reward.pendulum_rate_weight = 0.3;
+            s.reward.pendulum_excess_weight = 50.0;
+            s.reward.pendulum_limit_deg = 2.0;
             s.reward.approach_weight = 0.4;
             s.reward.terminal_weight = 1.5;
             kinds.push(s);

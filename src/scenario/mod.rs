@@ -397,6 +397,11 @@ pub struct RewardConfig {
     /// Weight of the pendulum's squared rate: the payload's horizontal velocity relative to the
     /// drones' centroid over the hover pendulum length, per (rad/s)².
     pub pendulum_rate_weight: f32,
+    /// Weight of the pendulum angle's squared excess over `pendulum_limit_deg`, per rad²: a soft
+    /// limit on the swing, free below it.
+    pub pendulum_excess_weight: f32,
+    /// Where `pendulum_excess_weight` starts, degrees.
+    pub pendulum_limit_deg: f32,
     /// Weight of the carried point's squared velocity error (over `velocity_scale_m_s`) from an
     /// approach field: toward the goal at `approach_gain_1_s` × its distance, at most
     /// `approach_speed_m_s` — fast far away, slowing to rest at the goal.
@@ -610,12 +615,14 @@ impl Scenario {
     /// sessions replay as they flew.
     pub fn from_recorded_toml(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
         /// Fields added after recordings began, with the value that means "not there".
-        const ADDED_LATER: [(&str, &str, f64); 7] = [
+        const ADDED_LATER: [(&str, &str, f64); 9] = [
             ("reward", "proximity_weight", 0.0),
             ("reward", "leader_weight", 0.0),
             ("reward", "precision_weight", 0.0),
             ("reward", "pendulum_weight", 0.0),
             ("reward", "pendulum_rate_weight", 0.0),
+            ("reward", "pendulum_excess_weight", 0.0),
+            ("reward", "pendulum_limit_deg", 90.0),
             ("reward", "approach_weight", 0.0),
             ("reward", "terminal_weight", 0.0),
         ];
@@ -1004,11 +1011,13 @@ impl Scenario {
             ("reward.leader_weight", rw.leader_weight),
             ("reward.pendulum_weight", rw.pendulum_weight),
             ("reward.pendulum_rate_weight", rw.pendulum_rate_weight),
+            ("reward.pendulum_excess_weight", rw.pendulum_excess_weight),
             ("reward.approach_weight", rw.approach_weight),
             ("reward.terminal_weight", rw.terminal_weight),
         ] {
             non_negative(field, v)?;
         }
+        positive("reward.pendulum_limit_deg", rw.pendulum_limit_deg)?;
         positive("reward.approach_speed_m_s", rw.approach_speed_m_s)?;
         positive("reward.approach_gain_1_s", rw.approach_gain_1_s)?;
         positive("reward.position_scale_m", rw.position_scale_m)?;
