@@ -540,8 +540,7 @@ mod tests {
         // Regression: adding the transport fields had changed every scenario's hash, and every
         // shipped model then said it was learned on another version of its scenario.
         for name in ["single", "single_payload", "default"] {
-            let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join(format!("scenarios/{name}.toml"));
+            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("scenarios/{name}.toml"));
             let s = Scenario::from_file(&path).unwrap();
             let model = crate::pets::model::Ensemble::shipped(name)
                 .unwrap()
