@@ -296,19 +296,8 @@ impl ImaginedTeam {
             let (pos, vel) = self.carried_lanes(state);
             let inv_v = 1.0 / c.velocity_scale_m_s;
             for i in 0..LANES {
-                let (dx, dy, dz) = (
-                    goal.x - pos.0[0][i],
-                    goal.y - pos.0[1][i],
-                    goal.z - pos.0[2][i],
-                );
-                let d = sq3(dx, dy, dz).sqrt();
-                let speed = (c.approach_gain_1_s * d).min(c.approach_speed_m_s);
-                let k = if d < 1e-6 { 0.0 } else { speed / d };
-                let e = sq3(
-                    (vel.0[0][i] - dx * k) * inv_v,
-                    (vel.0[1][i] - dy * k) * inv_v,
-                    (vel.0[2][i] - dz * k) * inv_v,
-                );
+                let (ex, ey, ez) = approach_error(c, &pos, &vel, goal, i);
+                let e = sq3(ex * inv_v, ey * inv_v, ez * inv_v);
                 acc[i] -= c.approach_weight * e;
             }
         }
@@ -370,19 +359,8 @@ impl ImaginedTeam {
         let (pos, vel) = self.carried_lanes(state);
         let mut energy = [0.0f32; LANES];
         for i in 0..LANES {
-            let (dx, dy, dz) = (
-                goal.x - pos.0[0][i],
-                goal.y - pos.0[1][i],
-                goal.z - pos.0[2][i],
-            );
-            let d = sq3(dx, dy, dz).sqrt();
-            let speed = (c.approach_gain_1_s * d).min(c.approach_speed_m_s);
-            let k = if d < 1e-6 { 0.0 } else { speed / d };
-            energy[i] = sq3(
-                vel.0[0][i] - dx * k,
-                vel.0[1][i] - dy * k,
-                vel.0[2][i] - dz * k,
-            );
+            let (ex, ey, ez) = approach_error(c, &pos, &vel, goal, i);
+            energy[i] = sq3(ex, ey, ez);
         }
         if self.payload && c.kind != RewardKind::Navigation {
             let mut angle = [0.0f32; LANES];
@@ -404,6 +382,31 @@ impl ImaginedTeam {
 #[inline(always)]
 fn sq3(x: f32, y: f32, z: f32) -> f32 {
     x * x + y * y + z * z
+}
+
+/// Row `i`'s velocity error from the approach field (`reward::approach_velocity`): the carried
+/// point's velocity less the field's at its position, m/s.
+#[inline(always)]
+fn approach_error(
+    c: &crate::scenario::RewardConfig,
+    pos: &Lanes3,
+    vel: &Lanes3,
+    goal: Vec3,
+    i: usize,
+) -> (f32, f32, f32) {
+    let (dx, dy, dz) = (
+        goal.x - pos.0[0][i],
+        goal.y - pos.0[1][i],
+        goal.z - pos.0[2][i],
+    );
+    let d = sq3(dx, dy, dz).sqrt();
+    let speed = (c.approach_gain_1_s * d).min(c.approach_speed_m_s);
+    let k = if d < 1e-6 { 0.0 } else { speed / d };
+    (
+        vel.0[0][i] - dx * k,
+        vel.0[1][i] - dy * k,
+        vel.0[2][i] - dz * k,
+    )
 }
 
 #[inline(always)]
