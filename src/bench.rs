@@ -3,7 +3,7 @@
 
 use crate::control::team::TeamController;
 use crate::episode::{episode_seed, run_episode};
-use crate::pets::kernel::CpuInfo;
+use crate::nn::cpu::CpuInfo;
 use crate::scenario::Scenario;
 use serde::Serialize;
 use std::time::Instant;
@@ -529,7 +529,7 @@ pub fn measure_amx_peak(threads: usize, seconds: f64) -> f64 {
         let mut iters = 1u64 << 12;
         loop {
             let t = Instant::now();
-            let flops = crate::pets::amx::peak_loop(iters);
+            let flops = crate::nn::amx::peak_loop(iters);
             let wall = t.elapsed().as_secs_f64();
             if wall >= seconds || iters >= 1 << 40 {
                 return flops / wall / 1e9;
@@ -552,9 +552,11 @@ pub fn bench_planning(
     threads: usize,
     plans: usize,
 ) -> Result<PlanningBenchResult, BenchError> {
-    use crate::pets::kernel::{forward_lanes, Buffers, KernelPath, LanesMember, PackedMember};
-    use crate::pets::model::{dfdx_forward, train, Ensemble, TrainConfig};
+    use crate::nn::kernel::{Buffers, KernelPath, PackedMember};
+    use crate::nn::lanes::{forward_lanes, LanesMember};
+    use crate::pets::model::{Ensemble, TrainConfig};
     use crate::pets::planner::{MpcController, Optimizer, PlannerConfig, Propagation};
+    use crate::pets::trainer::{dfdx_forward, train};
     let s = base.clone();
     let model = Ensemble::random(45, 12, 3, true, &[200, 200, 200, 200], 5, 7);
     let packed: Vec<PackedMember> = model.members.iter().map(PackedMember::pack).collect();
@@ -613,7 +615,7 @@ pub fn bench_planning(
     };
     let random_shooting = time_plans(rs.clone(), fma_peak_gflops)?;
     let cem_timing = time_plans(cem.clone(), fma_peak_gflops)?;
-    let bf16 = if crate::pets::amx::available() {
+    let bf16 = if crate::nn::amx::available() {
         use crate::pets::planner::Precision;
         let amx_peak_gflops = measure_amx_peak(threads, 0.3);
         let in_bf16 = |c: &PlannerConfig| PlannerConfig {
@@ -622,16 +624,16 @@ pub fn bench_planning(
         };
         let random_shooting = time_plans(in_bf16(&rs), amx_peak_gflops)?;
         let cem = time_plans(in_bf16(&cem), amx_peak_gflops)?;
-        let member = crate::pets::amx::Bf16Member::pack(&model.members[0]);
+        let member = crate::nn::amx::Bf16Member::pack(&model.members[0]);
         let rows = 4_000;
         let x: Vec<f32> = (0..rows * 57).map(|i| ((i as f32) * 0.001).sin()).collect();
-        let mut buffers = crate::pets::amx::Bf16Buffers::default();
-        crate::pets::amx::forward(&member, &x, 57, 64, &mut buffers);
+        let mut buffers = crate::nn::amx::Bf16Buffers::default();
+        crate::nn::amx::forward(&member, &x, 57, 64, &mut buffers);
         let t = Instant::now();
         for _ in 0..model.members.len() {
             for r0 in (0..rows).step_by(64) {
                 let n = 64.min(rows - r0);
-                crate::pets::amx::forward(&member, &x[r0 * 57..], 57, n, &mut buffers);
+                crate::nn::amx::forward(&member, &x[r0 * 57..], 57, n, &mut buffers);
             }
         }
         let forward_gflops =
@@ -649,7 +651,7 @@ pub fn bench_planning(
     let cem = cem_timing;
 
     // The forward alone, one thread: 4,000 rows through each member, in calls of 64 rows in
-    // lanes as the planner's tiles make them (`kernel::forward_lanes`; a tile's activations stay
+    // lanes as the planner's tiles make them (`lanes::forward_lanes`; a tile's activations stay
     // in cache, 4,000 rows at once would measure the memory instead).
     let rows: usize = 4_000;
     let tile = crate::pets::imagined::LANES;

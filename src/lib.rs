@@ -23,6 +23,7 @@ pub mod cli;
 pub mod control;
 pub mod episode;
 pub mod metrics;
+pub mod nn;
 pub mod pets;
 pub mod record;
 pub mod reward;

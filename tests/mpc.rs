@@ -160,7 +160,7 @@ fn a_bf16_flight_replans_bit_for_bit_where_amx_runs() {
         &file,
         &["--precision", "bf16", "--threads", "2", "--duration", "1.5"],
     );
-    if !skyhaul::pets::amx::available() {
+    if !skyhaul::nn::amx::available() {
         assert!(!fly.status.success());
         assert!(text(&fly).contains("AMX"), "{}", text(&fly));
         return;

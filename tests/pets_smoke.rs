@@ -5,9 +5,10 @@
 use skyhaul::control::modal::ModalController;
 use skyhaul::control::Mode;
 use skyhaul::episode::EpisodeRunner;
+use skyhaul::nn::kernel::KernelPath;
 use skyhaul::pets::dataset::{Dataset, DatasetBuilder};
-use skyhaul::pets::kernel::KernelPath;
-use skyhaul::pets::model::{train, Loss, TrainConfig, Trainer};
+use skyhaul::pets::model::{Loss, TrainConfig, Trainer};
+use skyhaul::pets::trainer::train;
 use skyhaul::scenario::Scenario;
 
 fn pid_data(s: &Scenario, episodes: u64) -> Dataset {

@@ -45,7 +45,7 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let threads = args
         .planner
         .threads
-        .unwrap_or_else(crate::pets::planner::default_threads);
+        .unwrap_or_else(crate::nn::cpu::default_threads);
     // Live flight: the planner works to the deadline of a paced session.
     let measure_live_mpc = |model| {
         let mut cfg = args.planner.config(&base, 1);
@@ -68,7 +68,8 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
     }
     if args.recording_only {
         let recording = crate::bench::bench_recording(&base, args.sim_seconds)?;
-        let doc = serde_json::json!({ "cpu": crate::pets::kernel::CpuInfo::detect(), "recording": recording });
+        let doc =
+            serde_json::json!({ "cpu": crate::nn::cpu::CpuInfo::detect(), "recording": recording });
         println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(ExitCode::SUCCESS);
     }
@@ -78,7 +79,7 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
         let learning = crate::tui::learning::LiveLearning {
             train: args
                 .train
-                .config(1, (crate::pets::planner::default_threads() / 2).max(1))?,
+                .config(1, (crate::nn::cpu::default_threads() / 2).max(1))?,
             planner: planner.clone(),
             models_prefix: PathBuf::new(),
             window_s: TuiArgs::default().learn_window_s,
@@ -99,7 +100,7 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
             )?);
         }
         let doc = serde_json::json!({
-            "cpu": crate::pets::kernel::CpuInfo::detect(),
+            "cpu": crate::nn::cpu::CpuInfo::detect(),
             "fma_peak_gflops_1_thread": crate::bench::measure_fma_peak(1, 0.5),
             "dashboard_training": figures,
         });

@@ -126,7 +126,7 @@ pub(super) fn train_cmd(args: TrainArgs) -> anyhow::Result<ExitCode> {
     }
     let cfg = args.train.config(args.seed, args.threads.unwrap_or(0))?;
     let b = bar(cfg.epochs as u64, "train");
-    let (model, report) = crate::pets::model::train(&data, &scenario, &cfg, &mut |p| {
+    let (model, report) = crate::pets::trainer::train(&data, &scenario, &cfg, &mut |p| {
         b.inc(1);
         b.set_message(format!("mse {:.3}", p.validation_mse));
     })?;

@@ -59,7 +59,7 @@ pub(super) fn sweep_cmd(args: SweepArgs) -> anyhow::Result<ExitCode> {
         .clone()
         .unwrap_or_else(|| Path::new("sweep-results").join(&spec.spec.name));
     let out = std::path::absolute(&out)?;
-    let cores = crate::pets::planner::default_threads();
+    let cores = crate::nn::cpu::default_threads();
     let workers = args.workers.unwrap_or(cores).max(1);
     let threads = args.threads.unwrap_or((cores / workers).max(1));
     let jobs = spec.jobs(&out, threads);

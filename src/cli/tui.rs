@@ -102,7 +102,7 @@ pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
     let learning = crate::tui::learning::LiveLearning {
         train: args
             .train
-            .config(seed, (crate::pets::planner::default_threads() / 2).max(1))?,
+            .config(seed, (crate::nn::cpu::default_threads() / 2).max(1))?,
         planner: match &mpc {
             Ok(m) => m.planner.clone(),
             Err(_) => args.planner.config(&scenario, seed),

@@ -9,11 +9,11 @@
 // A lane loop reads several arrays at the same row: an index says it plainest.
 #![allow(clippy::needless_range_loop)]
 
-use super::fastmath::{acos, atan2, exp, sin_cos, wrap_angle};
 use crate::control::formation::FormationLaw;
 use crate::control::pid::Reference;
 use crate::control::stick::StickMapper;
 use crate::control::team::LeaderLaw;
+use crate::nn::fastmath::{acos, atan2, exp, sin_cos, wrap_angle};
 use crate::reward::RewardModel;
 use crate::scenario::RewardKind;
 use crate::sim::state::DRONE_STATE_DIM;

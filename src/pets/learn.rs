@@ -5,8 +5,9 @@
 //! for a seed; the caller is told of every phase and step (progress bars, wall time per phase).
 
 use super::dataset::{Dataset, DatasetBuilder};
-use super::model::{train, Ensemble, TrainConfig};
+use super::model::{Ensemble, TrainConfig};
 use super::planner::{MpcController, PlannerConfig};
+use super::trainer::train;
 use crate::control::modal::ModalController;
 use crate::control::{Explore, Mode};
 use crate::scenario::Scenario;

@@ -29,14 +29,11 @@ macro_rules! ensure {
 }
 pub(crate) use ensure;
 
-pub mod amx;
 pub mod dataset;
-pub mod fastmath;
 pub mod imagined;
-pub mod kernel;
 pub mod learn;
 pub mod model;
 pub mod planner;
 pub mod streams;
 pub mod tensors;
-mod trainer;
+pub mod trainer;

@@ -10,16 +10,18 @@
 //! reward can be checked apart from learning: that check showed the original team reward could
 //! not carry the payload even with perfect dynamics, and led to the leader-slot term.
 
-use super::amx;
 use super::dataset::is_angle;
 use super::imagined::{ImaginedTeam, Lane, LeaderReference, LANES};
-use super::kernel::{self, KernelPath, PackedMember};
 use super::model::Ensemble;
-use super::{fastmath, streams};
+use super::streams;
 use crate::control::formation::FormationLaw;
 use crate::control::pid::Reference;
 use crate::control::team::{formation_laws, LeaderLaw, TeamController};
 use crate::control::{Controller, Stick};
+use crate::nn::amx;
+use crate::nn::fastmath;
+use crate::nn::kernel::{self, KernelPath, PackedMember};
+use crate::nn::lanes::{self, LanesMember};
 use crate::reward::RewardModel;
 use crate::scenario::Scenario;
 use crate::sim::rng::standard_normal;
@@ -409,7 +411,7 @@ impl ModelAttachment {
             engine: Some(Engine {
                 kernel: kernel.to_string(),
                 threads,
-                cpu: kernel::CpuInfo::detect().model,
+                cpu: crate::nn::cpu::CpuInfo::detect().model,
             }),
         }
     }
@@ -442,7 +444,7 @@ pub struct MpcController {
     rng: ChaCha8Rng,
     mean: Vec<[f32; 4]>,
     /// The members packed for the lanes kernel (empty for the simulator).
-    packed: std::sync::Arc<Vec<kernel::LanesMember>>,
+    packed: std::sync::Arc<Vec<LanesMember>>,
     /// The members packed for AMX (empty unless the precision is bf16).
     bf16: std::sync::Arc<Vec<amx::Bf16Member>>,
     kernel: KernelPath,
@@ -642,7 +644,7 @@ impl MpcController {
                 Dynamics::Learned(m) => m
                     .members
                     .iter()
-                    .map(|member| kernel::LanesMember::pack(&PackedMember::pack(member)))
+                    .map(|member| LanesMember::pack(&PackedMember::pack(member)))
                     .collect(),
                 Dynamics::Simulator(_) => Vec::new(),
             }),
@@ -1179,7 +1181,7 @@ impl Rollouts<'_> {
     /// The states are kept in lanes (one array of the tile's rows per state value): the
     /// features, the formation law, the spread, the noise, the update and the reward all run
     /// across the rows, so every loop vectorizes without a remainder. The f32 network reads
-    /// and writes the lanes too (`kernel::forward_lanes`); bf16's tile unit takes rows, one
+    /// and writes the lanes too (`lanes::forward_lanes`); bf16's tile unit takes rows, one
     /// transposition each way per step.
     #[inline(always)]
     fn tile_body(&self, rows: &[usize], out: &mut [f32], sc: &mut TileScratch) {
@@ -1283,7 +1285,7 @@ impl Rollouts<'_> {
                     }
                 };
             }
-            // f32 runs the network on the lanes themselves (`kernel::forward_lanes`); bf16's
+            // f32 runs the network on the lanes themselves (`lanes::forward_lanes`); bf16's
             // tile unit takes rows, so its inputs are also written row after row.
             let in_lanes = mpc.cfg.precision == Precision::F32;
             for j in 0..in_dim {
@@ -1333,7 +1335,7 @@ impl Rollouts<'_> {
                             gathered_t.as_flattened()
                         };
                         let packed = &mpc.packed[member];
-                        let y = kernel::forward_lanes(
+                        let y = lanes::forward_lanes(
                             mpc.kernel,
                             packed,
                             x_t,

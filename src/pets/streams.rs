@@ -82,7 +82,7 @@ pub fn normal_pair(w: u64) -> (f32, f32) {
     let u1 = ((w >> 40) + 1) as f32 * SCALE;
     let quadrant = (w >> 38) & 3;
     let f = ((w >> 14) & 0xff_ffff) as f32 * SCALE;
-    let radius = (-2.0 * super::fastmath::ln(u1)).sqrt();
+    let radius = (-2.0 * crate::nn::fastmath::ln(u1)).sqrt();
     // An angle uniform in [−π/4, π/4), turned by a uniform number of quarter turns: uniform on
     // the circle.
     let r = (f - 0.5) * std::f32::consts::FRAC_PI_2;

@@ -5,7 +5,8 @@
 //! when a model is done it is saved beside the recording, attached to it and flown by `m`.
 
 use crate::pets::dataset::Dataset;
-use crate::pets::model::{train, Ensemble, EpochProgress, TrainConfig, TrainReport};
+use crate::pets::model::{Ensemble, TrainConfig};
+use crate::pets::trainer::{train, EpochProgress, TrainReport};
 use crate::scenario::Scenario;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, TryRecvError};

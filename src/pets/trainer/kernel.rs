@@ -2,24 +2,23 @@
 //! out for the one network PETS uses (SiLU hidden layers, a linear output of mean and raw
 //! log-variance, the bounded log-variance and its Gaussian NLL, or MSE), instead of dfdx's
 //! autograd. Every product — `z = b + x·W`, `∂W = xᵀ·∂z`, `∂x = ∂z·Wᵀ` — goes through
-//! [`kernel::gemm`](super::kernel::gemm), one fused multiply-add chain per output in a fixed
+//! [`kernel::gemm`](crate::nn::kernel::gemm), one fused multiply-add chain per output in a fixed
 //! order, so a model is the same bits on the scalar, AVX2 and AVX-512 paths and for any thread
 //! count (members are split over the threads; nothing is summed across them but the
 //! log-variance bounds' gradients, in member order, by the caller). The element-wise maths uses
 //! `fastmath`'s exp and ln (plain IEEE operations), not the platform's libm.
 //!
-//! dfdx's training (`model.rs`, `--trainer dfdx`) is the reference: the gradients agree with
+//! dfdx's training (`dfdx.rs`, `--trainer dfdx`) is the reference: the gradients agree with
 //! it to float rounding (tested), and the shipped models were made with it.
 
-use super::dataset::Dataset;
-use super::fastmath;
-use super::kernel::{self, Aligned, Gemm, KernelPath, PackedMember};
 #[cfg(test)]
-use super::model::Gradients;
-use super::model::{
-    adam_step, rows_to_vecs, split_members, Layer, Loss, Member, MemberOutcome, MemberStep,
-    Validation,
-};
+use super::Gradients;
+use super::{adam_step, rows_to_vecs, split_members, MemberOutcome, MemberStep, Validation};
+use crate::nn::fastmath;
+use crate::nn::kernel::{self, Aligned, Gemm, KernelPath, PackedMember};
+use crate::nn::mlp::{Layer, Member};
+use crate::pets::dataset::Dataset;
+use crate::pets::model::Loss;
 
 /// The members in the kernel's layout (weights `inputs × padded`), with Adam's moments in the
 /// same layout (the padding's gradients are zero, so it stays zero).
@@ -549,12 +548,11 @@ fn backward(
 
 #[cfg(test)]
 mod tests {
-    use super::super::dataset::{DatasetBuilder, Normalizer};
-    use super::super::model::{
-        gradients_both_ways, initial_weights, Loss, MemberStep, TrainConfig,
-    };
+    use super::super::{gradients_both_ways, initial_weights, MemberStep};
     use super::*;
     use crate::control::{modal::ModalController, Mode};
+    use crate::pets::dataset::{DatasetBuilder, Normalizer};
+    use crate::pets::model::{Loss, TrainConfig};
     use crate::scenario::Scenario;
     use rand::{Rng, SeedableRng};
 

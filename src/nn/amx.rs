@@ -14,7 +14,7 @@
 //! (two tiles of 16 columns), rows to multiples of 32 (two tiles of 16 rows): every block is
 //! 2 × 2 result tiles, two row tiles and two weight tiles, the eight tile registers.
 
-use super::model::Member;
+use super::mlp::Member;
 
 /// Rows, inputs and outputs are padded to multiples of this.
 const PAD: usize = 32;
@@ -314,7 +314,7 @@ mod x86 {
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
     unsafe fn epilogue(sums: *const f32, bias: *const f32, out: *mut u16, n: usize, silu: bool) {
-        use crate::pets::fastmath::{EXP_POLY, LN2_HI, LN2_LO, LOG2E};
+        use crate::nn::fastmath::{EXP_POLY, LN2_HI, LN2_LO, LOG2E};
         use std::arch::x86_64::*;
         for c in (0..n).step_by(16) {
             let m: __mmask16 = if n - c >= 16 {
@@ -460,7 +460,7 @@ mod tests {
         }
         let mut buffers = Bf16Buffers::default();
         let got = forward(&member, &x, 57, rows, &mut buffers).to_vec();
-        let want = crate::pets::model::dfdx_forward(&model, 0, &x, rows);
+        let want = crate::pets::trainer::dfdx_forward(&model, 0, &x, rows);
         let outputs = 90;
         let stride = member.output_stride();
         let scale = want.iter().map(|v| v.abs()).fold(0.0f32, f32::max);

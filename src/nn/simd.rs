@@ -1,0 +1,61 @@
+//! `fastmath::silu` on AVX-512 and AVX2 vectors, the same bits as the scalar one, for both
+//! kernels ([`super::kernel`], [`super::lanes`]).
+
+use super::fastmath::{EXP_POLY, LN2_HI, LN2_LO, LOG2E};
+use std::arch::x86_64::*;
+
+/// `fastmath::silu` on 16 lanes, the same bits: `floor(y)` in one rounding instruction
+/// where `fastmath::exp` truncates and corrects (the same integer for |y| < 2²³), and
+/// `p · 2ⁿ` by `vscalefps` where it multiplies by the power of two built from n's bits (both
+/// are the exact product, rounded once).
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn silu16(z: __m512) -> __m512 {
+    let sign = _mm512_set1_epi32(i32::MIN);
+    let x = _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(z), sign));
+    let x = _mm512_max_ps(x, _mm512_set1_ps(-87.0));
+    let x = _mm512_min_ps(x, _mm512_set1_ps(88.0));
+    let y = _mm512_add_ps(_mm512_mul_ps(x, _mm512_set1_ps(LOG2E)), _mm512_set1_ps(0.5));
+    let nf = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(y);
+    let r = _mm512_sub_ps(
+        _mm512_sub_ps(x, _mm512_mul_ps(nf, _mm512_set1_ps(LN2_HI))),
+        _mm512_mul_ps(nf, _mm512_set1_ps(LN2_LO)),
+    );
+    let zz = _mm512_mul_ps(r, r);
+    let mut p = _mm512_set1_ps(EXP_POLY[0]);
+    for c in &EXP_POLY[1..] {
+        p = _mm512_add_ps(_mm512_mul_ps(p, r), _mm512_set1_ps(*c));
+    }
+    let p = _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(p, zz), r), _mm512_set1_ps(1.0));
+    let e = _mm512_scalef_ps(p, nf);
+    _mm512_div_ps(z, _mm512_add_ps(_mm512_set1_ps(1.0), e))
+}
+
+/// `fastmath::silu` on 8 lanes, the same bits (floor as in [`silu16`]).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) fn silu8(z: __m256) -> __m256 {
+    let x = _mm256_xor_ps(z, _mm256_set1_ps(-0.0));
+    let x = _mm256_max_ps(x, _mm256_set1_ps(-87.0));
+    let x = _mm256_min_ps(x, _mm256_set1_ps(88.0));
+    let y = _mm256_add_ps(_mm256_mul_ps(x, _mm256_set1_ps(LOG2E)), _mm256_set1_ps(0.5));
+    // floor(y) in one rounding instruction (the integer `fastmath::exp` makes).
+    let nf = _mm256_floor_ps(y);
+    let n = _mm256_cvttps_epi32(nf);
+    let r = _mm256_sub_ps(
+        _mm256_sub_ps(x, _mm256_mul_ps(nf, _mm256_set1_ps(LN2_HI))),
+        _mm256_mul_ps(nf, _mm256_set1_ps(LN2_LO)),
+    );
+    let zz = _mm256_mul_ps(r, r);
+    let mut p = _mm256_set1_ps(EXP_POLY[0]);
+    for c in &EXP_POLY[1..] {
+        p = _mm256_add_ps(_mm256_mul_ps(p, r), _mm256_set1_ps(*c));
+    }
+    let p = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(p, zz), r), _mm256_set1_ps(1.0));
+    let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+        n,
+        _mm256_set1_epi32(127),
+    )));
+    let e = _mm256_mul_ps(p, scale);
+    _mm256_div_ps(z, _mm256_add_ps(_mm256_set1_ps(1.0), e))
+}
