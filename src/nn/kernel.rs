@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
+/// Output columns are padded to a multiple of this.
 pub const COLUMN_PAD: usize = 16;
 
 /// A way of computing the same layer.
@@ -158,6 +159,7 @@ impl Clone for Aligned {
     }
 }
 
+/// One layer, packed for the kernel.
 #[derive(Debug, Clone)]
 pub struct PackedLayer {
     /// Inputs.
@@ -265,6 +267,7 @@ pub fn forward<'b>(
     &a.as_slice()[..rows * member.output_stride()]
 }
 
+/// `y (rows × l.padded) = act(bias + x · W)` for `rows` rows of `x` (stride `x_stride`).
 pub fn layer(
     path: KernelPath,
     l: &PackedLayer,

@@ -73,6 +73,8 @@ rows_block_fn!(
     silu8
 );
 
+/// `$block::<n, $nv>` for a group of `n` (1 to 8) rows: the row count is a constant of the
+/// block, so that its accumulators stay in registers (checked in the assembly).
 macro_rules! rows_block {
     ($block:ident, $nv:literal, $xt:ident, $n:expr, $l:expr, $x:expr, $xs:expr, $y:expr, $col:expr) => {
         match $n {
@@ -92,7 +94,7 @@ macro_rules! rows_block {
 /// The AVX-512 layer: rows in groups of 8, and for each group the columns in blocks of 48
 /// (then 32 or 16), so that 24 accumulators stay in registers. The row group is the outer
 /// loop: its inputs stay in L1 while the weights stream from L2 (the other order, weights
-
+/// resident and rows streaming, measured 10–20 % slower on a 64-row tile).
 #[target_feature(enable = "avx512f")]
 pub unsafe fn gemm_avx512<const XT: bool>(
     l: &Gemm,
@@ -117,9 +119,7 @@ pub unsafe fn gemm_avx512<const XT: bool>(
     }
 }
 
-/// A block of the lanes kernel for one vector width: `NO` outputs from `o0` × `RV` vectors
-/// of `$w` rows from `r0`, inputs `k0..k1`. The sums start from the bias (first pass) or the
-
+/// The AVX2 layer: rows in groups of 6, columns in blocks of 16 (12 accumulators).
 #[target_feature(enable = "avx2,fma")]
 pub unsafe fn gemm_avx2<const XT: bool>(
     l: &Gemm,

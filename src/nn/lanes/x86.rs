@@ -4,6 +4,9 @@ use super::{input_passes, LanesLayer, LANE_OUTPUTS};
 use crate::nn::simd::{silu16, silu8};
 use std::arch::x86_64::*;
 
+/// A block of the lanes kernel for one vector width: `NO` outputs from `o0` × `RV` vectors
+/// of `$w` rows from `r0`, inputs `k0..k1`. The sums start from the bias (first pass) or the
+/// partial sums in `y_t`, and SiLU is applied after the last pass.
 macro_rules! lanes_block {
     ($name:ident, $feature:literal, $w:literal, $zero:ident, $set1:ident, $load:ident,
      $fmadd:ident, $store:ident, $silu:ident) => {

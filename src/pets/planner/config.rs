@@ -1,0 +1,324 @@
+//! The planner's settings ([`PlannerConfig`]) and their parts: the optimizer, the
+//! propagation, iCEM's, the planned reference's, the corrections', the versions and defaults.
+//! A recording stores them (serde), so every field added keeps the old plans' meaning.
+
+use crate::control::pid::Reference;
+use crate::scenario::Scenario;
+use rapier3d::glamx::Vec3;
+use serde::{Deserialize, Serialize};
+
+/// How sequences are searched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Optimizer {
+    /// N uniform random sequences, keep the best (the thesis).
+    Random,
+    /// Cross-entropy method: a Gaussian refined towards its elites (the PETS paper).
+    Cem,
+    /// Improved CEM (Pinneri et al. 2020): colored noise along the horizon, elites kept across
+    /// iterations and shifted into the next plan, a shrinking population, the mean tried in the
+    /// last iteration, and the best sequence seen flown (see [`IcemConfig`]).
+    Icem,
+}
+
+/// How particles move through the ensemble.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Propagation {
+    /// A member drawn at random per particle and step.
+    Ts1,
+    /// A member fixed per particle for the whole horizon.
+    TsInf,
+}
+
+/// Planner settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlannerConfig {
+    /// Optimizer.
+    pub optimizer: Optimizer,
+    /// Horizon H, control steps.
+    pub horizon: usize,
+    /// Sequences N (random shooting) or population (CEM).
+    pub sequences: usize,
+    /// Particles P per sequence.
+    pub particles: usize,
+    /// Trajectory sampling.
+    pub propagation: Propagation,
+    /// CEM elites.
+    pub elites: usize,
+    /// CEM iterations.
+    pub iterations: usize,
+    /// CEM smoothing: new = α·old + (1 − α)·elites.
+    pub alpha: f32,
+    /// Seed of the planner's random stream.
+    pub seed: u64,
+    /// Threads the rollouts are split over (0: every core). Not recorded: a plan is the same
+    /// bits for any count.
+    #[serde(skip)]
+    pub threads: usize,
+    /// Live flight: CEM stops refining when one more iteration would end past this many
+    /// seconds from the start of the plan, and returns the best plan so far (at least one
+    /// iteration). How many iterations ran is recorded with every step, and a replay runs
+    /// exactly that many, so the deadline never breaks replay. `None`: every iteration.
+    #[serde(skip)]
+    pub deadline_s: Option<f32>,
+    /// In live flight, the share of the control period a plan may take (the rest is for the
+    /// physics, recording and publishing): `deadline_s` is this × the period.
+    #[serde(skip, default = "default_live_share")]
+    pub live_share: f32,
+    /// The planner's arithmetic and random streams (see [`PLANNER_VERSION`]); a recording made
+    /// before the field existed reads as version 1.
+    #[serde(default = "first_version")]
+    pub version: u32,
+    /// Score the imagined carried point against a moving reference instead of the goal: a point
+    /// that starts at the carried point when the controller starts and moves toward the goal at
+    /// ≤ `speed` m/s and ≤ `accel` m/s² (the PID leader's kind of reference,
+    /// `control::pid::Reference`), advanced once per control step; each step of the horizon is
+    /// scored against its continuation, and the leader's slot follows it. `None`: the goal.
+    #[serde(default)]
+    pub reference: Option<ReferenceLimits>,
+    /// The network's arithmetic (recordings made before the field existed are f32).
+    #[serde(default)]
+    pub precision: Precision,
+    /// Integral action on the carried point, as the PID team has: near the goal (within
+    /// 1.5 m) the observed error is integrated once per control step and the point the plans
+    /// aim at moves by it, so a bias of the model or a steady disturbance is taken out.
+    /// `None`: none.
+    #[serde(default)]
+    pub integral: Option<IntegralGain>,
+    /// Plan corrections on top of the PID team's leader law instead of the leader's stick
+    /// itself: in every imagined step the leader flies its PID law (`TeamController`, the
+    /// integrators held at their present values, the reference continued) plus the planned
+    /// correction, and the real leader flies the real PID plus the plan's first correction.
+    /// The values are CEM's starting spread of the corrections. `None`: the stick itself.
+    #[serde(default)]
+    pub residual: Option<ResidualSpread>,
+    /// iCEM and knots (version 4): the perturbations are drawn at every `knot_steps`-th step
+    /// of the horizon and interpolated linearly between, so a long horizon is searched over few
+    /// values (1: a value per step).
+    #[serde(default = "one")]
+    pub knot_steps: usize,
+    /// iCEM's settings ([`Optimizer::Icem`]).
+    #[serde(default)]
+    pub icem: IcemConfig,
+    /// With `residual`: the PID team's own closed loop (no correction) is a member of every
+    /// plan's population, so the plan flown is never worse than the PID team's under the
+    /// model (with iCEM, which flies the best sequence it saw).
+    #[serde(default)]
+    pub inject_base: bool,
+    /// A sequence's score is the mean of its particles' returns less this many standard
+    /// deviations of them (0: the mean, as PETS): plans the ensemble disagrees on lose.
+    #[serde(default)]
+    pub risk: f32,
+    /// Corrections (`residual`) cost this × the sum over the horizon of their squared roll,
+    /// pitch and throttle (stick units): the PID team's own closed loop is preferred unless the
+    /// model promises more than that.
+    #[serde(default)]
+    pub correction_weight: f32,
+    /// Whether a particle's step adds a draw of the model's predicted spread (PETS, the
+    /// default) or follows its member's mean prediction alone (deterministic rollouts: the
+    /// particles differ only in their members, and a plan cannot be chosen for the luck of its
+    /// draws).
+    #[serde(default = "yes")]
+    pub sample_noise: bool,
+    /// Common random numbers: every sequence of a plan meets the same draws for its particle k
+    /// (keyed by plan, step and particle, not by row and iteration), so two sequences differ
+    /// only by their actions. Measured worse (docs/experiments.md, 2026-12-17): with few
+    /// particles the search answers the particular draws, which change at every plan.
+    #[serde(default)]
+    pub common_noise: bool,
+    /// Plan the leader's reference instead of its stick (version 4): each planned step is the
+    /// reference's acceleration (world x, y, z in the plan's roll, pitch and throttle places,
+    /// m/s²), integrated into a reference the leader's PID law tracks, the acceleration added
+    /// as feed-forward — in every imagined step and in flight. The PID's own reference profile
+    /// is the injected sequence (`inject_base`). `None`: the stick or its correction.
+    #[serde(default)]
+    pub reference_plan: Option<ReferencePlan>,
+}
+
+/// The settings of [`PlannerConfig::reference_plan`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReferencePlan {
+    /// The search's starting spread of the horizontal accelerations, m/s².
+    pub spread_m_s2: f32,
+    /// ... and of the vertical, m/s².
+    pub vertical_spread_m_s2: f32,
+    /// Planned accelerations are clipped to ± this per axis, m/s².
+    pub max_accel_m_s2: f32,
+    /// The planned reference's speed is clipped to this, m/s.
+    pub max_speed_m_s: f32,
+}
+
+impl ReferencePlan {
+    /// The reference one control step of `dt_s` on from `r` with acceleration `a`: the
+    /// velocity first (clipped to the top speed), then the position, as `Reference::advance`
+    /// moves.
+    pub fn advance(&self, r: &Reference, a: Vec3, dt_s: f32) -> Reference {
+        let velocity_m_s = (r.velocity_m_s + a * dt_s).clamp_length_max(self.max_speed_m_s);
+        Reference {
+            position_m: r.position_m + velocity_m_s * dt_s,
+            velocity_m_s,
+        }
+    }
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn one() -> usize {
+    1
+}
+
+/// The settings of [`Optimizer::Icem`] (the defaults are the iCEM paper's).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct IcemConfig {
+    /// Exponent β of the noise's power spectrum along the horizon, 1/f^β (0: white; 2: the
+    /// smooth noise of the paper).
+    pub noise_beta: f32,
+    /// Share of an iteration's elites put into the next iteration's population.
+    pub keep_elites: f32,
+    /// Share of the last plan's elites, shifted one step, put into the first population.
+    pub shift_elites: f32,
+    /// Population of iteration i: `sequences` / γ^i (at least twice the elites).
+    pub population_decay: f32,
+}
+
+impl Default for IcemConfig {
+    fn default() -> Self {
+        IcemConfig {
+            noise_beta: 2.0,
+            keep_elites: 0.3,
+            shift_elites: 0.2,
+            population_decay: 1.25,
+        }
+    }
+}
+
+/// The default planner's spread of corrections (docs/experiments.md, 2026-12-16: 0.01 to 0.2
+/// tried; the larger, the more the CEM's sampling noise shows in the flight).
+pub const DEFAULT_RESIDUAL: ResidualSpread = ResidualSpread {
+    tilt: 0.01,
+    throttle: 0.01,
+};
+
+/// The starting spread of [`PlannerConfig::residual`]'s corrections, stick units.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ResidualSpread {
+    /// Roll and pitch.
+    pub tilt: f32,
+    /// Throttle.
+    pub throttle: f32,
+}
+
+/// Gain and limit of [`PlannerConfig::integral`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct IntegralGain {
+    /// Correction per second per metre of error, 1/s.
+    pub ki: f32,
+    /// The correction is clipped to this length, m.
+    pub limit_m: f32,
+}
+
+/// The arithmetic of the network in the rollouts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    /// f32 on the fixed-order kernel: the same bits on every x86-64 path.
+    #[default]
+    F32,
+    /// bf16 weights and activations, f32 sums, on AMX (`pets::amx`): re-made bit for bit only
+    /// on a CPU with AMX.
+    Bf16,
+}
+
+/// Speed and acceleration limits of [`PlannerConfig::reference`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReferenceLimits {
+    /// m/s.
+    pub speed_m_s: f32,
+    /// m/s².
+    pub accel_m_s2: f32,
+}
+
+/// Version of the planner's arithmetic and random streams. 1: single thread, gemm forward,
+/// one sequential ChaCha stream. 2: the fixed-order kernel and counter-based streams per row,
+/// the same bits on any thread count and kernel path. 3: the imagined team's formation law and
+/// reward in lanes (`pets::imagined`, polynomial trigonometry) and the log-variance bound with
+/// one exp. 4: settings version 3 did not have (iCEM, knots, the injected PID, the terminal
+/// cost, risk, mean rollouts, common random numbers), each off by default, so a version 3
+/// plan is still made (and replayed) bit for bit; a build of version 3 refuses version 4
+/// settings instead of ignoring what it does not know.
+pub const PLANNER_VERSION: u32 = 4;
+
+/// The oldest planner version this build still plans with, bit for bit.
+pub const OLDEST_PLANNER_VERSION: u32 = 3;
+
+fn first_version() -> u32 {
+    1
+}
+
+/// The share of the control period a live plan may take by default.
+pub const DEFAULT_LIVE_SHARE: f32 = 0.8;
+
+fn default_live_share() -> f32 {
+    DEFAULT_LIVE_SHARE
+}
+
+impl PlannerConfig {
+    /// The deadline of live flight at `speed`× real time: `live_share` of the control period.
+    pub fn live_deadline_s(&self, control_dt_s: f32, speed: f32) -> f32 {
+        self.live_share * control_dt_s / speed
+    }
+}
+
+impl Default for PlannerConfig {
+    /// The live planner's settings (the CLI's defaults are these): CEM 40 × 2 iterations with
+    /// 5 elites, H = 15, P = 5, scored against the goal (see [`PlannerConfig::for_scenario`]).
+    fn default() -> Self {
+        PlannerConfig {
+            optimizer: Optimizer::Cem,
+            horizon: 15,
+            sequences: 40,
+            particles: 5,
+            propagation: Propagation::TsInf,
+            elites: 5,
+            iterations: 2,
+            alpha: 0.1,
+            seed: 1,
+            threads: 0,
+            deadline_s: None,
+            live_share: DEFAULT_LIVE_SHARE,
+            version: PLANNER_VERSION,
+            reference: None,
+            precision: Precision::F32,
+            integral: None,
+            residual: None,
+            knot_steps: 1,
+            icem: IcemConfig::default(),
+            inject_base: false,
+            risk: 0.0,
+            correction_weight: 0.0,
+            sample_noise: true,
+            common_noise: false,
+            reference_plan: None,
+        }
+    }
+}
+
+impl PlannerConfig {
+    /// The default planner for a scenario: [`Default`] scored against a reference that moves
+    /// as the scenario's PID reference does (`pid.reference_speed_m_s`, `reference_accel_m_s2`),
+    /// planning corrections of the PID team's leader law ([`DEFAULT_RESIDUAL`]).
+    pub fn for_scenario(s: &Scenario, seed: u64) -> PlannerConfig {
+        PlannerConfig {
+            seed,
+            residual: Some(DEFAULT_RESIDUAL),
+            reference: Some(ReferenceLimits {
+                speed_m_s: s.pid.reference_speed_m_s,
+                accel_m_s2: s.pid.reference_accel_m_s2,
+            }),
+            ..PlannerConfig::default()
+        }
+    }
+}

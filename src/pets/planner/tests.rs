@@ -1,0 +1,451 @@
+//! The planner's tests.
+
+#[test]
+fn the_model_attachment_reads_back_bit_for_bit() {
+    let model = Ensemble::random(45, 12, 3, true, &[64], 2, 9);
+    let a = ModelAttachment::new(&model, &PlannerConfig::default());
+    let back = ModelAttachment::from_bytes(&a.to_bytes()).unwrap();
+    let bits = |m: &Ensemble| -> Vec<u32> {
+        m.members
+            .iter()
+            .flat_map(|m| &m.layers)
+            .flat_map(|l| l.weights.iter().chain(&l.bias))
+            .map(|x| x.to_bits())
+            .collect()
+    };
+    assert_eq!(bits(&back.model), bits(&model));
+    assert_eq!(back.planner, a.planner);
+    assert!(back.engine.is_some());
+}
+use super::*;
+
+/// The chosen action and expected return of a few plans, as bits.
+fn plan_bits(
+    model: &Ensemble,
+    cfg: &PlannerConfig,
+    kernel: KernelPath,
+    threads: usize,
+) -> Vec<u32> {
+    let s = Scenario::embedded_default();
+    let mut mpc = MpcController::new(&s, model.clone(), cfg.clone()).unwrap();
+    mpc.set_kernel(kernel).unwrap();
+    mpc.set_threads(threads);
+    let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+    let mut out = Vec::new();
+    for goal in [Vec3::new(3.0, -2.0, 3.0), Vec3::new(-1.0, 1.0, 2.0)] {
+        let action = mpc.plan(&state, goal);
+        out.extend(action.map(f32::to_bits));
+        out.push(mpc.last_best_return().to_bits());
+    }
+    out
+}
+
+/// With no spread the corrections stay zero, so the MPC on the PID base flies the PID
+/// team's sticks exactly, step after step (integrators, reference and all); with a spread
+/// it flies something else.
+#[test]
+fn corrections_with_no_spread_fly_the_pid_team_exactly() {
+    let s = Scenario::embedded_default();
+    let model = Ensemble::random(45, 12, 3, true, &[32], 2, 4);
+    let fly = |tilt: f32| {
+        let cfg = PlannerConfig {
+            residual: Some(ResidualSpread {
+                tilt,
+                throttle: tilt,
+            }),
+            sequences: 8,
+            elites: 2,
+            particles: 2,
+            ..PlannerConfig::for_scenario(&s, 7)
+        };
+        let mpc = MpcController::new(&s, model.clone(), cfg).unwrap();
+        let pid = TeamController::new(&s);
+        let mut sims = [
+            crate::sim::Simulation::new(&s, 11).unwrap(),
+            crate::sim::Simulation::new(&s, 11).unwrap(),
+        ];
+        let mut controllers: [Box<dyn Controller>; 2] = [Box::new(mpc), Box::new(pid)];
+        let goal = Vec3::new(2.0, -1.0, 2.5);
+        let mut sticks = vec![vec![Stick::from_array([0.0; 4]); 3]; 2];
+        let mut same = true;
+        for _ in 0..40 {
+            for k in 0..2 {
+                let state = sims[k].true_state();
+                controllers[k].act(&state, goal, &mut sticks[k]);
+                sims[k].step_control(&sticks[k]).unwrap();
+            }
+            let bits = |v: &[Stick]| -> Vec<u32> {
+                v.iter()
+                    .flat_map(|s| s.to_array().map(f32::to_bits))
+                    .collect()
+            };
+            same &= bits(&sticks[0]) == bits(&sticks[1]);
+        }
+        same
+    };
+    assert!(fly(0.0), "no spread: the PID team's sticks");
+    assert!(!fly(0.1), "a spread: corrections");
+}
+
+/// Colored noise has unit variance; β = 2 makes neighbours alike, β = 0 leaves them
+/// independent; the same seed gives the same draws.
+#[test]
+fn colored_noise_has_unit_variance_and_the_asked_correlation() {
+    let stats = |beta: f32, n: usize| {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (mut var, mut lag1, mut count) = (0.0f64, 0.0f64, 0.0f64);
+        for _ in 0..4000 {
+            let x = colored_noise(n, beta, &mut rng);
+            assert_eq!(x.len(), n);
+            var += x.iter().map(|v| (*v as f64).powi(2)).sum::<f64>() / n as f64;
+            lag1 += x.windows(2).map(|w| w[0] as f64 * w[1] as f64).sum::<f64>() / (n - 1) as f64;
+            count += 1.0;
+        }
+        (var / count, lag1 / count)
+    };
+    for n in [7, 8, 30] {
+        let (var, lag1) = stats(2.0, n);
+        assert!((var - 1.0).abs() < 0.1, "β 2, n {n}: variance {var}");
+        assert!(lag1 > 0.5, "β 2, n {n}: lag-1 correlation {lag1}");
+        let (var, lag1) = stats(0.0, n);
+        assert!((var - 1.0).abs() < 0.05, "β 0, n {n}: variance {var}");
+        assert!(lag1.abs() < 0.05, "β 0, n {n}: lag-1 correlation {lag1}");
+    }
+    let draw = || colored_noise(9, 2.0, &mut ChaCha8Rng::seed_from_u64(3));
+    assert_eq!(draw(), draw());
+}
+
+/// With common random numbers the same sequence twice in a population gets the same
+/// return, in every iteration; without, each row has its own draws.
+#[test]
+fn common_random_numbers_give_every_sequence_the_same_noise() {
+    let s = Scenario::embedded_default();
+    let model = Ensemble::random(45, 12, 3, true, &[24], 3, 2);
+    let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+    let goal = Vec3::new(2.0, 1.0, 2.5);
+    let returns = |common_noise: bool| {
+        let cfg = PlannerConfig {
+            common_noise,
+            horizon: 6,
+            particles: 4,
+            ..PlannerConfig::default()
+        };
+        let mut mpc = MpcController::new(&s, model.clone(), cfg).unwrap();
+        let targets = mpc.targets(&state, goal);
+        let seq = [[0.1f32, -0.2, 0.0, 0.05]; 6];
+        let seqs: Vec<[f32; 4]> = seq.iter().chain(seq.iter()).copied().collect();
+        let a = mpc.evaluate(&state.to_vector(), &targets, &seqs, 2, 0);
+        let b = mpc.evaluate(&state.to_vector(), &targets, &seqs, 2, 1);
+        (a, b)
+    };
+    let (a, b) = returns(true);
+    assert_eq!(a[0].to_bits(), a[1].to_bits());
+    assert_eq!(a, b, "the same noise in every iteration");
+    let (a, _) = returns(false);
+    assert_ne!(a[0].to_bits(), a[1].to_bits());
+}
+
+/// iCEM on corrections with the PID team injected: with no spread it flies the PID team's
+/// sticks exactly; with a spread, its plan's expected return is never below the PID's own
+/// under the model, and the diagnostics say when the PID's closed loop won.
+#[test]
+fn icem_with_the_pid_injected_is_never_worse_than_the_pid_under_the_model() {
+    let s = Scenario::embedded_default();
+    let model = Ensemble::random(45, 12, 3, true, &[32], 2, 4);
+    let cfg = |tilt: f32| PlannerConfig {
+        optimizer: Optimizer::Icem,
+        residual: Some(ResidualSpread {
+            tilt,
+            throttle: tilt,
+        }),
+        inject_base: true,
+        horizon: 8,
+        knot_steps: 3,
+        sequences: 12,
+        elites: 3,
+        particles: 2,
+        iterations: 3,
+        ..PlannerConfig::for_scenario(&s, 7)
+    };
+    let mut mpc = MpcController::new(&s, model.clone(), cfg(0.0)).unwrap();
+    let mut pid = TeamController::new(&s);
+    let mut sims = [
+        crate::sim::Simulation::new(&s, 11).unwrap(),
+        crate::sim::Simulation::new(&s, 11).unwrap(),
+    ];
+    let goal = Vec3::new(2.0, -1.0, 2.5);
+    let mut sticks = vec![vec![Stick::from_array([0.0; 4]); 3]; 2];
+    for _ in 0..20 {
+        let state = sims[0].true_state();
+        mpc.act(&state, goal, &mut sticks[0]);
+        pid.act(&sims[1].true_state(), goal, &mut sticks[1]);
+        let bits = |v: &[Stick]| -> Vec<u32> {
+            v.iter()
+                .flat_map(|s| s.to_array().map(f32::to_bits))
+                .collect()
+        };
+        assert_eq!(bits(&sticks[0]), bits(&sticks[1]));
+        for k in 0..2 {
+            sims[k].step_control(&sticks[k]).unwrap();
+        }
+    }
+    let mut mpc = MpcController::new(&s, model, cfg(0.3)).unwrap();
+    let mut sim = crate::sim::Simulation::new(&s, 11).unwrap();
+    let (mut won, mut lost) = (0, 0);
+    for _ in 0..15 {
+        let state = sim.true_state();
+        let mut actions = vec![Stick::from_array([0.0; 4]); 3];
+        mpc.act(&state, goal, &mut actions);
+        let d = mpc.diagnostics();
+        let base = d["base_return"].as_f64().expect("the PID's return") as f32;
+        assert!(
+            mpc.last_best_return() >= base,
+            "{} < {base}",
+            mpc.last_best_return()
+        );
+        if d["base_won"] == true {
+            assert_eq!(mpc.last_best_return(), base);
+            won += 1;
+        } else {
+            lost += 1;
+        }
+        sim.step_control(&actions).unwrap();
+    }
+    assert!(lost > 0, "a spread finds something ({won} won)");
+}
+
+#[test]
+fn a_reference_leads_from_the_payload_to_the_goal_within_its_limits() {
+    let s = Scenario::embedded_default();
+    let model = Ensemble::random(45, 12, 3, true, &[16], 2, 1);
+    let cfg = PlannerConfig {
+        horizon: 40,
+        reference: Some(ReferenceLimits {
+            speed_m_s: 1.0,
+            accel_m_s2: 0.4,
+        }),
+        ..PlannerConfig::default()
+    };
+    let mut mpc = MpcController::new(&s, model.clone(), cfg.clone()).unwrap();
+    let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+    let start = state.payload.unwrap().position_m;
+    let goal = start + Vec3::new(4.0, 0.0, 0.0);
+    let targets = mpc.targets(&state, goal);
+    // The next plan continues the same reference one step on, wherever the team is.
+    let next = mpc.targets(
+        &crate::sim::Simulation::new(&s, 4).unwrap().true_state(),
+        goal,
+    );
+    assert_eq!(next[0], targets[1]);
+    mpc.reset();
+    assert_eq!(mpc.targets(&state, goal), targets);
+    assert_eq!(targets.len(), 40);
+    let dt = s.world.control_dt_s;
+    let mut previous = start;
+    for t in &targets {
+        let step = t.distance(previous);
+        assert!(step <= 1.0 * dt + 1e-4, "{step}");
+        assert!(t.distance(goal) < previous.distance(goal) + 1e-4);
+        previous = *t;
+    }
+    // 2 s at 0.4 m/s² from rest: 0.8 m along.
+    assert!(
+        (targets[39].x - start.x - 0.8).abs() < 0.1,
+        "{:?}",
+        targets[39]
+    );
+    // Without a reference every step scores against the goal.
+    let mut plain = MpcController::new(&s, model.clone(), PlannerConfig::default()).unwrap();
+    assert!(plain.targets(&state, goal).iter().all(|t| *t == goal));
+    // Limits that are not positive are refused with a reason.
+    let bad = PlannerConfig {
+        reference: Some(ReferenceLimits {
+            speed_m_s: 0.0,
+            accel_m_s2: 0.4,
+        }),
+        ..cfg
+    };
+    let err = MpcController::new(&s, model, bad)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("reference"), "{err}");
+}
+
+#[test]
+fn the_integral_moves_the_aim_only_near_the_goal_and_within_its_limit() {
+    let s = Scenario::embedded_default();
+    let model = Ensemble::random(45, 12, 3, true, &[16], 2, 1);
+    let cfg = PlannerConfig {
+        horizon: 3,
+        integral: Some(IntegralGain {
+            ki: 0.5,
+            limit_m: 0.3,
+        }),
+        ..PlannerConfig::default()
+    };
+    let mut mpc = MpcController::new(&s, model, cfg).unwrap();
+    let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+    let at = state.payload.unwrap().position_m;
+    // Far from the goal: no correction, the aim is the goal.
+    let far = at + Vec3::new(4.0, 0.0, 0.0);
+    assert!(mpc.targets(&state, far).iter().all(|t| *t == far));
+    // Near it: the aim moves past the goal, away from the payload, up to the limit.
+    let near = at + Vec3::new(0.5, 0.0, 0.0);
+    for _ in 0..200 {
+        mpc.targets(&state, near);
+    }
+    let aim = mpc.targets(&state, near)[0];
+    assert!(
+        (aim - near - Vec3::new(0.3, 0.0, 0.0)).length() < 1e-5,
+        "{aim:?}"
+    );
+    mpc.reset();
+    assert_eq!(
+        mpc.targets(&state, near)[0].x,
+        near.x + 0.5 * 0.5 * s.world.control_dt_s
+    );
+}
+
+#[test]
+fn plans_are_the_same_bits_on_every_thread_count_and_kernel_path() {
+    // Odd sizes: tiles, row groups and vector widths all have remainders.
+    let model = Ensemble::random(45, 12, 3, true, &[40, 24], 3, 11);
+    for (optimizer, propagation, version) in [
+        (Optimizer::Cem, Propagation::TsInf, 3),
+        (Optimizer::Cem, Propagation::Ts1, 3),
+        (Optimizer::Random, Propagation::TsInf, 3),
+        (Optimizer::Cem, Propagation::Ts1, 4),
+        (Optimizer::Icem, Propagation::TsInf, 4),
+    ] {
+        let cfg = PlannerConfig {
+            optimizer,
+            propagation,
+            version,
+            horizon: 4,
+            sequences: 37,
+            particles: 5,
+            elites: 6,
+            iterations: 2,
+            knot_steps: if optimizer == Optimizer::Icem { 2 } else { 1 },
+            ..PlannerConfig::default()
+        };
+        let reference = plan_bits(&model, &cfg, KernelPath::Scalar, 1);
+        for kernel in KernelPath::supported_paths() {
+            for threads in [1, 2, 4] {
+                assert_eq!(
+                    plan_bits(&model, &cfg, kernel, threads),
+                    reference,
+                    "{optimizer:?} {propagation:?} on {} with {threads} threads",
+                    kernel.name()
+                );
+            }
+        }
+    }
+}
+
+/// bf16 plans on AMX: the same bits for 1, 2 and 4 threads, near the f32 plans; where the
+/// CPU has no AMX the planner is refused, naming it.
+#[test]
+fn bf16_plans_are_the_same_bits_on_every_thread_count_where_amx_runs() {
+    let model = Ensemble::random(45, 12, 3, true, &[40, 24], 3, 11);
+    let cfg = PlannerConfig {
+        horizon: 4,
+        sequences: 37,
+        particles: 5,
+        elites: 6,
+        iterations: 2,
+        precision: Precision::Bf16,
+        ..PlannerConfig::default()
+    };
+    let s = Scenario::embedded_default();
+    if !amx::available() {
+        let err = MpcController::new(&s, model, cfg)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains("AMX"), "{err}");
+        return;
+    }
+    let reference = plan_bits(&model, &cfg, KernelPath::widest(), 1);
+    for threads in [2, 4] {
+        assert_eq!(
+            plan_bits(&model, &cfg, KernelPath::widest(), threads),
+            reference
+        );
+    }
+    let f32_plan = plan_bits(
+        &model,
+        &PlannerConfig {
+            precision: Precision::F32,
+            ..cfg.clone()
+        },
+        KernelPath::widest(),
+        1,
+    );
+    assert_ne!(f32_plan, reference, "bf16 computed in f32?");
+}
+
+#[test]
+fn a_deadline_cuts_cem_short_and_a_recorded_count_overrides_it() {
+    let s = Scenario::embedded_default();
+    let model = Ensemble::random(45, 12, 3, true, &[16], 2, 5);
+    let cfg = PlannerConfig {
+        horizon: 3,
+        sequences: 8,
+        particles: 2,
+        elites: 2,
+        iterations: 4,
+        ..PlannerConfig::default()
+    };
+    let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+    let goal = Vec3::new(1.0, 0.0, 2.0);
+    let iterations = |mpc: &MpcController| mpc.diagnostics()["iterations"].as_u64();
+    // Without a deadline every iteration runs.
+    let mut full = MpcController::new(&s, model.clone(), cfg.clone()).unwrap();
+    let full_action = full.plan(&state, goal);
+    assert_eq!(iterations(&full), Some(4));
+    // A deadline already spent after the first iteration: one iteration.
+    let mut live = MpcController::new(
+        &s,
+        model.clone(),
+        PlannerConfig {
+            deadline_s: Some(0.0),
+            ..cfg.clone()
+        },
+    )
+    .unwrap();
+    live.plan(&state, goal);
+    assert_eq!(iterations(&live), Some(1));
+    // Told that the step ran four, the same planner runs four despite its deadline, and
+    // makes the plan of the planner without one — also when a replayed switch into MPC
+    // resets it after the count was given (the order `replay` calls them in).
+    live.follow_recorded(&serde_json::json!({ "iterations": 4 }));
+    live.reset();
+    let replayed = live.plan(&state, goal);
+    assert_eq!(iterations(&live), Some(4));
+    assert_eq!(replayed.map(f32::to_bits), full_action.map(f32::to_bits));
+}
+
+#[test]
+fn a_plan_of_another_planner_version_is_refused_with_the_reason() {
+    let model = Ensemble::random(45, 12, 3, true, &[8], 1, 1);
+    let cfg = PlannerConfig {
+        version: 1,
+        ..PlannerConfig::default()
+    };
+    let err = MpcController::new(&Scenario::embedded_default(), model, cfg)
+        .err()
+        .expect("version 1 refused")
+        .to_string();
+    assert!(err.contains("planner version 1"), "{err}");
+}
+
+#[test]
+fn recorded_settings_without_a_version_read_as_version_1() {
+    let mut json = serde_json::to_value(PlannerConfig::default()).unwrap();
+    json.as_object_mut().unwrap().remove("version");
+    let cfg: PlannerConfig = serde_json::from_value(json).unwrap();
+    assert_eq!(cfg.version, 1);
+    assert_eq!(PlannerConfig::default().version, PLANNER_VERSION);
+}
