@@ -91,7 +91,7 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
                 planner: planner.clone(),
                 label: label.clone(),
             });
-            figures.push(crate::tui::learning::bench_dashboard_training(
+            figures.push(crate::tui::training_bench::bench_dashboard_training(
                 &base,
                 mode,
                 mpc,
