@@ -385,12 +385,7 @@ impl EpisodeRunner {
                     leader,
                     shares_kg,
                 } => {
-                    let base = self.scenario.formation_offsets();
-                    let lead = Vec3::from_array(base[*leader]);
-                    self.offsets_m = base
-                        .iter()
-                        .map(|o| (Vec3::from_array(*o) - lead).to_array())
-                        .collect();
+                    self.offsets_m = self.scenario.formation_offsets_from(*leader);
                     self.team_leader = *leader;
                     self.flying = (0..self.flying.len())
                         .map(|i| flying.contains(&i))

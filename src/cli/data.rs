@@ -5,12 +5,9 @@ use super::*;
 /// Arguments of `skyhaul collect`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct CollectArgs {
-    /// Scenario file; default: the embedded default.
-    #[arg(long)]
-    pub scenario: Option<PathBuf>,
-    /// Override a scenario field, `FIELD=VALUE` (`--set reward.swing_weight=0.8`; repeatable).
-    #[arg(long = "set", value_name = "FIELD=VALUE")]
-    pub set: Vec<String>,
+    /// The scenario and its overrides.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
     /// Episodes to fly.
     #[arg(long, default_value_t = 5)]
     pub episodes: u64,
@@ -62,12 +59,7 @@ pub struct TrainArgs {
 }
 
 pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
-    let scenario = load_scenario_with_duration(
-        args.scenario.as_ref(),
-        &args.set,
-        args.duration,
-        "--duration",
-    )?;
+    let scenario = load_scenario_with_duration(&args.scenario, args.duration, "--duration")?;
     let data = if !args.from_recording.is_empty() {
         let mut all: Option<crate::pets::dataset::Dataset> = None;
         for f in &args.from_recording {

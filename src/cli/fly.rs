@@ -7,12 +7,9 @@ use crate::record::digest::TraceDigest;
 /// Arguments of `skyhaul fly`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct FlyArgs {
-    /// Scenario file (TOML); default: the embedded default scenario.
-    #[arg(long)]
-    pub scenario: Option<PathBuf>,
-    /// Override a scenario field, `FIELD=VALUE` (`--set reward.swing_weight=0.8`; repeatable).
-    #[arg(long = "set", value_name = "FIELD=VALUE")]
-    pub set: Vec<String>,
+    /// The scenario and its overrides.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
     /// Controller (the mode the session starts in).
     #[arg(long, value_enum, default_value = "pid")]
     pub controller: Mode,
@@ -53,12 +50,7 @@ pub struct FlyArgs {
 }
 
 pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
-    let scenario = load_scenario_with_duration(
-        args.scenario.as_ref(),
-        &args.set,
-        args.duration,
-        "--duration",
-    )?;
+    let scenario = load_scenario_with_duration(&args.scenario, args.duration, "--duration")?;
     if let Some(f) = args.realtime {
         anyhow::ensure!(
             f.is_finite() && f > 0.0,

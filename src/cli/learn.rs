@@ -5,12 +5,9 @@ use super::*;
 /// Arguments of `skyhaul learn`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct LearnArgs {
-    /// Scenario file; default: the embedded default.
-    #[arg(long)]
-    pub scenario: Option<PathBuf>,
-    /// Override a scenario field, `FIELD=VALUE` (`--set reward.swing_weight=0.8`; repeatable).
-    #[arg(long = "set", value_name = "FIELD=VALUE")]
-    pub set: Vec<String>,
+    /// The scenario and its overrides.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
     /// Seed of data collection, training and planning.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -49,12 +46,7 @@ pub struct LearnArgs {
 
 pub(super) fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
     use crate::pets::learn::{learn, LearnPlan, LearnProgress};
-    let scenario = load_scenario_with_duration(
-        args.scenario.as_ref(),
-        &args.set,
-        args.episode_s,
-        "--episode-s",
-    )?;
+    let scenario = load_scenario_with_duration(&args.scenario, args.episode_s, "--episode-s")?;
     let per_episode = scenario.episode.duration_s as f64;
     anyhow::ensure!(
         args.initial_s >= 0.0 && args.initial_s.is_finite(),

@@ -148,14 +148,31 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// `--scenario FILE` and `--set FIELD=VALUE`, as every command that flies takes them.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ScenarioArgs {
+    /// Scenario file (TOML); default: the embedded default scenario.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Override a scenario field, `FIELD=VALUE` (`--set reward.swing_weight=0.8`; repeatable).
+    #[arg(long = "set", value_name = "FIELD=VALUE")]
+    pub set: Vec<String>,
+}
+
+impl ScenarioArgs {
+    /// The scenario file (or the embedded default) with the overrides applied.
+    pub fn load(&self) -> anyhow::Result<Scenario> {
+        Ok(load_scenario(self.scenario.as_ref())?.with_overrides(&self.set)?)
+    }
+}
+
 /// Loads a scenario and applies an episode-length override (`flag` names it in errors).
 fn load_scenario_with_duration(
-    path: Option<&PathBuf>,
-    set: &[String],
+    args: &ScenarioArgs,
     duration_s: Option<f32>,
     flag: &str,
 ) -> anyhow::Result<Scenario> {
-    let mut scenario = load_scenario(path)?.with_overrides(set)?;
+    let mut scenario = args.load()?;
     if let Some(d) = duration_s {
         scenario.episode.duration_s = d;
         scenario

@@ -168,15 +168,15 @@ pub(super) fn sweep_cmd(args: SweepArgs) -> anyhow::Result<ExitCode> {
 fn check_jobs(spec: &LoadedSpec, jobs: &[crate::sweep::Job]) -> anyhow::Result<()> {
     let mut scenarios_seen = std::collections::BTreeSet::new();
     let mut scenario_of = |cli: Cli| -> Result<(), (String, String)> {
-        let (scenario, set, duration) = match cli.command {
-            Some(Command::Fly(a)) => (a.scenario, a.set, a.duration),
-            Some(Command::Learn(a)) => (a.scenario, a.set, a.episode_s),
+        let (scenario, duration) = match cli.command {
+            Some(Command::Fly(a)) => (a.scenario, a.duration),
+            Some(Command::Learn(a)) => (a.scenario, a.episode_s),
             _ => return Ok(()),
         };
-        if !scenarios_seen.insert(format!("{scenario:?} {set:?} {duration:?}")) {
+        if !scenarios_seen.insert(format!("{scenario:?} {duration:?}")) {
             return Ok(());
         }
-        load_scenario_with_duration(scenario.as_ref(), &set, duration, "--duration")
+        load_scenario_with_duration(&scenario, duration, "--duration")
             .map(|_| ())
             .map_err(|e| {
                 let key = match e.downcast_ref::<crate::scenario::ScenarioError>() {

@@ -5,12 +5,9 @@ use super::*;
 /// Arguments of `skyhaul tui`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct TuiArgs {
-    /// Scenario file (TOML); default: the embedded default scenario.
-    #[arg(long)]
-    pub scenario: Option<PathBuf>,
-    /// Override a scenario field, `FIELD=VALUE` (`--set reward.swing_weight=0.8`; repeatable).
-    #[arg(long = "set", value_name = "FIELD=VALUE")]
-    pub set: Vec<String>,
+    /// The scenario and its overrides.
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
     /// Base seed; default: the scenario's `seeds.base`.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -68,7 +65,7 @@ pub(super) fn require_terminal() -> anyhow::Result<()> {
 
 pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
     require_terminal()?;
-    let scenario = load_scenario(args.scenario.as_ref())?.with_overrides(&args.set)?;
+    let scenario = args.scenario.load()?;
     let seed = args.seed.unwrap_or(scenario.seeds.base);
     let record = if args.no_record {
         None

@@ -358,7 +358,6 @@ impl TeamController {
         let n = s.team.drones;
         let carrying: Vec<bool> = (0..n).map(|i| carrying[i] && flying[i]).collect();
         let shares = payload_shares_kg(s, &carrying);
-        let offsets = s.formation_offsets();
         let old_leader = self.leader;
         if !flying[self.leader] {
             let pick = (0..n)
@@ -370,17 +369,18 @@ impl TeamController {
         for (i, m) in mappers.iter_mut().enumerate() {
             m.carried_mass_kg = s.drone.mass_kg + shares[i];
         }
-        let lead = Vec3::from_array(offsets[self.leader]);
+        let slots = s.formation_offsets_from(self.leader);
         self.followers = (0..n)
             .map(|i| {
                 (i != self.leader && flying[i]).then(|| {
-                    let slot = Vec3::from_array(offsets[i]) - lead;
+                    let slot = Vec3::from_array(slots[i]);
                     FormationLaw::new(&s.formation, &s.pid, slot, mappers[i])
                 })
             })
             .collect();
         if self.leader != old_leader {
-            self.leader_from_payload_m += lead - Vec3::from_array(offsets[old_leader]);
+            // The old leader's slot seen from the new one, negated: the same bits as lead − old.
+            self.leader_from_payload_m -= Vec3::from_array(slots[old_leader]);
             self.leader_pid = PositionPid::new(&s.pid, mappers[self.leader]);
             self.reference = None;
         } else {

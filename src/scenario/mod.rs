@@ -361,6 +361,16 @@ impl Scenario {
             self.team.formation_radius_m,
         )
     }
+
+    /// Each drone's slot relative to drone `leader`'s (a team re-formed around a new leader
+    /// after a failure keeps its shape), m.
+    pub fn formation_offsets_from(&self, leader: usize) -> Vec<[f32; 3]> {
+        let base = self.formation_offsets();
+        let lead = rapier3d::glamx::Vec3::from_array(base[leader]);
+        base.iter()
+            .map(|o| (rapier3d::glamx::Vec3::from_array(*o) - lead).to_array())
+            .collect()
+    }
 }
 
 /// A regular polygon around the formation centre, with the leader's slot at the origin.
