@@ -5,11 +5,17 @@ use super::*;
 /// The f32 FMA peak, measured: `threads` threads each run 16 independent register-only FMA
 /// chains on the widest vectors the CPU has, for about `seconds`. GFLOP/s over all threads.
 pub fn measure_fma_peak(threads: usize, seconds: f64) -> f64 {
-    let per_thread = |_| {
-        let mut iters = 1u64 << 16;
+    peak_on_threads(threads, seconds, 1 << 16, fma_chains)
+}
+
+/// `threads` threads each run `work(iters)` (it returns the operations done), doubling `iters`
+/// from `first` until one run lasts `seconds`; that run's GFLOP/s, summed over the threads.
+fn peak_on_threads(threads: usize, seconds: f64, first: u64, work: fn(u64) -> f64) -> f64 {
+    let per_thread = || {
+        let mut iters = first;
         loop {
             let t = Instant::now();
-            let flops = fma_chains(iters);
+            let flops = work(iters);
             let wall = t.elapsed().as_secs_f64();
             if wall >= seconds || iters >= 1 << 40 {
                 return flops / wall / 1e9;
@@ -19,7 +25,7 @@ pub fn measure_fma_peak(threads: usize, seconds: f64) -> f64 {
     };
     std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads.max(1))
-            .map(|i| scope.spawn(move || per_thread(i)))
+            .map(|_| scope.spawn(per_thread))
             .collect();
         handles.into_iter().map(|h| h.join().unwrap_or(0.0)).sum()
     })
@@ -87,22 +93,5 @@ fn fma_chains(iters: u64) -> f64 {
 
 /// The measured bf16 AMX peak of `threads` threads running at once, GFLOP/s.
 pub fn measure_amx_peak(threads: usize, seconds: f64) -> f64 {
-    let per_thread = |_| {
-        let mut iters = 1u64 << 12;
-        loop {
-            let t = Instant::now();
-            let flops = crate::nn::amx::peak_loop(iters);
-            let wall = t.elapsed().as_secs_f64();
-            if wall >= seconds || iters >= 1 << 40 {
-                return flops / wall / 1e9;
-            }
-            iters *= 2;
-        }
-    };
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..threads.max(1))
-            .map(|i| scope.spawn(move || per_thread(i)))
-            .collect();
-        handles.into_iter().map(|h| h.join().unwrap_or(0.0)).sum()
-    })
+    peak_on_threads(threads, seconds, 1 << 12, crate::nn::amx::peak_loop)
 }
