@@ -28,10 +28,9 @@ fn module_graph(src: &Path) -> BTreeMap<String, BTreeSet<String>> {
                 continue;
             }
             let text = std::fs::read_to_string(&path).unwrap();
-            let code = text.split("#[cfg(test)]\nmod tests").next().unwrap();
+            let code = code_of(&text);
             let targets = graph.entry(module.clone()).or_default();
             for line in code.lines() {
-                let line = line.split("//").next().unwrap();
                 for (i, _) in line.match_indices("crate::") {
                     let rest = &line[i + "crate::".len()..];
                     let name: String = rest

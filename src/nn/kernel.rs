@@ -232,11 +232,39 @@ impl PackedMember {
     }
 }
 
-/// Working buffers of [`forward`].
+/// Working buffers of [`forward`] and [`super::lanes::forward_lanes`].
 #[derive(Debug, Default, Clone)]
 pub struct Buffers {
-    pub(super) a: Aligned,
-    pub(super) b: Aligned,
+    a: Aligned,
+    b: Aligned,
+}
+
+impl Buffers {
+    /// A forward through `layers` layers in the two buffers (grown to `len` values each):
+    /// `layer(i, input, output)` reads `x` for the first layer and the layer before's output
+    /// after it. Returns the last layer's buffer.
+    pub(super) fn chain(
+        &mut self,
+        len: usize,
+        layers: usize,
+        x: &[f32],
+        mut layer: impl FnMut(usize, &[f32], &mut [f32]),
+    ) -> &[f32] {
+        let Buffers { a, b } = self;
+        if a.len() < len {
+            *a = Aligned::zeros(len);
+            *b = Aligned::zeros(len);
+        }
+        for i in 0..layers {
+            if i == 0 {
+                layer(i, x, a.as_mut_slice());
+            } else {
+                layer(i, a.as_slice(), b.as_mut_slice());
+                std::mem::swap(a, b);
+            }
+        }
+        a.as_slice()
+    }
 }
 
 /// The member's output for `rows` rows of `x` (row stride `x_stride`, at least the input
@@ -249,22 +277,16 @@ pub fn forward<'b>(
     rows: usize,
     buffers: &'b mut Buffers,
 ) -> &'b [f32] {
-    let width = member.max_padded();
-    let Buffers { a, b } = buffers;
-    if a.len() < rows * width {
-        *a = Aligned::zeros(rows * width);
-        *b = Aligned::zeros(rows * width);
-    }
-    for (i, l) in member.layers.iter().enumerate() {
-        if i == 0 {
-            layer(path, l, x, x_stride, rows, a.as_mut_slice());
+    let len = rows * member.max_padded();
+    let out = buffers.chain(len, member.layers.len(), x, |i, input, output| {
+        let stride = if i == 0 {
+            x_stride
         } else {
-            let stride = member.layers[i - 1].padded;
-            layer(path, l, a.as_slice(), stride, rows, b.as_mut_slice());
-            std::mem::swap(a, b);
-        }
-    }
-    &a.as_slice()[..rows * member.output_stride()]
+            member.layers[i - 1].padded
+        };
+        layer(path, &member.layers[i], input, stride, rows, output);
+    });
+    &out[..rows * member.output_stride()]
 }
 
 /// `y (rows × l.padded) = act(bias + x · W)` for `rows` rows of `x` (stride `x_stride`).

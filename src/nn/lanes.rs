@@ -95,22 +95,12 @@ pub fn forward_lanes<'b>(
     rows: usize,
     buffers: &'b mut Buffers,
 ) -> &'b [f32] {
-    let width = member.max_outputs();
-    let Buffers { a, b } = buffers;
-    if a.len() < stride * width {
-        *a = Aligned::zeros(stride * width);
-        *b = Aligned::zeros(stride * width);
-    }
-    for (i, l) in member.layers.iter().enumerate() {
-        if i == 0 {
-            gemm_lanes(path, l, x_t, stride, rows, a.as_mut_slice());
-        } else {
-            gemm_lanes(path, l, a.as_slice(), stride, rows, b.as_mut_slice());
-            std::mem::swap(a, b);
-        }
-    }
+    let len = stride * member.max_outputs();
+    let out = buffers.chain(len, member.layers.len(), x_t, |i, input, output| {
+        gemm_lanes(path, &member.layers[i], input, stride, rows, output);
+    });
     let outputs = member.layers.last().map(|l| l.outputs).unwrap_or(0);
-    &a.as_slice()[..outputs * stride]
+    &out[..outputs * stride]
 }
 
 /// One layer of [`forward_lanes`]: `y_t[o · stride + r] = act(bias_o + Σ_k x_t[k · stride + r] ·

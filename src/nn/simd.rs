@@ -59,3 +59,35 @@ pub(crate) fn silu8(z: __m256) -> __m256 {
     let e = _mm256_mul_ps(p, scale);
     _mm256_div_ps(z, _mm256_add_ps(_mm256_set1_ps(1.0), e))
 }
+
+/// Defines a block function for each vector width with `$block!` (a macro taking the name,
+/// the target feature, the width and the intrinsics: setzero, set1, loadu, fmadd, storeu and
+/// the width's SiLU): `$n512` for AVX-512, `$n256` for AVX2, so the two kernels' widths are
+/// spelt out once.
+macro_rules! for_both_widths {
+    ($block:ident, $n512:ident, $n256:ident) => {
+        $block!(
+            $n512,
+            "avx512f",
+            16,
+            _mm512_setzero_ps,
+            _mm512_set1_ps,
+            _mm512_loadu_ps,
+            _mm512_fmadd_ps,
+            _mm512_storeu_ps,
+            $crate::nn::simd::silu16
+        );
+        $block!(
+            $n256,
+            "avx2,fma",
+            8,
+            _mm256_setzero_ps,
+            _mm256_set1_ps,
+            _mm256_loadu_ps,
+            _mm256_fmadd_ps,
+            _mm256_storeu_ps,
+            $crate::nn::simd::silu8
+        );
+    };
+}
+pub(crate) use for_both_widths;

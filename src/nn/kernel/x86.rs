@@ -2,14 +2,13 @@
 //! width from one macro, so the two widths cannot drift apart.
 
 use super::{x_index, Gemm};
-use crate::nn::simd::{silu16, silu8};
 use std::arch::x86_64::*;
 
 /// A block of the row-major kernel for one vector width: `MR` rows × `NV` vectors of `$w`
 /// outputs, starting at row `x`/`y` and column `col`.
 macro_rules! rows_block_fn {
     ($name:ident, $feature:literal, $w:literal, $zero:ident, $set1:ident, $load:ident,
-     $fmadd:ident, $store:ident, $silu:ident) => {
+     $fmadd:ident, $store:ident, $silu:path) => {
         #[inline]
         #[target_feature(enable = $feature)]
         unsafe fn $name<const MR: usize, const NV: usize, const XT: bool>(
@@ -50,28 +49,7 @@ macro_rules! rows_block_fn {
     };
 }
 
-rows_block_fn!(
-    block512,
-    "avx512f",
-    16,
-    _mm512_setzero_ps,
-    _mm512_set1_ps,
-    _mm512_loadu_ps,
-    _mm512_fmadd_ps,
-    _mm512_storeu_ps,
-    silu16
-);
-rows_block_fn!(
-    block256,
-    "avx2,fma",
-    8,
-    _mm256_setzero_ps,
-    _mm256_set1_ps,
-    _mm256_loadu_ps,
-    _mm256_fmadd_ps,
-    _mm256_storeu_ps,
-    silu8
-);
+crate::nn::simd::for_both_widths!(rows_block_fn, block512, block256);
 
 /// `$block::<n, $nv>` for a group of `n` (1 to 8) rows: the row count is a constant of the
 /// block, so that its accumulators stay in registers (checked in the assembly).

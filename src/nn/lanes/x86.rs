@@ -1,7 +1,6 @@
 //! The lanes kernel's AVX-512 and AVX2 code ([`super::gemm_lanes`]).
 
 use super::{input_passes, LanesLayer, LANE_OUTPUTS};
-use crate::nn::simd::{silu16, silu8};
 use std::arch::x86_64::*;
 
 /// A block of the lanes kernel for one vector width: `NO` outputs from `o0` × `RV` vectors
@@ -9,7 +8,7 @@ use std::arch::x86_64::*;
 /// partial sums in `y_t`, and SiLU is applied after the last pass.
 macro_rules! lanes_block {
     ($name:ident, $feature:literal, $w:literal, $zero:ident, $set1:ident, $load:ident,
-     $fmadd:ident, $store:ident, $silu:ident) => {
+     $fmadd:ident, $store:ident, $silu:path) => {
         #[inline]
         #[target_feature(enable = $feature)]
         unsafe fn $name<const RV: usize, const NO: usize, const FIRST: bool>(
@@ -61,28 +60,7 @@ macro_rules! lanes_block {
     };
 }
 
-lanes_block!(
-    lanes_block512,
-    "avx512f",
-    16,
-    _mm512_setzero_ps,
-    _mm512_set1_ps,
-    _mm512_loadu_ps,
-    _mm512_fmadd_ps,
-    _mm512_storeu_ps,
-    silu16
-);
-lanes_block!(
-    lanes_block256,
-    "avx2,fma",
-    8,
-    _mm256_setzero_ps,
-    _mm256_set1_ps,
-    _mm256_loadu_ps,
-    _mm256_fmadd_ps,
-    _mm256_storeu_ps,
-    silu8
-);
+crate::nn::simd::for_both_widths!(lanes_block, lanes_block512, lanes_block256);
 
 /// `$block::<$rv, NO>` over a layer: for each pass over the inputs, its outputs in blocks
 /// of `LANE_OUTPUTS`, then the rest in one block (so that its chains still fill the pipes).
