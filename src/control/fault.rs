@@ -82,17 +82,12 @@ impl FaultMonitor {
     /// The monitor of a scenario's team (all carrying equal shares).
     pub fn new(s: &Scenario) -> FaultMonitor {
         let n = s.team.drones;
-        let share = if s.payload.enabled {
-            s.payload.mass_kg / n as f32
-        } else {
-            0.0
-        };
-        let pull = share * s.world.gravity_m_s2 / s.drone.mass_kg;
+        let pull = s.equal_payload_share_kg() * s.world.gravity_m_s2 / s.drone.mass_kg;
         FaultMonitor {
             dt_s: s.world.control_dt_s,
             gravity_m_s2: s.world.gravity_m_s2,
             drone_mass_kg: s.drone.mass_kg,
-            max_thrust_n: 4.0 * s.drone.rotor_max_thrust_n,
+            max_thrust_n: s.drone.max_total_thrust_n(),
             cable_pull_m_s2: vec![pull; n],
             sensor_noise: s.sensor_noise.enabled,
             payload_rest_z_m: 0.5 * s.payload.size_m[2] + 0.2,
@@ -137,7 +132,7 @@ impl FaultMonitor {
                 continue;
             };
             // The vertical acceleration the command predicts, cable left out.
-            let thrust = 0.5 * (stick.throttle.clamp(-1.0, 1.0) + 1.0) * self.max_thrust_n;
+            let thrust = stick.collective_thrust_n(self.max_thrust_n);
             let up = (prev.attitude_rad.x.cos() * prev.attitude_rad.y.cos()).max(0.0);
             let predicted = thrust * up / self.drone_mass_kg - self.gravity_m_s2;
             let observed = (d.velocity_m_s.z - prev.velocity_m_s.z) / self.dt_s;

@@ -34,16 +34,11 @@ pub struct TeamController {
 
 /// The map from acceleration to stick of each drone in a scenario (nominal masses).
 pub fn stick_mappers(s: &Scenario) -> Vec<StickMapper> {
-    let share = if s.payload.enabled {
-        s.payload.mass_kg / s.team.drones as f32
-    } else {
-        0.0
-    };
     let mapper = StickMapper {
-        carried_mass_kg: s.drone.mass_kg + share,
+        carried_mass_kg: s.drone.mass_kg + s.equal_payload_share_kg(),
         gravity_m_s2: s.world.gravity_m_s2,
         max_tilt_rad: s.drone.max_tilt_deg.to_radians(),
-        max_thrust_n: 4.0 * s.drone.rotor_max_thrust_n,
+        max_thrust_n: s.drone.max_total_thrust_n(),
     };
     vec![mapper; s.team.drones]
 }

@@ -726,15 +726,24 @@ impl Recorder {
         self.push(Event::Flush, true)
     }
 
-    /// Records the start of an episode.
+    /// Records the start of `runner`'s episode, flown by `controller`.
     pub fn episode_start(
         &mut self,
         runner: &EpisodeRunner,
         controller: &str,
     ) -> Result<(), RecordError> {
         let msg = EpisodeEventMsg::of_runner(runner, controller, None);
-        let start = Box::new((msg, runner.sim().true_state()));
-        self.push(Event::EpisodeStart(start), false)
+        self.episode_started(msg, runner.sim().true_state())
+    }
+
+    /// Records an episode's start event, already built (the session publishes the same one),
+    /// with the true state it starts from.
+    pub fn episode_started(
+        &mut self,
+        event: EpisodeEventMsg,
+        state: TeamState,
+    ) -> Result<(), RecordError> {
+        self.push(Event::EpisodeStart(Box::new((event, state))), false)
     }
 
     /// Records one control step: its inputs, action, diagnostics, state, reward, metrics, scene.

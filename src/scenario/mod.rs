@@ -362,6 +362,15 @@ impl Scenario {
         )
     }
 
+    /// Each drone's share of the payload when all carry it alike (none without a payload), kg.
+    pub fn equal_payload_share_kg(&self) -> f32 {
+        if self.payload.enabled {
+            self.payload.mass_kg / self.team.drones as f32
+        } else {
+            0.0
+        }
+    }
+
     /// Each drone's slot relative to drone `leader`'s (a team re-formed around a new leader
     /// after a failure keeps its shape), m.
     pub fn formation_offsets_from(&self, leader: usize) -> Vec<[f32; 3]> {

@@ -108,6 +108,13 @@ pub struct DroneConfig {
     pub yaw_rate_kp: f32,
 }
 
+impl DroneConfig {
+    /// Total thrust of the four rotors at full throttle, N.
+    pub fn max_total_thrust_n(&self) -> f32 {
+        4.0 * self.rotor_max_thrust_n
+    }
+}
+
 /// The carried payload: a box hanging from the cables.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -290,11 +290,13 @@ impl Session {
 
     fn begin_episode(&mut self) -> Result<(), SessionError> {
         self.controller.reset();
+        // One start event, for the recording and the bus.
+        let start = self.event(None);
         if let Some(r) = self.recorder.as_mut() {
-            r.episode_start(&self.runner, self.controller.name())?;
+            r.episode_started(start.clone(), self.runner.sim().true_state())?;
         }
         if let Some(b) = &self.bus {
-            b.publish_event(&self.event(None));
+            b.publish_event(&start);
         }
         Ok(())
     }

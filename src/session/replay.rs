@@ -205,16 +205,11 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
                     session.follow_recorded(d);
                 }
                 let report = session.step(step_inputs).map_err(sim_error)?;
-                let replanned = ActionMsg::new(episode, step, 0.0, "", &report.actions);
-                let releases = (recorded_action.releases != report.releases).then(|| Difference {
-                    episode,
-                    step,
-                    channel: schema::ACTION.name.into(),
-                    field: "releases".into(),
-                    recorded: format!("{:?}", recorded_action.releases),
-                    replayed: format!("{:?}", report.releases),
-                });
-                if let Some(d) = first_stick_difference(recorded_action, &replanned).or(releases) {
+                let replanned = ActionMsg {
+                    releases: report.releases.clone(),
+                    ..ActionMsg::new(episode, step, 0.0, "", &report.actions)
+                };
+                if let Some(d) = first_action_difference(recorded_action, &replanned) {
                     outcome.first_difference = Some(d);
                     return Ok(outcome);
                 }
@@ -266,23 +261,32 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
     Ok(outcome)
 }
 
-/// The first stick whose bits differ between the recorded and the re-run action.
-fn first_stick_difference(recorded: &ActionMsg, replanned: &ActionMsg) -> Option<Difference> {
+/// The first stick whose bits differ between the recorded and the re-run action, else the
+/// releases if they differ.
+fn first_action_difference(recorded: &ActionMsg, replanned: &ActionMsg) -> Option<Difference> {
+    let difference = |field: String, recorded_value: String, replayed: String| Difference {
+        episode: recorded.episode,
+        step: recorded.step,
+        channel: schema::ACTION.name.into(),
+        field,
+        recorded: recorded_value,
+        replayed,
+    };
     for (d, (rec_stick, new_stick)) in recorded.sticks.iter().zip(&replanned.sticks).enumerate() {
         for (k, name) in ["roll", "pitch", "yaw_rate", "throttle"].iter().enumerate() {
             if !bits_equal(rec_stick[k].0, new_stick[k].0) {
-                return Some(Difference {
-                    episode: recorded.episode,
-                    step: recorded.step,
-                    channel: schema::ACTION.name.into(),
-                    field: format!("sticks[{d}].{name}"),
-                    recorded: show(rec_stick[k].0),
-                    replayed: show(new_stick[k].0),
-                });
+                let (a, b) = (show(rec_stick[k].0), show(new_stick[k].0));
+                return Some(difference(format!("sticks[{d}].{name}"), a, b));
             }
         }
     }
-    None
+    (recorded.releases != replanned.releases).then(|| {
+        let (a, b) = (
+            format!("{:?}", recorded.releases),
+            format!("{:?}", replanned.releases),
+        );
+        difference("releases".into(), a, b)
+    })
 }
 
 /// The first state value whose bits differ between the recording and the replay.

@@ -100,7 +100,7 @@ impl Quadrotor {
         let roll_des = stick.roll * self.max_tilt_rad;
         let pitch_des = stick.pitch * self.max_tilt_rad;
         let yaw_rate_des = stick.yaw_rate * self.max_yaw_rate_rad_s;
-        let collective_n = 0.5 * (stick.throttle + 1.0) * self.max_total_thrust_n();
+        let collective_n = stick.collective_thrust_n(self.max_total_thrust_n());
         let angular_accel = Vec3::new(
             self.attitude_kp * (roll_des - attitude.x) - self.attitude_kd * rates.x,
             self.attitude_kp * (pitch_des - attitude.y) - self.attitude_kd * rates.y,

@@ -31,6 +31,12 @@ impl Stick {
         }
     }
 
+    /// The rotors' total thrust this stick commands (throttle −1 none, +1 `max_total_thrust_n`),
+    /// N: the onboard controller's collective, and what the fault monitor predicts from it.
+    pub fn collective_thrust_n(&self, max_total_thrust_n: f32) -> f32 {
+        0.5 * (self.throttle.clamp(-1.0, 1.0) + 1.0) * max_total_thrust_n
+    }
+
     /// Whether every value is finite.
     pub fn is_finite(&self) -> bool {
         self.to_array().iter().all(|x| x.is_finite())
