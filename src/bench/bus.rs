@@ -28,7 +28,7 @@ pub fn bench_bus(
     base: &Scenario,
     paced_s: f64,
     sim_seconds: f64,
-) -> Result<BusBenchResult, BenchError> {
+) -> anyhow::Result<BusBenchResult> {
     use crate::bus::{open_session, Bus, BusOptions};
     use crate::control::modal::ModalController;
     use crate::control::{Controller, Mode};
@@ -80,7 +80,7 @@ pub fn bench_bus(
             }
         })
         .wait()
-        .map_err(|e| BenchError::Other(e.to_string()))?;
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     std::thread::sleep(std::time::Duration::from_millis(500)); // let the subscription reach the publisher
 
     // Paced at the control rate.
@@ -122,7 +122,7 @@ pub fn bench_bus(
     };
 
     // Flat out, with and without publishing.
-    let fly = |publish: bool| -> Result<f64, BenchError> {
+    let fly = |publish: bool| -> anyhow::Result<f64> {
         let mut s = base.clone();
         s.episode.duration_s = sim_seconds as f32;
         let mut controller = ModalController::new(&s, Mode::Pid);

@@ -46,7 +46,7 @@ pub fn bench_live_mpc(
     model: crate::pets::model::Ensemble,
     cfg: crate::pets::planner::PlannerConfig,
     episodes: u64,
-) -> Result<LiveMpcBenchResult, BenchError> {
+) -> anyhow::Result<LiveMpcBenchResult> {
     use crate::control::Controller;
     use crate::episode::{episode_seed, EpisodeRunner};
     let network = format!(
@@ -56,9 +56,8 @@ pub fn bench_live_mpc(
     );
     let mut mpc = crate::pets::planner::MpcController::new(s, model, cfg.clone())?;
     let mut steps_ms = Vec::new();
-    crate::ensure_or!(
+    anyhow::ensure!(
         episodes > 0,
-        BenchError::Other,
         "live MPC is measured over at least one episode (--mpc-episodes)"
     );
     let (mut iterations, mut sequences) = (0u64, 0u64);

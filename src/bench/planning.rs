@@ -79,7 +79,7 @@ pub fn bench_planning(
     base: &Scenario,
     threads: usize,
     plans: usize,
-) -> Result<PlanningBenchResult, BenchError> {
+) -> anyhow::Result<PlanningBenchResult> {
     use crate::nn::kernel::{Buffers, KernelPath, PackedMember};
     use crate::nn::lanes::{forward_lanes, LanesMember};
     use crate::pets::model::{Ensemble, TrainConfig};
@@ -91,10 +91,10 @@ pub fn bench_planning(
     let flops_per_row = packed[0].flops_per_row();
     let start_state = crate::sim::Simulation::new(&s, 1)?.true_state();
     let goal = rapier3d::glamx::Vec3::new(3.0, -2.0, 3.0);
-    let kernel = KernelPath::from_env().map_err(BenchError::Other)?;
+    let kernel = KernelPath::from_env().map_err(anyhow::Error::msg)?;
     let fma_peak_gflops_one_thread = measure_fma_peak(1, 0.3);
     let fma_peak_gflops = measure_fma_peak(threads, 0.3);
-    let time_plans = |cfg: PlannerConfig, peak_gflops: f64| -> Result<PlanTiming, BenchError> {
+    let time_plans = |cfg: PlannerConfig, peak_gflops: f64| -> anyhow::Result<PlanTiming> {
         let row_steps_per_sequence = (cfg.particles * cfg.horizon) as f64;
         let mut mpc = MpcController::new(&s, model.clone(), cfg)?;
         mpc.set_threads(threads);

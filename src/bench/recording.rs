@@ -25,10 +25,7 @@ const RECORDING_ROUNDS: usize = 5;
 
 /// Flies the default scenario without and with recording (alternating, [`RECORDING_ROUNDS`]
 /// times each; medians), then verifies the recording.
-pub fn bench_recording(
-    base: &Scenario,
-    sim_seconds: f64,
-) -> Result<RecordingBenchResult, BenchError> {
+pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<RecordingBenchResult> {
     use crate::control::modal::ModalController;
     use crate::control::Mode;
     use crate::record::{Recorder, Recording, SessionInfo};
@@ -48,7 +45,7 @@ pub fn bench_recording(
     std::fs::create_dir_all(&dir)?;
     let path = dir.join("bench.mcap");
     // Both runs fly through the same session loop as `fly`; only the recorder differs.
-    let run = |record: bool| -> Result<(f64, f64), BenchError> {
+    let run = |record: bool| -> anyhow::Result<(f64, f64)> {
         let recorder = if record {
             Some(Recorder::create(&path, &s, &info)?)
         } else {
@@ -96,9 +93,8 @@ pub fn bench_recording(
     let rec = Recording::read(&path)?;
     let outcome = replay(&rec, "bench", false)?;
     let verify_wall = start.elapsed().as_secs_f64();
-    crate::ensure_or!(
+    anyhow::ensure!(
         outcome.first_difference.is_none(),
-        BenchError::Other,
         "bench recording does not replay: {:?}",
         outcome.first_difference
     );

@@ -38,10 +38,10 @@ pub fn bench_simulation(
     base: &Scenario,
     drones: usize,
     sim_seconds: f64,
-) -> Result<SimBenchResult, BenchError> {
+) -> anyhow::Result<SimBenchResult> {
     let s = scenario_with_drones(base, drones);
     s.validate()
-        .map_err(|(f, m)| BenchError::Other(format!("bench scenario: {f}: {m}")))?;
+        .map_err(|(f, m)| anyhow::anyhow!("bench scenario: {f}: {m}"))?;
     let mut controller = TeamController::new(&s);
     let mut sim_time = 0.0;
     let mut control_steps = 0u64;
