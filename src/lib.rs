@@ -32,6 +32,7 @@ pub mod session;
 pub mod sim;
 pub mod sweep;
 pub mod tui;
+pub mod validate;
 
 /// The skyhaul version, stored in recordings.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -355,3 +355,32 @@ fn learn_from_a_recording_without_pid_data() {
         common::text(&nothing)
     );
 }
+
+#[test]
+fn validate_json_lists_every_check_and_passes() {
+    let out = skyhaul().args(["validate", "--json"]).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let checks = v["checks"].as_array().unwrap();
+    assert!(checks.len() >= 10, "{} checks", checks.len());
+    for c in checks {
+        for key in [
+            "name",
+            "setup",
+            "unit",
+            "reference",
+            "simulated",
+            "tolerance",
+            "passed",
+        ] {
+            assert!(c.get(key).is_some(), "{key} missing in {c}");
+        }
+        assert_eq!(c["passed"], true, "{c}");
+    }
+    assert_eq!(v["passed"], true);
+}

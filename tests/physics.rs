@@ -148,3 +148,110 @@ fn rope_stays_within_its_length_during_a_windy_flight() {
         }
     }
 }
+
+// `skyhaul validate`'s checks, one test per group, and proof that they can fail.
+
+use skyhaul::scenario::Scenario;
+use skyhaul::validate::{self, as_stated, Check};
+
+fn assert_all_pass(checks: &[Check]) {
+    assert!(!checks.is_empty());
+    let failed: Vec<String> = checks
+        .iter()
+        .filter(|c| !c.passed)
+        .map(|c| {
+            format!(
+                "{}: reference {} simulated {} tolerance {} {}",
+                c.name, c.reference, c.simulated, c.tolerance, c.unit
+            )
+        })
+        .collect();
+    assert!(failed.is_empty(), "{failed:#?}");
+}
+
+fn failed(checks: &[Check]) -> Vec<&'static str> {
+    checks
+        .iter()
+        .filter(|c| !c.passed)
+        .map(|c| c.name)
+        .collect()
+}
+
+#[test]
+fn pendulum_swings_with_the_period_and_decay_of_the_laws() {
+    assert_all_pass(&validate::pendulum::checks(
+        &Scenario::default(),
+        &as_stated,
+    ));
+}
+
+#[test]
+fn cables_share_the_weight_as_statics_says() {
+    assert_all_pass(&validate::statics::checks(&Scenario::default(), &as_stated));
+}
+
+#[test]
+fn cables_go_slack_and_taut_as_a_rope_does() {
+    assert_all_pass(&validate::cable::checks(&Scenario::default(), &as_stated));
+}
+
+#[test]
+fn free_fall_and_a_lost_rotor_follow_the_laws() {
+    assert_all_pass(&validate::flight::checks(&Scenario::default(), &as_stated));
+}
+
+#[test]
+fn wind_has_the_scenarios_statistics() {
+    assert_all_pass(&validate::wind::checks(&Scenario::default(), &as_stated));
+}
+
+#[test]
+fn a_swinging_payload_keeps_its_energy() {
+    assert_all_pass(&validate::energy::checks(&Scenario::default(), &as_stated));
+}
+
+#[test]
+fn a_cable_longer_than_the_scenario_says_fails_the_pendulum_and_cable_checks() {
+    let longer = |s: &mut Scenario| s.cable.length_m *= 1.1;
+    let base = Scenario::default();
+    let pendulum = failed(&validate::pendulum::checks(&base, &longer));
+    assert!(
+        pendulum.contains(&"pendulum_period_small_angle")
+            && pendulum.contains(&"pendulum_period_20_deg"),
+        "{pendulum:?}"
+    );
+    let cable = failed(&validate::cable::checks(&base, &longer));
+    assert!(cable.contains(&"slack_descent_gap"), "{cable:?}");
+}
+
+#[test]
+fn a_weaker_gravity_fails_free_fall_statics_and_the_pendulum() {
+    let weaker = |s: &mut Scenario| s.world.gravity_m_s2 = 9.0;
+    let base = Scenario::default();
+    let flight = failed(&validate::flight::checks(&base, &weaker));
+    assert!(
+        flight.contains(&"free_fall_speed") && flight.contains(&"free_fall_drop"),
+        "{flight:?}"
+    );
+    let statics = failed(&validate::statics::checks(&base, &weaker));
+    assert!(statics.contains(&"cable_tensions_3_drones"), "{statics:?}");
+    let pendulum = failed(&validate::pendulum::checks(&base, &weaker));
+    assert!(
+        pendulum.contains(&"pendulum_period_small_angle"),
+        "{pendulum:?}"
+    );
+}
+
+#[test]
+fn a_wrong_drag_torque_or_gust_fails_its_check() {
+    let base = Scenario::default();
+    let draggy = |s: &mut Scenario| s.payload.drag_n_s_per_m *= 1.3;
+    assert!(failed(&validate::pendulum::checks(&base, &draggy)).contains(&"pendulum_decay_drag"));
+    let long_arms = |s: &mut Scenario| s.drone.arm_length_m *= 1.1;
+    assert!(failed(&validate::flight::checks(&base, &long_arms))
+        .contains(&"rotor_out_angular_acceleration"));
+    let gusty = |s: &mut Scenario| s.wind.gust_std_m_s *= 1.1;
+    assert!(failed(&validate::wind::checks(&base, &gusty)).contains(&"wind_gust_std"));
+    let slow = |s: &mut Scenario| s.wind.correlation_time_s *= 1.2;
+    assert!(failed(&validate::wind::checks(&base, &slow)).contains(&"wind_correlation_time"));
+}

@@ -101,6 +101,17 @@ pub enum Command {
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
+    /// Check the physics against known answers (a pendulum's period, the payload's statics,
+    /// slack cables, free fall, a rotor's torque, the wind's statistics, energy); exits 1 if
+    /// any check fails.
+    Validate {
+        /// Print JSON (one object: the checks and whether all passed).
+        #[arg(long)]
+        json: bool,
+        /// The scenario whose drone, payload, cable and gravity are checked.
+        #[command(flatten)]
+        scenario: ScenarioArgs,
+    },
 }
 
 /// Arguments as the flags' defaults give them (so a `Default` cannot drift from the flags).
@@ -145,6 +156,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Sweep(args)) => sweep_cmd(args),
         Some(Command::Bench(args)) => bench_cmd(args),
         Some(Command::Check { files }) => check_cmd(&files),
+        Some(Command::Validate { json, scenario }) => validate_cmd(&scenario, json),
     }
 }
 

@@ -7,7 +7,7 @@ use super::formation::FormationLaw;
 use super::pid::{PositionPid, Reference};
 use super::stick::{Stick, StickMapper};
 use super::Controller;
-use crate::scenario::layout::hover_layout;
+use crate::scenario::layout::{hover_layout, static_cable_tensions_n};
 use crate::scenario::Scenario;
 use crate::sim::state::TeamState;
 use rapier3d::glamx::Vec3;
@@ -284,47 +284,21 @@ impl TeamController {
     }
 }
 
-/// Each carrier's share of the payload's weight, kg, from the static balance of the payload in
-/// the hover geometry: the least-squares tensions `t` of the forces and the moments about its
-/// centre, `Σ tᵢ uᵢ = m g ẑ` and `Σ tᵢ rᵢ × uᵢ = 0`, with `uᵢ` the unit vector along cable i
-/// from the payload to the drone and `rᵢ` the cable's anchor on the payload; the share is
-/// `tᵢ uᵢ·ẑ / g`. Computed for any set of carriers (the whole team, or N − 1 after a failure):
-/// three corners of a square share as the lever rule says (the corner opposite the lost one
-/// carries nothing). Negative tensions (a cable cannot push) are left out.
+/// Each carrier's share of the payload's weight, kg: the vertical part of its cable's static
+/// tension ([`static_cable_tensions_n`]) over g. Computed for any set of carriers (the whole
+/// team, or N − 1 after a failure): three corners of a square share as the lever rule says (the
+/// corner opposite the lost one carries nothing). Negative tensions (a cable cannot push) are
+/// left out.
 pub fn payload_shares_kg(s: &Scenario, carrying: &[bool]) -> Vec<f32> {
     let n = s.team.drones;
     let mut shares = vec![0.0; n];
-    let Ok(layout) = hover_layout(s) else {
+    let Some(statics) = static_cable_tensions_n(s, carrying) else {
         return shares;
-    };
-    let Some(payload) = layout.payload_position_m else {
-        return shares;
-    };
-    let carriers: Vec<usize> = (0..n).filter(|i| carrying[*i]).collect();
-    if carriers.is_empty() {
-        return shares;
-    }
-    let anchor = Vec3::from_array(s.cable.drone_attachment_m);
-    let columns: Vec<nalgebra::Vector6<f64>> = carriers
-        .iter()
-        .map(|&i| {
-            let r = layout.payload_anchors_m[i];
-            let u = (layout.drone_positions_m[i] + anchor - payload - r).normalize_or_zero();
-            let m = r.cross(u);
-            nalgebra::Vector6::new(u.x, u.y, u.z, m.x, m.y, m.z).map(|x| x as f64)
-        })
-        .collect();
-    let a = nalgebra::Matrix6xX::from_columns(&columns);
-    let mut weight = nalgebra::Vector6::zeros();
-    weight[2] = s.payload.mass_kg as f64 * s.world.gravity_m_s2 as f64;
-    let tensions = match a.pseudo_inverse(1e-9) {
-        Ok(pinv) => pinv * weight,
-        Err(_) => return shares,
     };
     let g = s.world.gravity_m_s2 as f64;
     let mut total = 0.0;
-    for (k, &i) in carriers.iter().enumerate() {
-        let share = (tensions[k].max(0.0) * columns[k][2] / g).max(0.0);
+    for i in (0..n).filter(|i| carrying[*i]) {
+        let share = (statics.tensions_n[i].max(0.0) * statics.directions[i].z as f64 / g).max(0.0);
         shares[i] = share as f32;
         total += share;
     }

@@ -88,6 +88,79 @@ pub fn hover_layout_with(s: &Scenario, cable_length_m: f32) -> Result<HoverLayou
     })
 }
 
+/// The payload's static balance in the hover geometry: each cable's direction and tension.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CableStatics {
+    /// Unit vector along each cable from the payload's anchor to the drone's, world frame.
+    pub directions: Vec<Vec3>,
+    /// Each cable's tension, N (0 for a drone that does not carry).
+    pub tensions_n: Vec<f64>,
+}
+
+/// The statics of the hover layout ([`cable_statics`] of its drones and payload; None without
+/// a payload, a layout or a carrier).
+pub fn static_cable_tensions_n(s: &Scenario, carrying: &[bool]) -> Option<CableStatics> {
+    let layout = hover_layout(s).ok()?;
+    let payload = layout.payload_position_m?;
+    let anchor = Vec3::from_array(s.cable.drone_attachment_m);
+    let drone_anchors: Vec<Vec3> = layout
+        .drone_positions_m
+        .iter()
+        .map(|p| *p + anchor)
+        .collect();
+    let weight_n = s.payload.mass_kg as f64 * s.world.gravity_m_s2 as f64;
+    cable_statics(
+        &drone_anchors,
+        payload,
+        &layout.payload_anchors_m,
+        weight_n,
+        carrying,
+    )
+}
+
+/// The least-squares tensions `t` of a hanging payload's balance of forces and of moments
+/// about its centre, `Σ tᵢ uᵢ = W ẑ` and `Σ tᵢ rᵢ × uᵢ = 0`, with `uᵢ` the unit vector along
+/// cable i from the payload's anchor to the drone's (`drone_anchors_m[i]`, world frame) and
+/// `rᵢ` the cable's anchor relative to the payload's centre `payload_m` (world axes), over the
+/// cables of the drones that carry (`carrying[i]`). Three cables have one solution; four or
+/// more the one of least norm. None without a carrier.
+pub fn cable_statics(
+    drone_anchors_m: &[Vec3],
+    payload_m: Vec3,
+    payload_anchors_m: &[Vec3],
+    weight_n: f64,
+    carrying: &[bool],
+) -> Option<CableStatics> {
+    let n = drone_anchors_m.len();
+    let directions: Vec<Vec3> = (0..n)
+        .map(|i| (drone_anchors_m[i] - payload_m - payload_anchors_m[i]).normalize_or_zero())
+        .collect();
+    let carriers: Vec<usize> = (0..n).filter(|i| carrying[*i]).collect();
+    if carriers.is_empty() {
+        return None;
+    }
+    let columns: Vec<nalgebra::Vector6<f64>> = carriers
+        .iter()
+        .map(|&i| {
+            let u = directions[i];
+            let m = payload_anchors_m[i].cross(u);
+            nalgebra::Vector6::new(u.x, u.y, u.z, m.x, m.y, m.z).map(|x| x as f64)
+        })
+        .collect();
+    let a = nalgebra::Matrix6xX::from_columns(&columns);
+    let mut weight = nalgebra::Vector6::zeros();
+    weight[2] = weight_n;
+    let solved = a.pseudo_inverse(1e-9).ok()? * weight;
+    let mut tensions_n = vec![0.0; n];
+    for (k, &i) in carriers.iter().enumerate() {
+        tensions_n[i] = solved[k];
+    }
+    Some(CableStatics {
+        directions,
+        tensions_n,
+    })
+}
+
 /// A point on the edge of the payload's top face in the direction of the drone's slot (the top
 /// centre for a drone right above it).
 fn default_anchor(slot: Vec3, half: Vec3) -> Vec3 {

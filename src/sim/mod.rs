@@ -3,6 +3,7 @@
 //! wall clock. `Simulation` is one episode's world.
 
 pub mod fault;
+mod probe;
 pub mod quadrotor;
 pub mod rng;
 pub mod state;
@@ -196,6 +197,8 @@ pub struct Simulation {
     events: Vec<SimEvent>,
     /// Whether the payload has touched the ground.
     payload_touched_ground: bool,
+    /// Drones whose rotors a fixed force replaces (`skyhaul validate`'s statics).
+    held_forces: Vec<Option<Vec3>>,
 }
 
 /// Something that happened to the team: a failure or a cable released.
@@ -302,6 +305,7 @@ impl Simulation {
             frozen: vec![None; n],
             events: Vec::new(),
             payload_touched_ground: false,
+            held_forces: vec![None; n],
         })
     }
 
@@ -572,9 +576,15 @@ impl Simulation {
         }
         let wind = self.wind.velocity_m_s();
         let drone_drag = self.scenario.drone.drag_n_s_per_m;
-        for (d, stick) in self.drones.iter_mut().zip(sticks) {
+        for ((d, stick), held) in self.drones.iter_mut().zip(sticks).zip(&self.held_forces) {
             let body = &mut self.world.bodies[d.body];
-            let wrench = d.quad.step(stick, *body.rotation(), body.angvel());
+            let mut wrench = d.quad.step(stick, *body.rotation(), body.angvel());
+            if let Some(force_n) = *held {
+                wrench = quadrotor::Wrench {
+                    force_n,
+                    torque_n_m: Vec3::ZERO,
+                };
+            }
             let drag = (wind - body.linvel()) * drone_drag;
             body.reset_forces(false);
             body.reset_torques(false);
