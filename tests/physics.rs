@@ -207,7 +207,14 @@ fn wind_has_the_scenarios_statistics() {
 
 #[test]
 fn a_swinging_payload_keeps_its_energy() {
-    assert_all_pass(&validate::energy::checks(&Scenario::default(), &as_stated));
+    let checks = validate::energy::checks(&Scenario::default(), &as_stated);
+    assert_all_pass(&checks);
+    // The triangle's cables stay taut, so the whole drift is checked, not only a gain.
+    assert!(
+        checks[0].setup.contains("every cable stayed taut"),
+        "{}",
+        checks[0].setup
+    );
 }
 
 #[test]

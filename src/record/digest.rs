@@ -29,7 +29,7 @@ impl TraceDigest {
                 .to_le_bytes()
         };
         self.hasher.update(state.step.to_le_bytes());
-        for (_, v) in state.named_values() {
+        for v in state.values() {
             self.hasher.update(bits(v));
         }
         for stick in &action.sticks {

@@ -156,23 +156,38 @@ impl StateMsg {
     /// Every value with its field name (`drones[1].velocity_m_s[2]`), in a fixed order.
     pub fn named_values(&self) -> Vec<(String, f32)> {
         let mut out = Vec::new();
-        let mut push = |name: String, v: &[F32; 3]| {
+        self.for_each_vector(|name, v| {
             for (k, x) in v.iter().enumerate() {
-                out.push((format!("{name}[{k}]"), x.0));
+                out.push((format!("{}[{k}]", name()), x.0));
             }
-        };
+        });
+        out
+    }
+
+    /// Every value in the order of [`StateMsg::named_values`], without their names (the trace
+    /// fingerprint hashes them at every step: no strings are built).
+    pub fn values(&self) -> Vec<f32> {
+        let mut out = Vec::with_capacity(12 * self.drones.len() + 9);
+        self.for_each_vector(|_, v| out.extend(v.iter().map(|x| x.0)));
+        out
+    }
+
+    /// Each 3-vector of the state in order, with a function that names it.
+    fn for_each_vector(&self, mut f: impl FnMut(&dyn Fn() -> String, &[F32; 3])) {
         for (i, d) in self.drones.iter().enumerate() {
-            push(format!("drones[{i}].position_m"), &d.position_m);
-            push(format!("drones[{i}].velocity_m_s"), &d.velocity_m_s);
-            push(format!("drones[{i}].attitude_rad"), &d.attitude_rad);
-            push(format!("drones[{i}].body_rates_rad_s"), &d.body_rates_rad_s);
+            f(&|| format!("drones[{i}].position_m"), &d.position_m);
+            f(&|| format!("drones[{i}].velocity_m_s"), &d.velocity_m_s);
+            f(&|| format!("drones[{i}].attitude_rad"), &d.attitude_rad);
+            f(
+                &|| format!("drones[{i}].body_rates_rad_s"),
+                &d.body_rates_rad_s,
+            );
         }
         if let Some(p) = &self.payload {
-            push("payload.position_m".into(), &p.position_m);
-            push("payload.velocity_m_s".into(), &p.velocity_m_s);
-            push("payload.attitude_rad".into(), &p.attitude_rad);
+            f(&|| "payload.position_m".into(), &p.position_m);
+            f(&|| "payload.velocity_m_s".into(), &p.velocity_m_s);
+            f(&|| "payload.attitude_rad".into(), &p.attitude_rad);
         }
-        out
     }
 }
 

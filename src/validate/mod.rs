@@ -142,6 +142,20 @@ fn lone_drone(base: &Scenario) -> Scenario {
     s
 }
 
+/// `drones` in a regular polygon (the default triangle's slots for three), carrying the base
+/// scenario's payload on its default anchors.
+fn formation(base: &Scenario, drones: usize) -> Scenario {
+    let mut s = quiet(base);
+    s.team.drones = drones;
+    s.team.leader = 0;
+    if drones != base.team.drones {
+        s.team.formation_offsets_m.clear();
+    }
+    s.payload.enabled = true;
+    s.payload.attachment_points_m.clear();
+    s
+}
+
 /// The simulator for `stated` as `physics` makes it (seed 1: the checks draw nothing).
 fn build(stated: &Scenario, physics: Physics) -> Simulation {
     let mut s = stated.clone();

@@ -91,10 +91,8 @@ pub fn checks(base: &Scenario, physics: Physics) -> Vec<Check> {
     let wide = swing(&s, physics, 20.0, 10.0);
     out.push(Check::relative(
         "pendulum_period_20_deg",
-        format!(
-            "the same pendulum released at 20°: the period against the exact one \
-             (2π√(L/g)/AGM(1, cos 10°), 0.77 % above the small-angle one)"
-        ),
+        "the same pendulum released at 20°: the period against the exact one \
+         (2π√(L/g)/AGM(1, cos 10°), 0.77 % above the small-angle one)",
         "s",
         exact_period(wide.length_m, wide.g, 20f64.to_radians()),
         mean_period(&wide.samples),

@@ -7,20 +7,6 @@ use crate::control::team::TeamController;
 use crate::control::Controller;
 use crate::scenario::layout::{cable_statics, static_cable_tensions_n};
 
-/// `drones` in a regular polygon (the default triangle's slots for three), carrying the base
-/// scenario's payload on its default anchors.
-fn formation(base: &Scenario, drones: usize) -> Scenario {
-    let mut s = quiet(base);
-    s.team.drones = drones;
-    s.team.leader = 0;
-    if drones != base.team.drones {
-        s.team.formation_offsets_m.clear();
-    }
-    s.payload.enabled = true;
-    s.payload.attachment_points_m.clear();
-    s
-}
-
 /// The largest relative difference between two lists, over the reference's entries.
 fn worst_relative(reference: &[f64], simulated: &[f64]) -> (f64, f64, f64) {
     reference
@@ -128,7 +114,9 @@ fn hover(stated: &Scenario, physics: Physics) -> (Vec<f64>, Simulation) {
 }
 
 fn thrust_checks(base: &Scenario, physics: Physics) -> Vec<Check> {
-    let mut s = formation(base, base.team.drones);
+    // Three cables: a determinate suspension (with four or more, how the weight splits depends
+    // on millimetres of height, not on statics).
+    let mut s = formation(base, 3);
     // The PID team at its own control period.
     s.world.control_dt_s = base.world.control_dt_s;
     let n = s.team.drones;
