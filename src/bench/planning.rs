@@ -27,10 +27,13 @@ pub struct PlanningBenchResult {
     pub threads: usize,
     /// Kernel path of the forward.
     pub kernel: String,
-    /// Measured f32 FMA peak of one thread, GFLOP/s.
+    /// Measured f32 FMA peak of one thread on the kernel's path, GFLOP/s.
     pub fma_peak_gflops_one_thread: f64,
-    /// Measured f32 FMA peak of `threads` threads together, GFLOP/s.
+    /// Measured f32 FMA peak of `threads` threads together on the kernel's path, GFLOP/s (what
+    /// `percent_of_peak` divides by).
     pub fma_peak_gflops: f64,
+    /// The measured FMA peak of every vector path this CPU runs, each at its best chain count.
+    pub fma_peaks: Vec<FmaPeak>,
     /// Random shooting N = 1000, H = 15, P = 20.
     pub random_shooting: PlanTiming,
     /// CEM population 400, 5 iterations, 40 elites, H = 15, P = 20.
@@ -92,8 +95,16 @@ pub fn bench_planning(
     let start_state = crate::sim::Simulation::new(&s, 1)?.true_state();
     let goal = rapier3d::glamx::Vec3::new(3.0, -2.0, 3.0);
     let kernel = KernelPath::from_env().map_err(anyhow::Error::msg)?;
-    let fma_peak_gflops_one_thread = measure_fma_peak(1, 0.3);
-    let fma_peak_gflops = measure_fma_peak(threads, 0.3);
+    let fma_peaks: Vec<FmaPeak> = KernelPath::supported_paths()
+        .into_iter()
+        .filter_map(|p| measure_fma_peak_on(p, threads, 0.2))
+        .collect();
+    let on_path = fma_peaks
+        .iter()
+        .find(|p| p.path == kernel.name())
+        .ok_or_else(|| anyhow::anyhow!("no FMA peak measured for the {} path", kernel.name()))?;
+    let fma_peak_gflops_one_thread = on_path.gflops_one_thread;
+    let fma_peak_gflops = on_path.gflops_all_threads;
     let time_plans = |cfg: PlannerConfig, peak_gflops: f64| -> anyhow::Result<PlanTiming> {
         let row_steps_per_sequence = (cfg.particles * cfg.horizon) as f64;
         let mut mpc = MpcController::new(&s, model.clone(), cfg)?;
@@ -254,6 +265,7 @@ pub fn bench_planning(
         kernel: kernel.name().into(),
         fma_peak_gflops_one_thread,
         fma_peak_gflops,
+        fma_peaks,
         random_shooting_ms: random_shooting.median_ms,
         cem_ms: cem.median_ms,
         random_shooting,
