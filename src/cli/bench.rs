@@ -34,6 +34,9 @@ pub struct BenchArgs {
     /// The model `--dashboard-training` trains.
     #[command(flatten)]
     pub train: TrainOpts,
+    /// Only the simulation speed of 1, 3 and 8 drones (JSON; `--sim-seconds` each).
+    #[arg(long, conflicts_with_all = ["mpc_only", "planning_only", "recording_only", "dashboard_training"])]
+    pub sim_only: bool,
     /// Timed planning steps per optimizer (after one warm-up); the median is reported.
     #[arg(long, default_value_t = 5)]
     pub plans: usize,
@@ -103,6 +106,19 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
             "cpu": crate::nn::cpu::CpuInfo::detect(),
             "fma_peak_gflops_1_thread": crate::bench::measure_fma_peak(1, 0.5),
             "dashboard_training": figures,
+        });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    if args.sim_only {
+        let simulation = [1, 3, 8]
+            .into_iter()
+            .map(|drones| bench_simulation(&base, drones, args.sim_seconds))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let doc = serde_json::json!({
+            "cpu": crate::nn::cpu::CpuInfo::detect(),
+            "fma_peak_gflops_1_thread": crate::bench::measure_fma_peak(1, 0.2),
+            "simulation": simulation,
         });
         println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(ExitCode::SUCCESS);
