@@ -197,18 +197,18 @@ mod tests {
     use super::*;
 
     /// The peak loop is throughput-bound at its best chain count: twice the chains (as many
-    /// operations in flight again) gives no more. The best of three runs each, against noise.
+    /// operations in flight again) gives no more. The two counts are measured in turn, five
+    /// times each, and their best compared with room for a shared machine's noise (a
+    /// latency-bound loop, like the old 16-chain AVX2 one, gains 1.7× and more).
     #[test]
     fn the_peak_does_not_rise_with_twice_the_chains() {
         let path = KernelPath::widest();
         let peak = measure_fma_peak_on(path, 1, 0.05).expect("the widest path runs here");
-        let best = |chains: usize| {
-            (0..3)
-                .map(|_| fma_chains_peak(path, chains, 1, 0.05))
-                .fold(0.0, f64::max)
-        };
-        let at = best(peak.chains).max(peak.gflops_one_thread);
-        let doubled = best(2 * peak.chains);
+        let (mut at, mut doubled) = (peak.gflops_one_thread, 0.0f64);
+        for _ in 0..5 {
+            at = at.max(fma_chains_peak(path, peak.chains, 1, 0.05));
+            doubled = doubled.max(fma_chains_peak(path, 2 * peak.chains, 1, 0.05));
+        }
         assert!(
             doubled > 0.0,
             "{} chains not measured on {}",
@@ -216,7 +216,7 @@ mod tests {
             peak.path
         );
         assert!(
-            doubled <= 1.15 * at,
+            doubled <= 1.25 * at,
             "{}: {} chains {at:.1} GFLOP/s, {} chains {doubled:.1}: the loop is latency-bound",
             peak.path,
             peak.chains,
