@@ -259,6 +259,12 @@ fn a_wrong_drag_torque_or_gust_fails_its_check() {
         .contains(&"rotor_out_angular_acceleration"));
     let gusty = |s: &mut Scenario| s.wind.gust_std_m_s *= 1.1;
     assert!(failed(&validate::wind::checks(&base, &gusty)).contains(&"wind_gust_std"));
+    let windy = |s: &mut Scenario| s.wind.mean_m_s[0] *= 1.2;
+    let checks = failed(&validate::wind::checks(&base, &windy));
+    assert!(
+        checks.contains(&"wind_mean") && checks.contains(&"wind_drag_deflection"),
+        "{checks:?}"
+    );
     let slow = |s: &mut Scenario| s.wind.correlation_time_s *= 1.2;
     assert!(failed(&validate::wind::checks(&base, &slow)).contains(&"wind_correlation_time"));
 }

@@ -1,5 +1,6 @@
 //! The wind model's statistics over a long run against the scenario's mean, gust standard
-//! deviation and correlation time (an Ornstein–Uhlenbeck process per axis).
+//! deviation and correlation time (an Ornstein–Uhlenbeck process per axis), and the wind's push
+//! through drag in the simulated world: a payload hanging in a steady wind leans as statics says.
 
 use super::*;
 use crate::sim::wind::Wind;
@@ -12,6 +13,60 @@ const LAG_S: f64 = 1.0;
 
 /// This group's checks (see [`super::run_all`]).
 pub fn checks(base: &Scenario, physics: Physics) -> Vec<Check> {
+    let mut out = statistics(base, physics);
+    out.push(deflection(base, physics));
+    out
+}
+
+/// A point payload under a drone held still, in a steady 3 m/s wind along x (no gusts): it
+/// swings about the angle where drag, weight and cable balance, tan θ = c w / (m g). Released
+/// at rest at that angle, the mean angle over two periods is the balance's whatever the start.
+fn deflection(base: &Scenario, physics: Physics) -> Check {
+    let mut s = point_payload(base);
+    let w = 3.0f32;
+    s.wind.enabled = true;
+    s.wind.mean_m_s = [w, 0.0, 0.0];
+    s.wind.gust_std_m_s = 0.0;
+    s.payload.drag_n_s_per_m = 0.1;
+    let (c, m, g) = (
+        s.payload.drag_n_s_per_m as f64,
+        s.payload.mass_kg as f64,
+        s.world.gravity_m_s2 as f64,
+    );
+    let reference = (c * w as f64 / (m * g)).atan().to_degrees();
+    let mut sim = build(&s, physics);
+    sim.pin_drone(0);
+    let top = pivot(&sim);
+    let hung = sim.cable_geometry().length_m;
+    let a = reference.to_radians() as f32;
+    let start = top + Vec3::new(a.sin(), 0.0, -a.cos()) * hung;
+    let state = with_payload(&sim.true_state(), start, Vec3::ZERO);
+    sim.set_state(&state);
+    let dt = s.world.physics_dt_s as f64;
+    let l = s.cable.length_m as f64;
+    let steps = (2.0 * std::f64::consts::TAU * (l / g).sqrt() / dt).round() as usize;
+    let sticks = idle(1);
+    let mut sum = 0.0;
+    for _ in 0..steps {
+        step(&mut sim, &sticks);
+        let r = sim.true_state().payload.expect("payload").position_m - top;
+        sum += (r.x as f64).atan2(-r.z as f64).to_degrees();
+    }
+    Check::relative(
+        "wind_drag_deflection",
+        format!(
+            "1 drone held still, a point payload with {c} N·s/m of drag in a steady {w} m/s \
+             wind (no gusts): its mean angle from vertical over two periods against \
+             atan(c w / (m g))"
+        ),
+        "°",
+        reference,
+        sum / steps as f64,
+        0.02,
+    )
+}
+
+fn statistics(base: &Scenario, physics: Physics) -> Vec<Check> {
     let mut stated = base.clone();
     stated.wind.enabled = true;
     let mut simulated = stated.clone();
