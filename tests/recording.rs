@@ -247,6 +247,63 @@ fn recording_of_another_format_version_is_refused() {
 }
 
 #[test]
+fn recording_of_another_simulation_version_is_refused_by_name() {
+    use skyhaul::record::{recover, Recording};
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("a.mcap");
+    assert!(run(&[
+        "fly",
+        "--no-zenoh",
+        "--episodes",
+        "1",
+        "--duration",
+        "1",
+        "--json",
+        "--record",
+        s(&file)
+    ])
+    .status
+    .success());
+    let mut rec = Recording::read(&file).unwrap();
+    assert_eq!(
+        rec.simulation_version().unwrap(),
+        skyhaul::sim::SIMULATION_VERSION,
+        "a new recording stores the version that made it"
+    );
+    // A recording from before the version was stored is version 1.
+    let session = rec.metadata.get_mut("skyhaul.session").unwrap();
+    session.remove("simulation_version");
+    let unversioned = dir.path().join("unversioned.mcap");
+    recover(&rec, &unversioned).unwrap();
+    assert_eq!(
+        Recording::read(&unversioned)
+            .unwrap()
+            .simulation_version()
+            .unwrap(),
+        1
+    );
+    let session = rec.metadata.get_mut("skyhaul.session").unwrap();
+    let other = skyhaul::sim::SIMULATION_VERSION + 1;
+    session.insert("simulation_version".into(), other.to_string());
+    let newer = dir.path().join("newer.mcap");
+    recover(&rec, &newer).unwrap();
+    let out = run(&["replay", s(&newer), "--verify"]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    let want = format!(
+        "recorded by simulation version {other} and this skyhaul simulates version {}",
+        skyhaul::sim::SIMULATION_VERSION
+    );
+    assert!(text(&out).contains(&want), "{}", text(&out));
+    // Reading it is not simulating it: inspect still reports it.
+    let out = run(&["inspect", s(&newer)]);
+    assert!(
+        out.status.success() && text(&out).contains("episodes:"),
+        "{}",
+        text(&out)
+    );
+}
+
+#[test]
 fn truncated_and_bit_flipped_files_get_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("a.mcap");

@@ -267,6 +267,22 @@ impl Recording {
             .collect()
     }
 
+    /// The simulation version that made the recording (1 where it was not yet stored).
+    pub fn simulation_version(&self) -> Result<u32, RecordingError> {
+        match self
+            .metadata
+            .get(SESSION_METADATA)
+            .and_then(|m| m.get("simulation_version"))
+        {
+            None => Ok(1),
+            Some(v) => v.parse().map_err(|_| {
+                RecordingError::Invalid(format!(
+                    "session metadata `simulation_version` is not a number: {v:?}"
+                ))
+            }),
+        }
+    }
+
     /// The session description, checked for a format this skyhaul reads.
     pub fn session(&self, path: &str) -> Result<SessionInfo, ReadError> {
         let incompatible = |why: String| ReadError::Incompatible {

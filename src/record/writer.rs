@@ -62,6 +62,10 @@ impl SessionInfo {
         let mut m = BTreeMap::new();
         m.insert("format_version".into(), FORMAT_VERSION.to_string());
         m.insert("skyhaul_version".into(), crate::VERSION.to_string());
+        m.insert(
+            "simulation_version".into(),
+            crate::sim::SIMULATION_VERSION.to_string(),
+        );
         m.insert("scenario_name".into(), self.scenario_name.clone());
         m.insert("scenario_toml".into(), self.scenario_toml.clone());
         m.insert("base_seed".into(), self.base_seed.to_string());

@@ -113,9 +113,24 @@ pub fn session_controller(
     Ok(controller)
 }
 
+/// A recording re-simulates only with the simulation version that made it: another version's
+/// steps differ by design, and saying so beats reporting the first diverging step.
+pub fn same_simulation(recorded: u32, path: &str) -> Result<(), ReplayError> {
+    let current = crate::sim::SIMULATION_VERSION;
+    if recorded == current {
+        return Ok(());
+    }
+    Err(ReplayError::Invalid(format!(
+        "{path} was recorded by simulation version {recorded} and this skyhaul simulates version \
+         {current}: its physics steps differ, so it cannot replay bit for bit (`inspect` still \
+         reads it; replay it with a skyhaul of version {recorded})"
+    )))
+}
+
 /// Replays a recording through a [`Session`] (no recorder, no bus). `path` names it in errors.
 pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome, ReplayError> {
     let info = rec.session(path)?;
+    same_simulation(rec.simulation_version()?, path)?;
     let scenario =
         Scenario::from_recorded_toml(&info.scenario_toml, &format!("{path} (recorded scenario)"))
             .map_err(|e| ReplayError::Invalid(e.to_string()))?;

@@ -21,6 +21,12 @@ use state::{attitude_from_rotation, DroneState, PayloadState, TeamState};
 pub use stick::Stick;
 use wind::Wind;
 
+/// The version of the simulation's arithmetic: what a physics step computes, bit for bit, from
+/// a scenario and a seed. A change that alters any step's bits bumps it; a recording stores the
+/// version that made it, and a replay by another version is refused by name instead of reported
+/// as a divergence. Recordings made before the version was stored are version 1.
+pub const SIMULATION_VERSION: u32 = 1;
+
 /// Why an episode ended. Every end has a reason; none is a panic.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "reason", rename_all = "snake_case")]
