@@ -206,12 +206,10 @@ fn not_an_mcap_file_is_a_clear_error() {
     assert!(text(&missing).contains("/nonexistent/y.mcap"));
 }
 
-#[test]
-fn recording_of_another_format_version_is_refused() {
-    use skyhaul::record::{recover, Recording};
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("a.mcap");
-    assert!(run(&[
+/// A one-episode, one-second flight recorded into `dir`.
+fn one_second_recording(dir: &Path) -> PathBuf {
+    let file = dir.join("a.mcap");
+    let fly = run(&[
         "fly",
         "--no-zenoh",
         "--episodes",
@@ -220,11 +218,17 @@ fn recording_of_another_format_version_is_refused() {
         "1",
         "--json",
         "--record",
-        s(&file)
-    ])
-    .status
-    .success());
-    let mut rec = Recording::read(&file).unwrap();
+        s(&file),
+    ]);
+    assert!(fly.status.success(), "{}", text(&fly));
+    file
+}
+
+#[test]
+fn recording_of_another_format_version_is_refused() {
+    use skyhaul::record::{recover, Recording};
+    let dir = tempfile::tempdir().unwrap();
+    let mut rec = Recording::read(&one_second_recording(dir.path())).unwrap();
     let session = rec.metadata.get_mut("skyhaul.session").unwrap();
     session.insert("format_version".into(), "999".into());
     session.insert("skyhaul_version".into(), "9.9.9".into());
@@ -250,21 +254,7 @@ fn recording_of_another_format_version_is_refused() {
 fn recording_of_another_simulation_version_is_refused_by_name() {
     use skyhaul::record::{recover, Recording};
     let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("a.mcap");
-    assert!(run(&[
-        "fly",
-        "--no-zenoh",
-        "--episodes",
-        "1",
-        "--duration",
-        "1",
-        "--json",
-        "--record",
-        s(&file)
-    ])
-    .status
-    .success());
-    let mut rec = Recording::read(&file).unwrap();
+    let mut rec = Recording::read(&one_second_recording(dir.path())).unwrap();
     assert_eq!(
         rec.simulation_version().unwrap(),
         skyhaul::sim::SIMULATION_VERSION,

@@ -110,29 +110,25 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(ExitCode::SUCCESS);
     }
-    if args.sim_only {
-        let simulation = [1, 3, 8]
-            .into_iter()
-            .map(|drones| bench_simulation(&base, drones, args.sim_seconds))
-            .collect::<anyhow::Result<Vec<_>>>()?;
-        let doc = serde_json::json!({
-            "cpu": crate::nn::cpu::CpuInfo::detect(),
-            "fma_peak_gflops_1_thread": crate::bench::measure_fma_peak(1, 0.2),
-            "simulation": simulation,
-        });
-        println!("{}", serde_json::to_string_pretty(&doc)?);
-        return Ok(ExitCode::SUCCESS);
-    }
     let mut results = Vec::new();
     for drones in [1, 3, 8] {
         let r = bench_simulation(&base, drones, args.sim_seconds)?;
-        if !args.json {
+        if !args.json && !args.sim_only {
             println!(
                 "{} drones: {:.0} physics steps/s, {:.0}× real time ({:.1} s simulated in {:.2} s)",
                 r.drones, r.physics_steps_per_s, r.realtime_factor, r.sim_time_s, r.wall_time_s
             );
         }
         results.push(r);
+    }
+    if args.sim_only {
+        let doc = serde_json::json!({
+            "cpu": crate::nn::cpu::CpuInfo::detect(),
+            "fma_peak_gflops_1_thread": crate::bench::measure_fma_peak(1, 0.2),
+            "simulation": results,
+        });
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+        return Ok(ExitCode::SUCCESS);
     }
     let recording = crate::bench::bench_recording(&base, args.sim_seconds)?;
     if !args.json {

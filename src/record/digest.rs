@@ -29,9 +29,7 @@ impl TraceDigest {
                 .to_le_bytes()
         };
         self.hasher.update(state.step.to_le_bytes());
-        for v in state.values() {
-            self.hasher.update(bits(v));
-        }
+        state.for_each_value(|v| self.hasher.update(bits(v)));
         for stick in &action.sticks {
             for v in stick {
                 self.hasher.update(bits(v.0));

@@ -164,12 +164,10 @@ impl StateMsg {
         out
     }
 
-    /// Every value in the order of [`StateMsg::named_values`], without their names (the trace
-    /// fingerprint hashes them at every step: no strings are built).
-    pub fn values(&self) -> Vec<f32> {
-        let mut out = Vec::with_capacity(12 * self.drones.len() + 9);
-        self.for_each_vector(|_, v| out.extend(v.iter().map(|x| x.0)));
-        out
+    /// Calls `f` with every value in the order of [`StateMsg::named_values`], without their
+    /// names (the trace fingerprint hashes them at every step: nothing is built).
+    pub fn for_each_value(&self, mut f: impl FnMut(f32)) {
+        self.for_each_vector(|_, v| v.iter().for_each(|x| f(x.0)));
     }
 
     /// Each 3-vector of the state in order, with a function that names it.

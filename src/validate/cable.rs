@@ -45,11 +45,7 @@ fn retaut_time(r0: [f64; 3], v0: [f64; 3], g: f64, l: f64) -> f64 {
 }
 
 fn thrown_up(base: &Scenario, physics: Physics) -> Vec<Check> {
-    let mut s = point_payload(base);
-    s.payload.drag_n_s_per_m = 0.0;
-    let l = s.cable.length_m as f64;
-    let g = s.world.gravity_m_s2 as f64;
-    let m = s.payload.mass_kg as f64;
+    let (s, l, g, m) = undamped_point_payload(base);
     let v0 = [1.0, 0.0, 2.0];
 
     // The reference: a ballistic flight from the bottom, then the cable takes the radial
@@ -160,11 +156,7 @@ fn pulled_down(stated: &Scenario, physics: Physics, accel: f64, duration_s: f64)
 }
 
 fn pulled(base: &Scenario, physics: Physics) -> Vec<Check> {
-    let mut s = point_payload(base);
-    s.payload.drag_n_s_per_m = 0.0;
-    let g = s.world.gravity_m_s2 as f64;
-    let m = s.payload.mass_kg as f64;
-    let l = s.cable.length_m as f64;
+    let (s, l, g, m) = undamped_point_payload(base);
     let duration = 0.4;
     let (tension, _) = pulled_down(&s, physics, 0.5 * g, duration);
     let (_, span) = pulled_down(&s, physics, 1.5 * g, duration);

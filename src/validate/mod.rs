@@ -132,6 +132,32 @@ fn point_payload(base: &Scenario) -> Scenario {
     s
 }
 
+/// [`point_payload`] without air drag, and its cable length, gravity and mass.
+fn undamped_point_payload(base: &Scenario) -> (Scenario, f64, f64, f64) {
+    let mut s = point_payload(base);
+    s.payload.drag_n_s_per_m = 0.0;
+    let (l, g, m) = (
+        s.cable.length_m as f64,
+        s.world.gravity_m_s2 as f64,
+        s.payload.mass_kg as f64,
+    );
+    (s, l, g, m)
+}
+
+/// A simple pendulum's world: drone 0 held still, the payload released at rest `angle_rad`
+/// from vertical (toward +x) on the simulated cable's length, so the cable is taut from the
+/// start whatever the scenario says. Returns the world and the pivot.
+fn released_pendulum(stated: &Scenario, physics: Physics, angle_rad: f32) -> (Simulation, Vec3) {
+    let mut sim = build(stated, physics);
+    sim.pin_drone(0);
+    let hung = sim.cable_geometry().length_m;
+    let top = pivot(&sim);
+    let start = top + Vec3::new(angle_rad.sin(), 0.0, -angle_rad.cos()) * hung;
+    let state = with_payload(&sim.true_state(), start, Vec3::ZERO);
+    sim.set_state(&state);
+    (sim, top)
+}
+
 /// One drone, no payload.
 fn lone_drone(base: &Scenario) -> Scenario {
     let mut s = quiet(base);

@@ -13,18 +13,9 @@ struct Swing {
 }
 
 fn swing(stated: &Scenario, physics: Physics, amplitude_deg: f64, periods: f64) -> Swing {
-    let mut sim = build(stated, physics);
-    sim.pin_drone(0);
+    let (mut sim, top) = released_pendulum(stated, physics, amplitude_deg.to_radians() as f32);
     let l = stated.cable.length_m as f64;
     let g = stated.world.gravity_m_s2 as f64;
-    // Released on the simulated cable's length (whatever the scenario says), so the cable is
-    // taut from the start.
-    let hung = sim.cable_geometry().length_m;
-    let a = amplitude_deg.to_radians() as f32;
-    let top = pivot(&sim);
-    let start = top + Vec3::new(a.sin(), 0.0, -a.cos()) * hung;
-    let state = with_payload(&sim.true_state(), start, Vec3::ZERO);
-    sim.set_state(&state);
     let dt = stated.world.physics_dt_s as f64;
     let steps = (periods * std::f64::consts::TAU * (l / g).sqrt() / dt).ceil() as usize;
     let sticks = idle(1);
@@ -70,9 +61,7 @@ fn decay_rate(samples: &[(f64, f64)]) -> f64 {
 
 /// This group's checks (see [`super::run_all`]).
 pub fn checks(base: &Scenario, physics: Physics) -> Vec<Check> {
-    let mut s = point_payload(base);
-    s.payload.drag_n_s_per_m = 0.0;
-    let l = s.cable.length_m;
+    let (mut s, l, _, _) = undamped_point_payload(base);
     let mut out = Vec::new();
 
     let small = swing(&s, physics, 2.0, 10.0);

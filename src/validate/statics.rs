@@ -5,7 +5,7 @@
 use super::*;
 use crate::control::team::TeamController;
 use crate::control::Controller;
-use crate::scenario::layout::{cable_statics, static_cable_tensions_n};
+use crate::scenario::layout::{cable_statics, static_cable_tensions_n, CableStatics};
 
 /// The largest relative difference between two lists, over the reference's entries.
 fn worst_relative(reference: &[f64], simulated: &[f64]) -> (f64, f64, f64) {
@@ -26,9 +26,7 @@ fn worst_relative(reference: &[f64], simulated: &[f64]) -> (f64, f64, f64) {
 /// driven by the force the statics solution says it needs (its weight plus its cable's pull;
 /// rotations locked, no drag): `T = |F − m g ẑ − m Δv/Δt|` over 2 s. If the statics are the
 /// simulator's, nothing moves and each tension is the reference's.
-fn held_tensions(stated: &Scenario, physics: Physics, reference: &[f64]) -> Vec<f64> {
-    let statics = static_cable_tensions_n(stated, &vec![true; stated.team.drones])
-        .expect("a formation with a payload has statics");
+fn held_tensions(stated: &Scenario, physics: Physics, statics: &CableStatics) -> Vec<f64> {
     let mut s = stated.clone();
     s.drone.drag_n_s_per_m = 0.0;
     s.payload.drag_n_s_per_m = 0.0;
@@ -39,7 +37,7 @@ fn held_tensions(stated: &Scenario, physics: Physics, reference: &[f64]) -> Vec<
     let forces: Vec<[f64; 3]> = (0..n)
         .map(|i| {
             let u = statics.directions[i];
-            let t = reference[i];
+            let t = statics.tensions_n[i];
             [u.x as f64 * t, u.y as f64 * t, u.z as f64 * t + m * g]
         })
         .collect();
@@ -72,7 +70,7 @@ fn tension_check(base: &Scenario, physics: Physics, drones: usize, name: &'stati
     let s = formation(base, drones);
     let statics = static_cable_tensions_n(&s, &vec![true; drones])
         .expect("a formation with a payload has statics");
-    let simulated = held_tensions(&s, physics, &statics.tensions_n);
+    let simulated = held_tensions(&s, physics, &statics);
     let (reference, sim, _) = worst_relative(&statics.tensions_n, &simulated);
     Check::relative(
         name,

@@ -34,14 +34,7 @@ fn deflection(base: &Scenario, physics: Physics) -> Check {
         s.world.gravity_m_s2 as f64,
     );
     let reference = (c * w as f64 / (m * g)).atan().to_degrees();
-    let mut sim = build(&s, physics);
-    sim.pin_drone(0);
-    let top = pivot(&sim);
-    let hung = sim.cable_geometry().length_m;
-    let a = reference.to_radians() as f32;
-    let start = top + Vec3::new(a.sin(), 0.0, -a.cos()) * hung;
-    let state = with_payload(&sim.true_state(), start, Vec3::ZERO);
-    sim.set_state(&state);
+    let (mut sim, top) = released_pendulum(&s, physics, reference.to_radians() as f32);
     let dt = s.world.physics_dt_s as f64;
     let l = s.cable.length_m as f64;
     let steps = (2.0 * std::f64::consts::TAU * (l / g).sqrt() / dt).round() as usize;
