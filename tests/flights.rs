@@ -164,7 +164,7 @@ fn the_pid_team_holds_the_disturbance_fixtures() {
 }
 
 /// `assets/operator_flight.toml` is the keyboard pilot's flight (regenerate it with
-/// `cargo run --release --example operator_script > assets/operator_flight.toml`), it stays in
+/// `SKYHAUL_UPDATE_ASSETS=1 cargo test --test flights the_operator_flight_asset`), it stays in
 /// the world for its 2 simulated minutes, and the script alone flies exactly the pilot's flight.
 #[test]
 fn the_operator_flight_asset_is_the_keyboard_pilots_flight() {
@@ -186,7 +186,11 @@ fn the_operator_flight_asset_is_the_keyboard_pilots_flight() {
         .script()
         .to_toml_string(OPERATOR_FLIGHT_COMMENT)
         .unwrap();
-    let asset = std::fs::read_to_string(common::root().join("assets/operator_flight.toml"))
+    let asset_path = common::root().join("assets/operator_flight.toml");
+    if std::env::var_os("SKYHAUL_UPDATE_ASSETS").is_some() {
+        std::fs::write(&asset_path, &text).unwrap();
+    }
+    let asset = std::fs::read_to_string(&asset_path)
         .unwrap()
         .replace("\r\n", "\n");
     assert!(

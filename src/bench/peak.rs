@@ -199,28 +199,36 @@ mod tests {
     /// The peak loop is throughput-bound at its best chain count: twice the chains (as many
     /// operations in flight again) gives no more. The two counts are measured in turn, five
     /// times each, and their best compared with room for a shared machine's noise (a
-    /// latency-bound loop, like the old 16-chain AVX2 one, gains 1.7× and more).
+    /// latency-bound loop, like the old 16-chain AVX2 one, gains 1.7× and more). A busy machine
+    /// (other tests run beside this one) can only make a measurement low, so up to three tries
+    /// are made: a latency-bound loop fails every one of them.
     #[test]
     fn the_peak_does_not_rise_with_twice_the_chains() {
         let path = KernelPath::widest();
-        let peak = measure_fma_peak_on(path, 1, 0.05).expect("the widest path runs here");
-        let (mut at, mut doubled) = (peak.gflops_one_thread, 0.0f64);
-        for _ in 0..5 {
-            at = at.max(fma_chains_peak(path, peak.chains, 1, 0.05));
-            doubled = doubled.max(fma_chains_peak(path, 2 * peak.chains, 1, 0.05));
+        let mut last = String::new();
+        for _ in 0..3 {
+            let peak = measure_fma_peak_on(path, 1, 0.05).expect("the widest path runs here");
+            let (mut at, mut doubled) = (peak.gflops_one_thread, 0.0f64);
+            for _ in 0..5 {
+                at = at.max(fma_chains_peak(path, peak.chains, 1, 0.05));
+                doubled = doubled.max(fma_chains_peak(path, 2 * peak.chains, 1, 0.05));
+            }
+            assert!(
+                doubled > 0.0,
+                "{} chains not measured on {}",
+                2 * peak.chains,
+                peak.path
+            );
+            if doubled <= 1.25 * at {
+                return;
+            }
+            last = format!(
+                "{}: {} chains {at:.1} GFLOP/s, {} chains {doubled:.1}",
+                peak.path,
+                peak.chains,
+                2 * peak.chains
+            );
         }
-        assert!(
-            doubled > 0.0,
-            "{} chains not measured on {}",
-            2 * peak.chains,
-            peak.path
-        );
-        assert!(
-            doubled <= 1.25 * at,
-            "{}: {} chains {at:.1} GFLOP/s, {} chains {doubled:.1}: the loop is latency-bound",
-            peak.path,
-            peak.chains,
-            2 * peak.chains
-        );
+        panic!("{last}: the loop is latency-bound (three tries)");
     }
 }

@@ -2,8 +2,8 @@
 //! does with the dashboard's keys — climbs, dashes toward points of the goal box with real tilt,
 //! braking against the motion, yaw turns, stops and hovers — and notes every key change as an
 //! input script. `assets/operator_flight.toml` is its flight of the default scenario
-//! (`cargo run --release --example operator_script`; `tests/operator_script.rs` keeps the two
-//! equal), so the whole learn-from-the-keyboard flow runs and is tested without a person.
+//! (`SKYHAUL_UPDATE_ASSETS=1 cargo test --test flights the_operator_flight_asset` writes it;
+//! `tests/flights.rs` keeps the two equal), so the whole learn-from-the-keyboard flow runs and is tested without a person.
 //!
 //! Keys behave as in a terminal that reports releases: a pressed key gives its axis the
 //! dashboard's deflection (`AXIS_DEFLECTION` of the keyboard: roll/pitch 0.35, yaw 0.6, climb
@@ -33,7 +33,7 @@ pub const OPERATOR_FLIGHT_COMMENT: &str = "\
 A stand-in for an operator at the keyboard: the keyboard pilot's teleop flight of the default
 scenario (src/control/pilot.rs), 6 episodes of 20 s from seed 1 — climbs, dashes across the
 goal box with the keys' tilt, braking, yaw turns, stops and hovers. Written by
-`cargo run --release --example operator_script > assets/operator_flight.toml`.
+`SKYHAUL_UPDATE_ASSETS=1 cargo test --test flights the_operator_flight_asset`.
 Fly it (the same flight, bit for bit):
   skyhaul fly --controller teleop --script assets/operator_flight.toml --episodes 6 \\
     --duration 20 --seed 1 --record operator.mcap

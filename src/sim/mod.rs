@@ -205,6 +205,9 @@ pub struct Simulation {
     payload_touched_ground: bool,
     /// Drones whose rotors a fixed force replaces (`skyhaul validate`'s statics).
     held_forces: Vec<Option<Vec3>>,
+    /// The flying drones' positions, refilled by every physics step's collision check (kept to
+    /// spare an allocation per step).
+    flying_positions: Vec<(usize, Vec3)>,
 }
 
 /// Something that happened to the team: a failure or a cable released.
@@ -312,6 +315,7 @@ impl Simulation {
             events: Vec::new(),
             payload_touched_ground: false,
             held_forces: vec![None; n],
+            flying_positions: Vec::with_capacity(n),
         })
     }
 
@@ -640,7 +644,8 @@ impl Simulation {
                 what: "physics engine quarantined a body".into(),
             });
         }
-        let mut positions = Vec::with_capacity(self.drones.len());
+        let positions = &mut self.flying_positions;
+        positions.clear();
         for (i, d) in self.drones.iter().enumerate() {
             let b = &self.world.bodies[d.body];
             if !finite(b) {
