@@ -102,13 +102,7 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
                 args.sim_seconds,
             )?);
         }
-        let doc = serde_json::json!({
-            "cpu": crate::nn::cpu::CpuInfo::detect(),
-            "fma_peak_gflops_1_thread": crate::bench::measure_fma_peak(1, 0.5),
-            "dashboard_training": figures,
-        });
-        println!("{}", serde_json::to_string_pretty(&doc)?);
-        return Ok(ExitCode::SUCCESS);
+        return print_with_cpu("dashboard_training", serde_json::to_value(figures)?, 0.5);
     }
     let mut results = Vec::new();
     for drones in [1, 3, 8] {
@@ -122,13 +116,7 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
         results.push(r);
     }
     if args.sim_only {
-        let doc = serde_json::json!({
-            "cpu": crate::nn::cpu::CpuInfo::detect(),
-            "fma_peak_gflops_1_thread": crate::bench::measure_fma_peak(1, 0.2),
-            "simulation": results,
-        });
-        println!("{}", serde_json::to_string_pretty(&doc)?);
-        return Ok(ExitCode::SUCCESS);
+        return print_with_cpu("simulation", serde_json::to_value(results)?, 0.2);
     }
     let recording = crate::bench::bench_recording(&base, args.sim_seconds)?;
     if !args.json {
@@ -215,5 +203,17 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
         });
         println!("{}", serde_json::to_string_pretty(&doc)?);
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Prints one measurement as JSON under `key`, beside the CPU and its one-thread FMA peak
+/// (measured for `peak_s` seconds), and ends the command.
+fn print_with_cpu(key: &str, value: serde_json::Value, peak_s: f64) -> anyhow::Result<ExitCode> {
+    let mut doc = serde_json::json!({
+        "cpu": crate::nn::cpu::CpuInfo::detect(),
+        "fma_peak_gflops_1_thread": crate::bench::measure_fma_peak(1, peak_s),
+    });
+    doc[key] = value;
+    println!("{}", serde_json::to_string_pretty(&doc)?);
     Ok(ExitCode::SUCCESS)
 }

@@ -3,7 +3,8 @@
 //! braking against the motion, yaw turns, stops and hovers — and notes every key change as an
 //! input script. `assets/operator_flight.toml` is its flight of the default scenario
 //! (`SKYHAUL_UPDATE_ASSETS=1 cargo test --test flights the_operator_flight_asset` writes it;
-//! `tests/flights.rs` keeps the two equal), so the whole learn-from-the-keyboard flow runs and is tested without a person.
+//! `tests/flights.rs` keeps the two equal), so the whole learn-from-the-keyboard flow runs and
+//! is tested without a person.
 //!
 //! Keys behave as in a terminal that reports releases: a pressed key gives its axis the
 //! dashboard's deflection (`AXIS_DEFLECTION` of the keyboard: roll/pitch 0.35, yaw 0.6, climb
