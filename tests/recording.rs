@@ -293,6 +293,28 @@ fn recording_of_another_simulation_version_is_refused_by_name() {
     );
 }
 
+/// `tests/fixtures/v1-default-pid.mcap` is the golden PID recording of the default scenario as
+/// simulation version 1 made it (5 ms steps, overlap-only collisions): a real old file, not an
+/// edited header, is refused by name, and still reads.
+#[test]
+fn a_version_1_golden_recording_is_refused_naming_both_versions() {
+    let old = root().join("tests/fixtures/v1-default-pid.mcap");
+    let out = run(&["replay", s(&old), "--verify"]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    let want = format!(
+        "recorded by simulation version 1 and this skyhaul simulates version {}",
+        skyhaul::sim::SIMULATION_VERSION
+    );
+    const { assert!(skyhaul::sim::SIMULATION_VERSION >= 2) };
+    assert!(text(&out).contains(&want), "{}", text(&out));
+    let out = run(&["inspect", s(&old)]);
+    assert!(
+        out.status.success() && text(&out).contains("episodes:"),
+        "{}",
+        text(&out)
+    );
+}
+
 #[test]
 fn truncated_and_bit_flipped_files_get_clear_errors() {
     let dir = tempfile::tempdir().unwrap();

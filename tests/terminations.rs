@@ -48,20 +48,64 @@ fn full_throttle_leaves_the_bounds() {
     );
 }
 
-#[test]
-fn drones_flown_into_each_other_collide() {
-    let s = calm(shipped("default"));
+/// Drone 1 flown at 3 m/s at drone 2, `above_m` higher than it (0: head on).
+fn fly_drone_1_at_drone_2(
+    payload: bool,
+    physics_dt_s: f32,
+    above_m: f32,
+) -> (Option<Termination>, f32) {
+    let mut s = calm(shipped("default"));
+    s.payload.enabled = payload;
+    s.world.physics_dt_s = physics_dt_s;
     let mut sim = Simulation::new(&s, 1).unwrap();
     let mut state = sim.true_state();
     state.drones[1].position_m =
-        state.drones[2].position_m + rapier3d::glamx::Vec3::new(0.0, 0.6, 0.0);
+        state.drones[2].position_m + rapier3d::glamx::Vec3::new(0.0, 0.6, above_m);
     state.drones[1].velocity_m_s = rapier3d::glamx::Vec3::new(0.0, -3.0, 0.0);
     sim.set_state(&state);
     let hover = vec![hover_stick(&s); 3];
-    assert_eq!(
-        run_until_end(&mut sim, &hover, 20),
-        Some(Termination::CrashCollision { a: 1, b: 2 })
-    );
+    let mut closest_gap_m = f32::MAX;
+    for _ in 0..20 {
+        let end = sim.step_control(&hover).unwrap();
+        let d = sim.true_state().drones;
+        let gap = d[1].position_m.distance(d[2].position_m) - 2.0 * s.drone.collision_radius_m;
+        closest_gap_m = closest_gap_m.min(gap);
+        if end.is_some() {
+            return (end, closest_gap_m);
+        }
+    }
+    (None, closest_gap_m)
+}
+
+#[test]
+fn drones_flown_into_each_other_collide() {
+    let (end, _) = fly_drone_1_at_drone_2(true, 0.005, 0.0);
+    assert_eq!(end, Some(Termination::CrashCollision { a: 1, b: 2 }));
+}
+
+/// Regression: at a coarse step (10 ms) rapier's speculative contacts stop two spheres closing
+/// fast at touching distance, so a check on overlap alone never saw the crash; without a payload
+/// the same happened at 5 ms. A collision is an overlap or a contact impulse between two drones.
+#[test]
+fn drones_that_touch_collide_even_when_the_solver_keeps_them_apart() {
+    for (payload, dt) in [(true, 0.005), (true, 0.01), (false, 0.005), (false, 0.01)] {
+        let (end, gap) = fly_drone_1_at_drone_2(payload, dt, 0.0);
+        assert_eq!(
+            end,
+            Some(Termination::CrashCollision { a: 1, b: 2 }),
+            "payload {payload}, step {dt} s, closest gap {gap} m"
+        );
+    }
+}
+
+#[test]
+fn drones_passing_5_mm_apart_do_not_collide() {
+    for dt in [0.005, 0.01] {
+        let (end, gap) = fly_drone_1_at_drone_2(false, dt, 0.505);
+        assert_eq!(end, None, "step {dt} s, closest gap {gap} m");
+        // It did pass within the contact solver's prediction distance (2 cm).
+        assert!(gap > 0.0 && gap < 0.01, "closest gap {gap} m");
+    }
 }
 
 #[test]

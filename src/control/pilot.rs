@@ -43,6 +43,9 @@ Fly it (the same flight, bit for bit):
 /// What one key press gives each axis (roll, pitch, yaw rate, climb), as on the dashboard.
 pub const KEY_DEFLECTION: [f64; 4] = [0.35, 0.35, 0.6, 0.7];
 
+/// The pilot's top speed toward a point, m/s.
+const APPROACH_M_S: f32 = 1.0;
+
 /// What the pilot is doing.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Leg {
@@ -162,12 +165,18 @@ impl KeyboardPilot {
             Leg::Goto { target_m, until } => {
                 let to = target_m - p;
                 let horizontal = Vec3::new(to.x, to.y, 0.0);
-                // Approach at up to 2 m/s, slowing down near the point.
+                // Approach at up to 2 m/s, slowing down near the point. Moving away from it, stop
+                // first: reversing at full tilt drives the leader into a follower that still
+                // flies the old way (the formation lags the leader by a few tenths of a second).
+                let moving = Vec3::new(v.x, v.y, 0.0);
                 let mut wanted = 0.6 * horizontal;
-                if wanted.length() > 2.0 {
-                    wanted = wanted.normalize() * 2.0;
+                if wanted.length() > APPROACH_M_S {
+                    wanted = wanted.normalize() * APPROACH_M_S;
                 }
-                let dv = wanted - Vec3::new(v.x, v.y, 0.0);
+                if wanted.dot(moving) < 0.0 && moving.length() > 0.3 {
+                    wanted = Vec3::ZERO;
+                }
+                let dv = wanted - moving;
                 let (s, c) = (yaw.sin(), yaw.cos());
                 let forward = c * dv.x + s * dv.y;
                 let left = -s * dv.x + c * dv.y;

@@ -25,7 +25,10 @@ use wind::Wind;
 /// a scenario and a seed. A change that alters any step's bits bumps it; a recording stores the
 /// version that made it, and a replay by another version is refused by name instead of reported
 /// as a divergence. Recordings made before the version was stored are version 1.
-pub const SIMULATION_VERSION: u32 = 1;
+///
+/// Version 2: two drones also collide when the contact solver pushed them apart without their
+/// spheres overlapping (version 1 missed those crashes; see `check_termination`).
+pub const SIMULATION_VERSION: u32 = 2;
 
 /// Why an episode ended. Every end has a reason; none is a panic.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -173,6 +176,8 @@ pub enum SimError {
 
 struct DroneBody {
     body: RigidBodyHandle,
+    /// Its collision sphere, for asking the narrow phase whether two drones touched.
+    collider: ColliderHandle,
     quad: Quadrotor,
 }
 
@@ -249,7 +254,7 @@ impl Simulation {
         for i in 0..n {
             let mass = params.drone_masses_kg[i];
             let inertia = Vec3::from_array(s.drone.inertia_kg_m2);
-            let (body, _) = world.insert(
+            let (body, collider) = world.insert(
                 RigidBodyBuilder::dynamic()
                     .translation(layout.drone_positions_m[i])
                     .additional_mass_properties(MassProperties::new(Vec3::ZERO, mass, inertia))
@@ -260,6 +265,7 @@ impl Simulation {
             let hover_rotor_n = (mass + payload_share_kg) * g / 4.0;
             drones.push(DroneBody {
                 body,
+                collider,
                 quad: Quadrotor::new(&s.drone, s.world.physics_dt_s, hover_rotor_n),
             });
         }
@@ -678,9 +684,20 @@ impl Simulation {
             }
             positions.push((i, p));
         }
+        // Two drones collide when their spheres overlap, or when the contact solver had to push
+        // them apart: at a coarse step its speculative contacts stop two spheres closing fast at
+        // touching distance (a gap of ~10 µm at 10 ms), so overlap alone would miss the crash.
+        let near = 2.0 * radius + self.world.integration_parameters.prediction_distance();
+        let drones = &self.drones;
+        let pushed_apart = |world: &PhysicsWorld, a: usize, b: usize| {
+            world
+                .contact_pair(drones[a].collider, drones[b].collider)
+                .is_some_and(|pair| pair.total_impulse_magnitude() > 0.0)
+        };
         for (k, &(a, pa)) in positions.iter().enumerate() {
             for &(b, pb) in &positions[k + 1..] {
-                if pa.distance(pb) < 2.0 * radius {
+                let gap = pa.distance(pb);
+                if gap < 2.0 * radius || (gap < near && pushed_apart(&self.world, a, b)) {
                     return Some(Termination::CrashCollision { a, b });
                 }
             }

@@ -28,14 +28,18 @@ fn free_fall(base: &Scenario, physics: Physics) -> Vec<Check> {
             -(end.velocity_m_s.z - start.velocity_m_s.z) as f64,
             0.001,
         ),
+        // Semi-implicit Euler drops ½ g t² (1 + dt/t): its first-order error, plus 0.1 %.
         Check::relative(
             "free_fall_drop",
-            "the same fall: its drop after 1 s against ½ g t² (the integrator's first-order \
-             error is dt/t = 0.5 %)",
+            format!(
+                "the same fall: its drop after 1 s against ½ g t² (the integrator's first-order \
+                 error is dt/t = {:.1} %)",
+                100.0 * dt / duration
+            ),
             "m",
             0.5 * g * duration * duration,
             (start.position_m.z - end.position_m.z) as f64,
-            0.006,
+            dt / duration + 0.001,
         ),
     ]
 }
