@@ -277,15 +277,20 @@ fn recording_of_another_simulation_version_is_refused_by_name() {
     session.insert("simulation_version".into(), other.to_string());
     let newer = dir.path().join("newer.mcap");
     recover(&rec, &newer).unwrap();
-    let out = run(&["replay", s(&newer), "--verify"]);
+    refused_by_version_but_read(&newer, other);
+}
+
+/// `replay --verify` of `file` (made by simulation version `recorded`) is refused with both
+/// versions named; reading it is not simulating it, so `inspect` still reports it.
+fn refused_by_version_but_read(file: &Path, recorded: u32) {
+    let out = run(&["replay", s(file), "--verify"]);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     let want = format!(
-        "recorded by simulation version {other} and this skyhaul simulates version {}",
+        "recorded by simulation version {recorded} and this skyhaul simulates version {}",
         skyhaul::sim::SIMULATION_VERSION
     );
     assert!(text(&out).contains(&want), "{}", text(&out));
-    // Reading it is not simulating it: inspect still reports it.
-    let out = run(&["inspect", s(&newer)]);
+    let out = run(&["inspect", s(file)]);
     assert!(
         out.status.success() && text(&out).contains("episodes:"),
         "{}",
@@ -298,21 +303,8 @@ fn recording_of_another_simulation_version_is_refused_by_name() {
 /// edited header, is refused by name, and still reads.
 #[test]
 fn a_version_1_golden_recording_is_refused_naming_both_versions() {
-    let old = root().join("tests/fixtures/v1-default-pid.mcap");
-    let out = run(&["replay", s(&old), "--verify"]);
-    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
-    let want = format!(
-        "recorded by simulation version 1 and this skyhaul simulates version {}",
-        skyhaul::sim::SIMULATION_VERSION
-    );
     const { assert!(skyhaul::sim::SIMULATION_VERSION >= 2) };
-    assert!(text(&out).contains(&want), "{}", text(&out));
-    let out = run(&["inspect", s(&old)]);
-    assert!(
-        out.status.success() && text(&out).contains("episodes:"),
-        "{}",
-        text(&out)
-    );
+    refused_by_version_but_read(&root().join("tests/fixtures/v1-default-pid.mcap"), 1);
 }
 
 #[test]

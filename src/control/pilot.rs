@@ -165,9 +165,10 @@ impl KeyboardPilot {
             Leg::Goto { target_m, until } => {
                 let to = target_m - p;
                 let horizontal = Vec3::new(to.x, to.y, 0.0);
-                // Approach at up to 2 m/s, slowing down near the point. Moving away from it, stop
-                // first: reversing at full tilt drives the leader into a follower that still
-                // flies the old way (the formation lags the leader by a few tenths of a second).
+                // Approach at up to `APPROACH_M_S`, slowing down near the point. Moving away
+                // from it, stop first: reversing at full tilt drives the leader into a follower
+                // that still flies the old way (the formation lags the leader by a few tenths of
+                // a second).
                 let moving = Vec3::new(v.x, v.y, 0.0);
                 let mut wanted = 0.6 * horizontal;
                 if wanted.length() > APPROACH_M_S {

@@ -688,8 +688,8 @@ impl Simulation {
         // them apart: at a coarse step its speculative contacts stop two spheres closing fast at
         // touching distance (a gap of ~10 µm at 10 ms), so overlap alone would miss the crash.
         let near = 2.0 * radius + self.world.integration_parameters.prediction_distance();
-        let drones = &self.drones;
-        let pushed_apart = |world: &PhysicsWorld, a: usize, b: usize| {
+        let (world, drones) = (&self.world, &self.drones);
+        let pushed_apart = |a: usize, b: usize| {
             world
                 .contact_pair(drones[a].collider, drones[b].collider)
                 .is_some_and(|pair| pair.total_impulse_magnitude() > 0.0)
@@ -697,7 +697,7 @@ impl Simulation {
         for (k, &(a, pa)) in positions.iter().enumerate() {
             for &(b, pb) in &positions[k + 1..] {
                 let gap = pa.distance(pb);
-                if gap < 2.0 * radius || (gap < near && pushed_apart(&self.world, a, b)) {
+                if gap < 2.0 * radius || (gap < near && pushed_apart(a, b)) {
                     return Some(Termination::CrashCollision { a, b });
                 }
             }
