@@ -7,7 +7,8 @@ Each round runs both builds' simulation bench (1, 3 and 8 drones, one thread, 12
 seconds each), in alternating order, and prints the new/old ratio of control steps per second.
 A build with `bench --sim-only --json` is read from its JSON; an older one (before the flag) from
 its text lines `N drones: X physics steps/s`, converted at its 10 physics steps per control step
-(5 ms physics, 50 ms control: pass --old-physics-per-control to change it).
+(5 ms physics, 50 ms control: pass --old-physics-per-control to change it). Besides the paired
+ratios it prints each build's fastest run and their ratio (best/best).
 """
 import json
 import re
@@ -65,9 +66,12 @@ def main():
         o = [r[k] for r in runs["old"]]
         n = [r[k] for r in runs["new"]]
         ratios = sorted(a / b for a, b in zip(n, o))
+        # Interference from other work on a shared machine only slows a run, so each build's
+        # fastest run is its least disturbed one: best/best is the second figure to read.
         print(f"{k} drones: control steps/s median old {st.median(o):.0f}, new {st.median(n):.0f};"
               f" paired new/old min {ratios[0]:.2f} median {st.median(ratios):.2f}"
-              f" max {ratios[-1]:.2f} ({rounds} rounds)")
+              f" max {ratios[-1]:.2f}; best old {max(o):.0f}, best new {max(n):.0f},"
+              f" best/best {max(n) / max(o):.2f} ({rounds} rounds)")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 //! rotor commands, the X-frame mixer, and first-order motor lag. The rigid body itself lives in
 //! the physics world; this computes the force and torque applied to it each physics step.
 
-use super::state::attitude_from_rotation;
+use super::state::roll_pitch_from_rotation;
 use super::Stick;
 use crate::scenario::DroneConfig;
 use rapier3d::glamx::{Quat, Vec3};
@@ -93,7 +93,7 @@ impl Quadrotor {
     /// pose and angular velocity, returns the wrench the rotors apply during this step.
     pub fn step(&mut self, stick: &Stick, world_from_body: Quat, angvel_world: Vec3) -> Wrench {
         let stick = stick.clamped();
-        let attitude = attitude_from_rotation(world_from_body);
+        let (roll, pitch) = roll_pitch_from_rotation(world_from_body);
         let rates = world_from_body.inverse() * angvel_world;
 
         // Angle mode: roll/pitch sticks are angles, the yaw stick a rate, throttle the collective.
@@ -102,8 +102,8 @@ impl Quadrotor {
         let yaw_rate_des = stick.yaw_rate * self.max_yaw_rate_rad_s;
         let collective_n = stick.collective_thrust_n(self.max_total_thrust_n());
         let angular_accel = Vec3::new(
-            self.attitude_kp * (roll_des - attitude.x) - self.attitude_kd * rates.x,
-            self.attitude_kp * (pitch_des - attitude.y) - self.attitude_kd * rates.y,
+            self.attitude_kp * (roll_des - roll) - self.attitude_kd * rates.x,
+            self.attitude_kp * (pitch_des - pitch) - self.attitude_kd * rates.y,
             self.yaw_rate_kp * (yaw_rate_des - rates.z),
         );
         // Gyroscopic compensation, as a real attitude controller would apply.

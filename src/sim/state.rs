@@ -81,6 +81,24 @@ pub fn attitude_from_rotation(world_from_body: Quat) -> Vec3 {
     Vec3::new(roll, pitch, yaw)
 }
 
+/// Roll and pitch of a rotation (world_from_body): the same bits as `attitude_from_rotation`'s
+/// x and y, without the yaw's atan2 and the six matrix entries they do not read. The onboard
+/// attitude loop needs only these, every physics step (glam's ZYX extraction, written out).
+pub fn roll_pitch_from_rotation(q: Quat) -> (f32, f32) {
+    let (x2, y2, z2) = (q.x + q.x, q.y + q.y, q.z + q.z);
+    let (xx, xz, yy, yz) = (q.x * x2, q.x * z2, q.y * y2, q.y * z2);
+    let (wx, wy) = (q.w * x2, q.w * y2);
+    // The rotation matrix's bottom row: column 0, 1, 2's z.
+    let (m20, m21, m22) = (xz - wy, yz + wx, 1.0 - (xx + yy));
+    let cy = libm::sqrtf(m22 * m22 + m21 * m21);
+    let roll = if cy > 16.0 * f32::EPSILON {
+        libm::atan2f(m21, m22)
+    } else {
+        0.0
+    };
+    (roll, libm::atan2f(-m20, cy))
+}
+
 impl TeamState {
     /// Length of this state's vector.
     pub fn dim(&self) -> usize {
@@ -211,5 +229,40 @@ mod tests {
         let a = Vec3::new(0.1, -0.2, 1.0);
         let b = attitude_from_rotation(rotation_from_attitude(a));
         assert!((a - b).length() < 1e-5, "{a} vs {b}");
+    }
+
+    fn same_roll_pitch_bits(q: Quat) {
+        let full = attitude_from_rotation(q);
+        let (roll, pitch) = roll_pitch_from_rotation(q);
+        assert_eq!(
+            (roll.to_bits(), pitch.to_bits()),
+            (full.x.to_bits(), full.y.to_bits()),
+            "{q:?}: {roll} {pitch} vs {full}"
+        );
+    }
+
+    #[test]
+    fn roll_pitch_match_the_full_extraction_bit_for_bit_at_the_poles() {
+        // Pitch ±90° (the extraction's other branch), the identity and a half turn in yaw.
+        for q in [
+            Quat::IDENTITY,
+            Quat::from_rotation_y(std::f32::consts::FRAC_PI_2),
+            Quat::from_rotation_y(-std::f32::consts::FRAC_PI_2),
+            Quat::from_rotation_z(std::f32::consts::PI),
+            Quat::from_xyzw(0.0, 0.0, 0.0, -1.0),
+        ] {
+            same_roll_pitch_bits(q);
+        }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn roll_pitch_match_the_full_extraction_bit_for_bit(
+            x in -1.0f32..1.0, y in -1.0f32..1.0, z in -1.0f32..1.0, w in -1.0f32..1.0,
+        ) {
+            let q = Quat::from_xyzw(x, y, z, w);
+            proptest::prop_assume!(q.length() > 1e-3);
+            same_roll_pitch_bits(q.normalize());
+        }
     }
 }
