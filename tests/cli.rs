@@ -384,3 +384,30 @@ fn validate_json_lists_every_check_and_passes() {
     }
     assert_eq!(v["passed"], true);
 }
+
+/// Listening beyond loopback without TLS is refused before anything is opened (no traffic
+/// leaves the machine: the check runs before Zenoh starts).
+#[test]
+fn listening_beyond_loopback_without_tls_is_refused() {
+    let out = skyhaul()
+        .args([
+            "fly",
+            "--no-record",
+            "--episodes",
+            "1",
+            "--duration",
+            "1",
+            "--zenoh-listen",
+            "tcp/0.0.0.0:7999",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("tcp/0.0.0.0:7999")
+            && err.contains("without TLS")
+            && err.contains("--insecure"),
+        "{err}"
+    );
+}

@@ -378,3 +378,134 @@ fn recorder_dropped_without_finish_still_writes_a_valid_file() {
     assert_eq!(rec.damage, None);
     assert_eq!(rec.messages_on("/skyhaul/state").count(), 10);
 }
+
+/// `fly --record-split-s`: a new piece at the first episode boundary after the limit, each piece
+/// a whole recording (replays alone); `replay` and `inspect` take the folder and check that the
+/// pieces join up; `--record-keep` deletes the oldest.
+#[test]
+fn a_split_recording_is_pieces_that_each_replay_and_join_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path().join("long.mcap");
+    // Episodes of 2 s, a split after 3 s: pieces of two episodes.
+    let fly = run(&[
+        "fly",
+        "--no-zenoh",
+        "--episodes",
+        "5",
+        "--duration",
+        "2",
+        "--json",
+        "--record",
+        s(&base),
+        "--record-split-s",
+        "3",
+    ]);
+    assert!(fly.status.success(), "{}", text(&fly));
+    let names = |d: &Path| {
+        let mut v: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(
+        names(dir.path()),
+        ["long-000.mcap", "long-001.mcap", "long-002.mcap"]
+    );
+    assert!(
+        text(&fly).contains("recorded to 3 pieces"),
+        "{}",
+        text(&fly)
+    );
+    let piece = |k: usize| dir.path().join(format!("long-{k:03}.mcap"));
+    let alone = run(&["replay", s(&piece(1)), "--replan"]);
+    assert!(alone.status.success(), "{}", text(&alone));
+    assert!(
+        text(&alone).contains("2 episodes, 80 steps replayed bit for bit"),
+        "{}",
+        text(&alone)
+    );
+    let all = run(&["replay", "--verify", s(dir.path())]);
+    assert!(all.status.success(), "{}", text(&all));
+    assert!(
+        text(&all).contains("3 pieces: 5 episodes, 200 steps replayed bit for bit"),
+        "{}",
+        text(&all)
+    );
+    let inspect = run(&["inspect", s(dir.path())]);
+    assert!(inspect.status.success(), "{}", text(&inspect));
+    assert!(text(&inspect).contains("piece 2 of a split recording"));
+    assert!(
+        text(&inspect).contains("3 pieces:") && text(&inspect).contains("5 episodes, 10.00 s"),
+        "{}",
+        text(&inspect)
+    );
+
+    // A missing piece in the middle is named, by replay and by inspect.
+    std::fs::remove_file(piece(1)).unwrap();
+    for args in [vec!["replay", "--verify"], vec!["inspect"]] {
+        let out = run(&[args.as_slice(), &[s(dir.path())]].concat());
+        assert!(!out.status.success(), "{}", text(&out));
+        assert!(
+            text(&out).contains("is piece 0") && text(&out).contains("piece 2: a piece is missing"),
+            "{}",
+            text(&out)
+        );
+    }
+}
+
+/// `--record-split-mb` splits by size; `--record-keep 2` leaves the two newest pieces, which
+/// still replay and join up.
+#[test]
+fn a_recording_split_by_size_keeps_the_newest_pieces() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path().join("size.mcap");
+    // About 0.12 MB per 2 s episode of the default scenario: a piece per episode.
+    let fly = run(&[
+        "fly",
+        "--no-zenoh",
+        "--episodes",
+        "4",
+        "--duration",
+        "2",
+        "--json",
+        "--record",
+        s(&base),
+        "--record-split-mb",
+        "0.05",
+        "--record-keep",
+        "2",
+    ]);
+    assert!(fly.status.success(), "{}", text(&fly));
+    let mut names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["size-002.mcap", "size-003.mcap"]);
+    let all = run(&["replay", "--verify", s(dir.path())]);
+    assert!(all.status.success(), "{}", text(&all));
+    assert!(
+        text(&all).contains("2 pieces: 2 episodes, 80 steps replayed bit for bit"),
+        "{}",
+        text(&all)
+    );
+    // Bad limits are refused by name.
+    for (flags, says) in [
+        (vec!["--record-split-s=-1"], "--record-split-s must be"),
+        (vec!["--record-keep", "2"], "--record-keep needs"),
+        (
+            vec!["--record-split-s", "5", "--record-keep", "0"],
+            "at least 1",
+        ),
+    ] {
+        let out = run(&[
+            &["fly", "--no-zenoh", "--episodes", "1", "--duration", "1"][..],
+            &flags,
+        ]
+        .concat());
+        assert!(!out.status.success(), "{flags:?}");
+        assert!(text(&out).contains(says), "{flags:?}: {}", text(&out));
+    }
+}

@@ -23,7 +23,7 @@ fn endpoint(base: u16) -> String {
 struct Watched {
     dashboard: Arc<std::sync::Mutex<skyhaul::tui::dashboard::Dashboard>>,
     tx: std::sync::mpsc::Sender<SimCommand>,
-    sim: std::thread::JoinHandle<Result<Option<std::path::PathBuf>, skyhaul::tui::TuiError>>,
+    sim: std::thread::JoinHandle<Result<Option<Vec<std::path::PathBuf>>, skyhaul::tui::TuiError>>,
     client: zenoh::Session,
     events: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
 }
@@ -107,6 +107,7 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
         scenario: scenario.clone(),
         seed: 77,
         record: Some(record.clone()),
+        split: Default::default(),
         mode: Mode::Pid,
         command_line: "test".into(),
         // Flat out: the test should not wait for real time.
@@ -154,8 +155,8 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
     assert_eq!(current["seed"].as_u64(), Some(seed), "{current}");
 
     tx.send(SimCommand::Quit).unwrap();
-    let path = sim.join().unwrap().unwrap().expect("a recording");
-    assert_eq!(path, record);
+    let files = sim.join().unwrap().unwrap().expect("a recording");
+    assert_eq!(files, std::slice::from_ref(&record));
 
     let mut seen = Vec::new();
     while let Ok(Some(sample)) = events.try_recv() {
@@ -197,6 +198,7 @@ fn the_operator_fails_a_drone_and_the_team_flies_on() {
         scenario: scenario.clone(),
         seed: 9001,
         record: Some(record.clone()),
+        split: Default::default(),
         mode: Mode::Pid,
         command_line: "test".into(),
         speed: SPEEDS.len() - 2,
@@ -272,7 +274,9 @@ fn the_operator_fails_a_drone_and_the_team_flies_on() {
 
 /// `l` in the dashboard: a model learned from the session's scripted teleop flight, flown with
 /// `m`, saved beside the recording and attached to it; the session replays bit for bit with
-/// `--replan`, the switch to the learned model included.
+/// `--replan`, the switch to the learned model included. The recording is split after every
+/// episode (as the dashboard splits every hour): each piece carries the models learned before
+/// it and names the planner flying at its start, so each replays alone with `--replan`.
 #[test]
 fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
     let mut scenario = skyhaul::scenario::Scenario::embedded_default();
@@ -287,6 +291,10 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
         scenario: scenario.clone(),
         seed: 5,
         record: Some(record.clone()),
+        split: skyhaul::record::SplitPolicy {
+            every_s: Some(2.0),
+            ..Default::default()
+        },
         mode: Mode::Teleop,
         command_line: "test".into(),
         speed: SPEEDS.len() - 1,
@@ -347,18 +355,41 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
 
     assert!(dir.path().join("learn.model-1.safetensors").exists());
     assert!(dir.path().join("learn.model-2.safetensors").exists());
-    let rec = skyhaul::record::Recording::read(&record).unwrap();
-    let names: Vec<&str> = rec.attachments.iter().map(|a| a.name.as_str()).collect();
-    assert_eq!(names, ["model-1", "model-2"]);
-    let outcome = skyhaul::session::replay(&rec, "learn.mcap", true).unwrap();
+    // One piece per episode, numbered from 0, each replaying alone with its controllers.
+    let mut summaries = Vec::new();
+    let mut selected = Vec::new();
+    let mut last_names = Vec::new();
+    for k in 0.. {
+        let piece = skyhaul::record::piece_path(&record, k);
+        if !piece.exists() {
+            assert!(k >= 6, "only {k} pieces");
+            break;
+        }
+        let rec = skyhaul::record::Recording::read(&piece).unwrap();
+        let meta = &rec.metadata[skyhaul::record::schema::SESSION_METADATA];
+        assert_eq!(meta["piece"], k.to_string());
+        selected.push(
+            meta.get(skyhaul::record::schema::SELECTED_PLANNER)
+                .cloned()
+                .unwrap_or_default(),
+        );
+        last_names = rec.attachments.iter().map(|a| a.name.clone()).collect();
+        let name = piece.display().to_string();
+        let outcome = skyhaul::session::replay(&rec, &name, true).unwrap();
+        assert!(
+            outcome.first_difference.is_none(),
+            "{name}: {:?}",
+            outcome.first_difference
+        );
+        assert_eq!(outcome.episodes, 1, "{name}");
+        summaries.extend(outcome.summaries);
+    }
+    assert_eq!(last_names, ["model-1", "model-2"]);
+    // Pieces after the first model flew start with it, the last with the second.
+    assert!(selected.iter().any(|s| s == "model-1"), "{selected:?}");
+    assert_eq!(selected.last().map(String::as_str), Some("model-2"));
     assert!(
-        outcome.first_difference.is_none(),
-        "{:?}",
-        outcome.first_difference
-    );
-    assert!(
-        outcome.summaries.iter().any(|s| s.controller == "mpc"),
-        "{:?}",
-        outcome.summaries
+        summaries.iter().any(|s| s.controller == "mpc"),
+        "{summaries:?}"
     );
 }

@@ -351,8 +351,14 @@ fn the_dashboard_learns_from_a_scripted_teleop_flight_and_flies_it_in_tmux() {
     std::thread::sleep(Duration::from_millis(1500));
     tmux.send("q");
     tmux.wait_gone("skyhaul");
+    // The dashboard splits its recording (piece `NAME-000.mcap`); the model is named after the
+    // recording, `NAME.model-1.safetensors`, whichever piece was open when it was learned.
     let file = the_recording_replans(dir.path());
-    let model = file.with_extension("model-1.safetensors");
+    let name = file.file_stem().unwrap().to_string_lossy().into_owned();
+    let base = name
+        .strip_suffix("-000")
+        .expect("the dashboard's first piece");
+    let model = file.with_file_name(format!("{base}.model-1.safetensors"));
     assert!(model.exists(), "{} is missing", model.display());
 }
 

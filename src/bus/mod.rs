@@ -43,6 +43,8 @@ pub struct BusOptions {
     pub accept_remote_commands: bool,
     /// Publish every this many control steps (1: every step).
     pub publish_every: u64,
+    /// Allow listening beyond this machine without TLS (`--insecure`).
+    pub insecure: bool,
 }
 
 impl Default for BusOptions {
@@ -53,6 +55,7 @@ impl Default for BusOptions {
             config_file: None,
             accept_remote_commands: false,
             publish_every: 1,
+            insecure: false,
         }
     }
 }
@@ -102,8 +105,47 @@ pub fn zenoh_config(opts: &BusOptions) -> Result<zenoh::Config, BusError> {
     Ok(c)
 }
 
+/// Whether a listen endpoint (`proto/host:port`, `proto/[v6]:port`, `unixsock-stream/path`)
+/// stays on this machine: a loopback address, `localhost`, or a Unix socket.
+pub fn is_local_endpoint(endpoint: &str) -> bool {
+    let Some((proto, rest)) = endpoint.split_once('/') else {
+        return false;
+    };
+    if proto.starts_with("unixsock") || proto == "vsock" {
+        return true;
+    }
+    // Zenoh's `?metadata` and `#config` suffixes are not part of the address.
+    let address = rest.split(['?', '#']).next().unwrap_or("");
+    let host = match address.strip_prefix('[') {
+        Some(v6) => v6.split(']').next().unwrap_or(""),
+        None => address.rsplit_once(':').map_or(address, |(h, _)| h),
+    };
+    host.eq_ignore_ascii_case("localhost")
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+/// A session listens beyond this machine only over TLS (`tls/`, `quic/`: Zenoh's TLS, with the
+/// certificates and user/password of a `--zenoh-config`; docs/zenoh.md), unless `--insecure`.
+pub fn check_listen(opts: &BusOptions) -> Result<(), BusError> {
+    let open = opts.listen.iter().find(|e| {
+        let encrypted = e.starts_with("tls/") || e.starts_with("quic/");
+        !encrypted && !is_local_endpoint(e)
+    });
+    match open {
+        Some(e) if !opts.insecure => Err(BusError::Config(format!(
+            "--zenoh-listen {e} listens beyond this machine without TLS: use a tls/ (or quic/) \
+             endpoint with a --zenoh-config that sets its certificate and user/password \
+             (docs/zenoh.md), or say --insecure"
+        ))),
+        _ => Ok(()),
+    }
+}
+
 /// Opens a Zenoh session with a clear error for the usual failures.
 pub fn open_session(opts: &BusOptions) -> Result<Session, BusError> {
+    check_listen(opts)?;
     let config = zenoh_config(opts)?;
     zenoh::open(config).wait().map_err(|e| {
         let why = e.to_string();
@@ -393,5 +435,52 @@ impl Bus {
     pub fn close(self) {
         let Bus { session, .. } = self;
         let _ = session.close().wait();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_loopback_and_unix_sockets_are_local() {
+        for local in [
+            "tcp/127.0.0.1:7447",
+            "tcp/127.3.2.1:7447",
+            "udp/localhost:7447",
+            "tcp/[::1]:7447",
+            "tcp/127.0.0.1:7447#iface=lo",
+            "unixsock-stream/tmp/skyhaul.sock",
+        ] {
+            assert!(is_local_endpoint(local), "{local}");
+        }
+        for open in [
+            "tcp/0.0.0.0:7447",
+            "tcp/192.168.1.20:7447",
+            "tcp/[::]:7447",
+            "tcp/example.org:7447",
+            "7447",
+        ] {
+            assert!(!is_local_endpoint(open), "{open}");
+        }
+    }
+
+    #[test]
+    fn listening_beyond_loopback_needs_tls_or_insecure() {
+        let listen = |e: &str, insecure: bool| BusOptions {
+            listen: vec![DEFAULT_LISTEN.into(), e.into()],
+            insecure,
+            ..BusOptions::default()
+        };
+        let refused = check_listen(&listen("tcp/0.0.0.0:7447", false)).unwrap_err();
+        assert!(
+            refused.to_string().contains("tcp/0.0.0.0:7447")
+                && refused.to_string().contains("--insecure"),
+            "{refused}"
+        );
+        assert!(check_listen(&listen("tcp/0.0.0.0:7447", true)).is_ok());
+        assert!(check_listen(&listen("tls/0.0.0.0:7447", false)).is_ok());
+        assert!(check_listen(&listen("quic/10.0.0.2:7447", false)).is_ok());
+        assert!(check_listen(&BusOptions::default()).is_ok());
     }
 }

@@ -38,6 +38,9 @@ pub struct FlyArgs {
     /// Do not record.
     #[arg(long)]
     pub no_record: bool,
+    /// Splitting the recording into pieces.
+    #[command(flatten, next_help_heading = "Recording in pieces")]
+    pub split: SplitArgs,
     /// Pace the flight to the wall clock: 1 = real time, 2 = twice as fast (default: flat out).
     #[arg(long, num_args = 0..=1, default_missing_value = "1")]
     pub realtime: Option<f64>,
@@ -93,7 +96,8 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
         let path = args.record.clone().unwrap_or_else(|| {
             default_recording_path(Path::new("recordings"), &scenario.name, base_seed)
         });
-        let mut r = Recorder::create(&path, &scenario, &info)?;
+        let split = args.split.policy(None)?;
+        let mut r = Recorder::create_split(&path, &scenario, &info, split)?;
         if let Some(bytes) = &attachment {
             r.attach_model(crate::record::schema::MODEL_ATTACHMENT, bytes)?;
         }
@@ -177,8 +181,8 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
     if !args.json && !summaries.is_empty() {
         writeln!(out, "{}", totals(&summaries))?;
     }
-    if let Some(path) = session.finish("the session ended")? {
-        eprintln!("recorded to {}", path.display());
+    if let Some(files) = session.finish("the session ended")? {
+        eprintln!("recorded to {}", recorded_files_label(&files));
     }
     Ok(if interrupted {
         ExitCode::from(130)

@@ -8,7 +8,10 @@ use crate::control::{Controller, Mode, OperatorInput};
 use crate::episode::EpisodeSummary;
 use crate::pets::planner::PlannerConfig;
 use crate::record::reader::Inspection;
-use crate::record::{default_recording_path, inspect, recover, Recorder, Recording, SessionInfo};
+use crate::record::{
+    default_recording_path, inspect, recorded_files_label, recover, Recorder, Recording,
+    SessionInfo,
+};
 use crate::scenario::Scenario;
 use crate::session::{replay, Pacer, Session, SessionParts};
 use clap::{Parser, Subcommand};
@@ -35,7 +38,8 @@ use data::*;
 use fly::*;
 use learn::*;
 pub use options::{
-    load_model, mpc_planner, PlannerArgs, PlannerWithAttachment, TrainOpts, ZenohArgs,
+    load_model, mpc_planner, PlannerArgs, PlannerWithAttachment, SplitArgs, TrainOpts, ZenohArgs,
+    DASHBOARD_SPLIT_S,
 };
 use recording::*;
 use sweep::*;
@@ -67,10 +71,12 @@ pub enum Command {
     Fly(FlyArgs),
     /// Play a recording back (`--verify`: prove it replays bit for bit).
     Replay(ReplayArgs),
-    /// Show a recording's channels, counts, duration, scenario and episodes.
+    /// Show a recording's channels, counts, duration, scenario and episodes (of each piece of a
+    /// split one, and whether the pieces join up).
     Inspect {
-        /// The recording.
-        file: PathBuf,
+        /// The recording, its pieces, or a folder of them (its `.mcap` files in name order).
+        #[arg(required = true, value_name = "FILE|DIR")]
+        files: Vec<PathBuf>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -147,7 +153,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Tui(args)) => tui_cmd(args),
         Some(Command::Fly(args)) => fly_cmd(args),
         Some(Command::Replay(args)) => replay_cmd(args),
-        Some(Command::Inspect { file, json }) => inspect_cmd(&file, json),
+        Some(Command::Inspect { files, json }) => inspect_cmd(&files, json),
         Some(Command::Recover { file, output }) => recover_cmd(&file, &output),
         Some(Command::Attach(args)) => attach_cmd(args),
         Some(Command::Collect(args)) => collect_cmd(args),

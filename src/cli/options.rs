@@ -3,6 +3,38 @@
 
 use super::*;
 
+/// Splitting a long session's recording into pieces (`run-000.mcap`, `run-001.mcap`, …), each a
+/// whole recording of its episodes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SplitArgs {
+    /// Go on in a new piece at the first episode boundary after this many simulated seconds in
+    /// the current one (the dashboard: 3600 unless given; 0: never).
+    #[arg(long, value_name = "S")]
+    pub record_split_s: Option<f64>,
+    /// Go on in a new piece at the first episode boundary after the current one reaches this
+    /// many megabytes (10^6 bytes; 0: never).
+    #[arg(long, value_name = "MB")]
+    pub record_split_mb: Option<f64>,
+    /// Keep only the newest N pieces: older ones are deleted as new ones start.
+    #[arg(long, value_name = "N")]
+    pub record_keep: Option<usize>,
+}
+
+impl SplitArgs {
+    /// The split policy, with `default_s` as the time limit when none is given.
+    pub fn policy(&self, default_s: Option<f64>) -> anyhow::Result<crate::record::SplitPolicy> {
+        crate::record::SplitPolicy::from_flags(
+            self.record_split_s.or(default_s),
+            self.record_split_mb,
+            self.record_keep,
+        )
+        .map_err(anyhow::Error::msg)
+    }
+}
+
+/// The dashboard's recording splits every simulated hour unless told otherwise.
+pub const DASHBOARD_SPLIT_S: f64 = 3600.0;
+
 /// Planner options of `--controller mpc`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct PlannerArgs {
@@ -330,6 +362,9 @@ pub struct ZenohArgs {
     /// Publish every this many control steps.
     #[arg(long, default_value_t = 1)]
     pub publish_every: u64,
+    /// Allow `--zenoh-listen` on an address beyond this machine without TLS (refused otherwise).
+    #[arg(long)]
+    pub insecure: bool,
 }
 
 impl ZenohArgs {
@@ -346,6 +381,7 @@ impl ZenohArgs {
             config_file: self.config.clone(),
             accept_remote_commands: self.accept_remote_commands,
             publish_every: self.publish_every.max(1),
+            insecure: self.insecure,
         }
     }
 }

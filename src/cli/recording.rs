@@ -5,8 +5,10 @@ use super::*;
 /// Arguments of `skyhaul replay`.
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {
-    /// The recording.
-    pub file: PathBuf,
+    /// The recording, the pieces of a split one (in order), or a folder of pieces (its `.mcap`
+    /// files in name order).
+    #[arg(required = true, value_name = "FILE|DIR")]
+    pub files: Vec<PathBuf>,
     /// Compare every replayed state with the recording bit for bit; exit 1 at the first difference.
     #[arg(long)]
     pub verify: bool,
@@ -33,46 +35,160 @@ pub(super) fn read_recording(file: &Path) -> anyhow::Result<Recording> {
     Ok(rec)
 }
 
+/// The recordings named on a command line: files as given, a folder as its `.mcap` files in
+/// name order (pieces are numbered, so that is their order).
+pub(super) fn expand_recordings(args: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    for a in args {
+        if a.is_dir() {
+            let mut found: Vec<PathBuf> = std::fs::read_dir(a)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", a.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+                .collect();
+            if found.is_empty() {
+                anyhow::bail!("{}: no .mcap files in this folder", a.display());
+            }
+            found.sort();
+            files.extend(found);
+        } else {
+            files.push(a.clone());
+        }
+    }
+    Ok(files)
+}
+
+/// Whether recordings read in this order are the pieces of one session that join up: the same
+/// session, consecutive piece numbers, and each piece's first episode right after the last one's.
+/// Returns what does not hold (empty: they join, or there is one).
+pub(super) fn piece_problems(pieces: &[(PathBuf, &Recording)]) -> Vec<String> {
+    let mut problems = Vec::new();
+    let meta = |r: &Recording| {
+        r.metadata
+            .get(crate::record::schema::SESSION_METADATA)
+            .cloned()
+    };
+    let episodes = |r: &Recording| -> Vec<u64> {
+        r.decode::<crate::record::messages::EpisodeEventMsg>(crate::record::schema::EPISODE.name)
+            .unwrap_or_default()
+            .into_iter()
+            .filter(|e| e.event == "start")
+            .map(|e| e.episode)
+            .collect()
+    };
+    for pair in pieces.windows(2) {
+        let ((a_path, a), (b_path, b)) = (&pair[0], &pair[1]);
+        let (a_meta, b_meta) = (meta(a).unwrap_or_default(), meta(b).unwrap_or_default());
+        let same = ["command_line", "base_seed", "scenario_toml"]
+            .iter()
+            .all(|k| a_meta.get(*k) == b_meta.get(*k));
+        let (an, bn) = (a_path.display(), b_path.display());
+        if !same {
+            problems.push(format!("{an} and {bn} are not pieces of one session"));
+            continue;
+        }
+        let piece = |m: &std::collections::BTreeMap<String, String>| {
+            m.get("piece").and_then(|p| p.parse::<u64>().ok())
+        };
+        match (piece(&a_meta), piece(&b_meta)) {
+            (Some(x), Some(y)) if y == x + 1 => {}
+            (x, y) => problems.push(format!(
+                "{an} is piece {} and {bn} piece {}: a piece is missing or out of order",
+                x.map_or("?".into(), |v| v.to_string()),
+                y.map_or("?".into(), |v| v.to_string())
+            )),
+        }
+        if let (Some(last), Some(first)) = (episodes(a).last(), episodes(b).first()) {
+            if *first != last + 1 {
+                problems.push(format!(
+                    "{an} ends with episode {last} and {bn} starts with episode {first}"
+                ));
+            }
+        }
+    }
+    problems
+}
+
 pub(super) fn replay_cmd(args: ReplayArgs) -> anyhow::Result<ExitCode> {
-    let rec = read_recording(&args.file)?;
-    let name = args.file.display().to_string();
+    let files = expand_recordings(&args.files)?;
     if args.tui {
+        let [file] = files.as_slice() else {
+            anyhow::bail!("--tui plays one recording (one piece of a split one)");
+        };
+        let rec = read_recording(file)?;
         require_terminal()?;
-        let player = crate::tui::replay::Player::new(&rec, &name)?;
+        let player = crate::tui::replay::Player::new(&rec, &file.display().to_string())?;
         install_interrupt_handler();
         crate::tui::replay::run_replay(&player, &INTERRUPTED)?;
         return Ok(ExitCode::SUCCESS);
     }
-    let outcome = replay(&rec, &name, args.replan)?;
     let verifying = args.verify || args.replan;
+    let mut failed = false;
+    let mut outcomes = Vec::new();
+    let mut summaries = Vec::new();
+    let mut read = Vec::new();
+    for file in &files {
+        let rec = read_recording(file)?;
+        let name = file.display().to_string();
+        let outcome = replay(&rec, &name, args.replan)?;
+        failed |= rec.damage.is_some();
+        summaries.extend(outcome.summaries.iter().cloned());
+        let differs = outcome.first_difference.clone();
+        if verifying && !args.json && differs.is_none() {
+            println!(
+                "{name}: {} episodes, {} steps replayed bit for bit ({})",
+                outcome.episodes,
+                outcome.steps,
+                if args.replan {
+                    "physics and controllers"
+                } else {
+                    "physics"
+                }
+            );
+        }
+        outcomes.push((name.clone(), outcome));
+        read.push((file.clone(), rec));
+        if let Some(d) = differs {
+            eprintln!("{name}: replay differs: {d}");
+            failed = true;
+            break;
+        }
+    }
+    let pieces: Vec<(PathBuf, &Recording)> = read.iter().map(|(p, r)| (p.clone(), r)).collect();
+    let problems = piece_problems(&pieces);
+    for p in &problems {
+        eprintln!("error: {p}");
+    }
+    failed |= !problems.is_empty();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&outcome)?);
+        match outcomes.as_slice() {
+            [(_, one)] => println!("{}", serde_json::to_string_pretty(one)?),
+            several => {
+                let all: Vec<serde_json::Value> = several
+                    .iter()
+                    .map(|(file, o)| serde_json::json!({ "file": file, "outcome": o }))
+                    .collect();
+                println!("{}", serde_json::to_string_pretty(&all)?);
+            }
+        }
     } else if !verifying {
         println!("{}", table_header());
-        for s in &outcome.summaries {
+        for s in &summaries {
             println!("{}", table_row(s));
         }
-        if !outcome.summaries.is_empty() {
-            println!("{}", totals(&outcome.summaries));
+        if !summaries.is_empty() {
+            println!("{}", totals(&summaries));
         }
-    }
-    if let Some(d) = &outcome.first_difference {
-        eprintln!("{name}: replay differs: {d}");
-        return Ok(ExitCode::from(1));
-    }
-    if verifying && !args.json {
+    } else if outcomes.len() > 1 && !failed {
+        let (episodes, steps) = outcomes
+            .iter()
+            .fold((0, 0), |(e, s), (_, o)| (e + o.episodes, s + o.steps));
         println!(
-            "{name}: {} episodes, {} steps replayed bit for bit ({})",
-            outcome.episodes,
-            outcome.steps,
-            if args.replan {
-                "physics and controllers"
-            } else {
-                "physics"
-            }
+            "{} pieces: {episodes} episodes, {steps} steps replayed bit for bit",
+            outcomes.len()
         );
     }
-    Ok(if rec.damage.is_some() {
+    Ok(if failed {
         ExitCode::from(1)
     } else {
         ExitCode::SUCCESS
@@ -98,6 +214,13 @@ pub(super) fn print_inspection(file: &Path, i: &Inspection) {
         get("skyhaul_version"),
         get("format_version")
     );
+    if let Some(piece) = s.get("piece") {
+        let planner = s.get(crate::record::schema::SELECTED_PLANNER);
+        println!(
+            "piece {piece} of a split recording{}",
+            planner.map_or(String::new(), |p| format!(", starting with planner {p}"))
+        );
+    }
     println!("command: {}", get("command_line"));
     println!("channels:");
     for c in &i.channels {
@@ -136,26 +259,66 @@ pub(super) fn print_inspection(file: &Path, i: &Inspection) {
     }
 }
 
-pub(super) fn inspect_cmd(file: &Path, json: bool) -> anyhow::Result<ExitCode> {
-    let rec = Recording::read(file)?;
-    let report = inspect(&rec);
+pub(super) fn inspect_cmd(args: &[PathBuf], json: bool) -> anyhow::Result<ExitCode> {
+    let files = expand_recordings(args)?;
+    let mut failed = false;
+    let mut reports = Vec::new();
+    let mut read = Vec::new();
+    for file in &files {
+        let rec = Recording::read(file)?;
+        let report = inspect(&rec);
+        if !json {
+            if files.len() > 1 {
+                println!();
+            }
+            print_inspection(file, &report);
+        }
+        if let Err(e) = rec.session(&file.display().to_string()) {
+            eprintln!("error: {e}");
+            failed = true;
+        }
+        if let Some(d) = &report.damage {
+            eprintln!("error: {}: {d}", file.display());
+            failed = true;
+        }
+        failed |= !report.problems.is_empty();
+        reports.push((file.display().to_string(), report));
+        read.push((file.clone(), rec));
+    }
+    let pieces: Vec<(PathBuf, &Recording)> = read.iter().map(|(p, r)| (p.clone(), r)).collect();
+    let joins = piece_problems(&pieces);
+    failed |= !joins.is_empty();
     if json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print_inspection(file, &report);
+        match reports.as_slice() {
+            [(_, one)] => println!("{}", serde_json::to_string_pretty(one)?),
+            several => {
+                let all: Vec<serde_json::Value> = several
+                    .iter()
+                    .map(|(file, r)| serde_json::json!({ "file": file, "inspection": r }))
+                    .collect();
+                let out = serde_json::json!({ "pieces": all, "problems": joins });
+                println!("{}", serde_json::to_string_pretty(&out)?);
+            }
+        }
+    } else if files.len() > 1 {
+        let bytes: u64 = reports.iter().map(|(_, r)| r.size_bytes).sum();
+        let messages: u64 = reports.iter().map(|(_, r)| r.messages).sum();
+        let episodes: usize = reports.iter().map(|(_, r)| r.episodes.len()).sum();
+        let seconds: f64 = reports.iter().map(|(_, r)| r.duration_s).sum();
+        println!(
+            "\n{} pieces: {bytes} bytes, {messages} messages, {episodes} episodes, \
+             {seconds:.2} s of simulated time{}",
+            files.len(),
+            if joins.is_empty() { ", joined up" } else { "" }
+        );
+        for p in &joins {
+            println!("problem: {p}");
+        }
     }
-    if let Err(e) = rec.session(&file.display().to_string()) {
-        eprintln!("error: {e}");
-        return Ok(ExitCode::from(1));
-    }
-    if let Some(d) = &report.damage {
-        eprintln!("error: {}: {d}", file.display());
-        return Ok(ExitCode::from(1));
-    }
-    Ok(if report.problems.is_empty() {
-        ExitCode::SUCCESS
-    } else {
+    Ok(if failed {
         ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
     })
 }
 

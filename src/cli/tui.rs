@@ -20,6 +20,9 @@ pub struct TuiArgs {
     /// Do not record.
     #[arg(long)]
     pub no_record: bool,
+    /// Splitting the recording into pieces.
+    #[command(flatten, next_help_heading = "Recording in pieces")]
+    pub split: SplitArgs,
     /// Zenoh options.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -113,6 +116,7 @@ pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
         scenario,
         seed,
         record,
+        split: args.split.policy(Some(DASHBOARD_SPLIT_S))?,
         mode: args.controller,
         mpc,
         learning,
@@ -121,8 +125,8 @@ pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
         speed: crate::tui::live::REAL_TIME,
         bus: open_bus(&args.zenoh, &scenario_for_bus)?.map(std::sync::Arc::new),
     };
-    if let Some(path) = crate::tui::run_live(opts, &INTERRUPTED)? {
-        eprintln!("recorded to {}", path.display());
+    if let Some(files) = crate::tui::run_live(opts, &INTERRUPTED)? {
+        eprintln!("recorded to {}", recorded_files_label(&files));
     }
     Ok(ExitCode::SUCCESS)
 }

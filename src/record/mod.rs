@@ -6,9 +6,13 @@ pub mod dataset;
 pub mod digest;
 pub mod messages;
 pub mod reader;
+mod scene;
 pub mod schema;
 pub mod writer;
 
 pub use dataset::dataset_from_recording;
 pub use reader::{inspect, recover, Recording, RecordingError};
-pub use writer::{default_recording_path, RecordError, Recorder, SessionInfo};
+pub use writer::{
+    default_recording_path, piece_path, recorded_files_label, RecordError, Recorder, SessionInfo,
+    SplitPolicy,
+};

@@ -15,6 +15,10 @@ use serde_json::Value;
 pub const FORMAT_VERSION: u32 = 1;
 /// Name of the metadata record holding the session's description.
 pub const SESSION_METADATA: &str = "skyhaul.session";
+/// Session metadata key of a split recording's piece: the planner (model attachment name)
+/// flying the MPC mode at the piece's first episode, chosen by a `model` input in an earlier
+/// piece (absent: the session's start model).
+pub const SELECTED_PLANNER: &str = "selected_planner";
 /// Name of the attachment holding the model a session's MPC started with; models learned in
 /// the session are attached as `model-1`, `model-2`, … (the names `OperatorInput::Model`
 /// chooses).

@@ -6,10 +6,11 @@
 use super::messages::{
     ActionMsg, ControllerMsg, EpisodeEventMsg, InputMsg, MetricsMsg, RewardMsg, StateMsg, F32,
 };
-use super::schema::{self, Topic, ALL_TOPICS, FORMAT_VERSION, SESSION_METADATA};
+use super::scene::{scene_messages, SceneGeometry};
+use super::schema::{self, Topic, ALL_TOPICS, FORMAT_VERSION, SELECTED_PLANNER, SESSION_METADATA};
 use crate::episode::{EpisodeRunner, EpisodeSummary, StepReport};
 use crate::scenario::Scenario;
-use crate::sim::state::{rotation_from_attitude, TeamState};
+use crate::sim::state::TeamState;
 use rapier3d::glamx::Vec3;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
@@ -98,13 +99,81 @@ pub fn default_recording_path(dir: &Path, scenario: &str, seed: u64) -> PathBuf 
     dir.join(format!("{stamp}-{safe}-{seed}.mcap"))
 }
 
-/// Drawing geometry for the Foxglove scene.
-#[derive(Debug, Clone)]
-struct SceneGeometry {
-    drone_radius_m: f32,
-    arm_m: f32,
-    payload_size_m: [f32; 3],
-    cables: crate::sim::CableGeometry,
+/// When a session's recording goes on in a new file (`--record-split-s`, `--record-split-mb`,
+/// `--record-keep`). A split comes at the first episode boundary after a limit, so every piece
+/// holds whole episodes and replays alone: each has the session's metadata (with its `piece`
+/// number and the planner flying at its start) and every model attached so far.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SplitPolicy {
+    /// A new piece after this much simulated time in the current one, s (the time its messages
+    /// are logged at, as rosbag2's `--max-bag-duration`: a session at 16x splits 16x as often).
+    pub every_s: Option<f64>,
+    /// A new piece once the current one holds this many bytes.
+    pub every_bytes: Option<u64>,
+    /// Keep only the newest N pieces: older ones are deleted as new ones start.
+    pub keep: Option<usize>,
+}
+
+impl SplitPolicy {
+    /// Whether the recording is split at all (else it is one file, named as given).
+    pub fn splits(&self) -> bool {
+        self.every_s.is_some() || self.every_bytes.is_some()
+    }
+
+    /// The policy of the command-line flags (`0` turns a limit off), checked.
+    pub fn from_flags(
+        every_s: Option<f64>,
+        every_mb: Option<f64>,
+        keep: Option<usize>,
+    ) -> Result<SplitPolicy, String> {
+        let positive = |v: Option<f64>, flag: &str| match v {
+            Some(x) if !x.is_finite() || x < 0.0 => {
+                Err(format!("{flag} must be a non-negative number, got {x}"))
+            }
+            Some(0.0) => Ok(None),
+            other => Ok(other),
+        };
+        let policy = SplitPolicy {
+            every_s: positive(every_s, "--record-split-s")?,
+            every_bytes: positive(every_mb, "--record-split-mb")?
+                .map(|mb| (mb * 1e6).round().max(1.0) as u64),
+            keep,
+        };
+        match keep {
+            Some(0) => Err("--record-keep must keep at least 1 piece".into()),
+            Some(_) if !policy.splits() => {
+                Err("--record-keep needs --record-split-s or --record-split-mb".into())
+            }
+            _ => Ok(policy),
+        }
+    }
+}
+
+/// The file of piece `index` of a split recording named `path`: `run.mcap` → `run-003.mcap`.
+pub fn piece_path(path: &Path, index: usize) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "mcap".into());
+    path.with_file_name(format!("{stem}-{index:03}.{ext}"))
+}
+
+/// How the end of a session names what it recorded: the file, or the pieces kept.
+pub fn recorded_files_label(files: &[PathBuf]) -> String {
+    match files {
+        [] => "nothing".into(),
+        [one] => one.display().to_string(),
+        [first, .., last] => format!(
+            "{} pieces, {} … {}",
+            files.len(),
+            first.display(),
+            last.display()
+        ),
+    }
 }
 
 /// Encodes a session's messages and writes them to the MCAP file. Runs in the recorder's own
@@ -112,7 +181,23 @@ struct SceneGeometry {
 struct Encoder {
     writer: Option<mcap::Writer<BufWriter<File>>>,
     last_flush: Instant,
+    /// The file being written (the current piece of a split recording).
     path: PathBuf,
+    /// What every piece's header repeats: the session, and when to split.
+    info: SessionInfo,
+    split: SplitPolicy,
+    /// The name the recording was given (pieces are named after it).
+    base_path: PathBuf,
+    /// The pieces written so far, oldest first (deleted ones left out); shared with the
+    /// [`Recorder`], which reports them.
+    pieces: std::sync::Arc<std::sync::Mutex<Vec<PathBuf>>>,
+    piece: usize,
+    /// Control steps before the current piece's first.
+    steps_before_piece: u64,
+    /// The current piece is closed; the next episode opens the next one.
+    split_due: bool,
+    /// Every attachment so far (models), for the pieces after the first (only when splitting).
+    attachments: Vec<(String, String, Vec<u8>)>,
     channels: HashMap<&'static str, u16>,
     sequence: u32,
     control_dt_ns: u64,
@@ -126,11 +211,48 @@ struct Encoder {
 
 impl Encoder {
     /// Creates the file (and its folder), writes the header, channels and session metadata.
+    /// When `split` splits, the file is `path`'s piece 0 (`piece_path`).
     fn create(
         path: &Path,
         scenario: &Scenario,
         info: &SessionInfo,
+        split: SplitPolicy,
     ) -> Result<Encoder, RecordError> {
+        let geometry = SceneGeometry::of(scenario);
+        let first = if split.splits() {
+            piece_path(path, 0)
+        } else {
+            path.to_path_buf()
+        };
+        let mut recorder = Encoder {
+            writer: None,
+            last_flush: Instant::now(),
+            path: first,
+            info: info.clone(),
+            split,
+            base_path: path.to_path_buf(),
+            pieces: Default::default(),
+            piece: 0,
+            steps_before_piece: 0,
+            split_due: false,
+            attachments: Vec::new(),
+            channels: HashMap::new(),
+            sequence: 0,
+            control_dt_ns: (scenario.world.control_dt_s as f64 * 1e9).round() as u64,
+            steps_before_episode: 0,
+            episode_seed: 0,
+            steps_in_episode: 0,
+            geometry,
+        };
+        recorder.open_piece(None)?;
+        Ok(recorder)
+    }
+
+    /// Opens `self.path`: header, schemas, channels, the session metadata (with the piece
+    /// number and `planner`, the planner flying, when split), and the attachments so far;
+    /// deletes the pieces `keep` no longer keeps.
+    fn open_piece(&mut self, planner: Option<&str>) -> Result<(), RecordError> {
+        let path = self.path.clone();
         let p = path.display().to_string();
         let io = |source| RecordError::Io {
             path: p.clone(),
@@ -143,7 +265,7 @@ impl Encoder {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
-        let file = File::create(path).map_err(io)?;
+        let file = File::create(&path).map_err(io)?;
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             // Level 1: measured as small as the default (3) on our messages, and faster.
@@ -155,7 +277,7 @@ impl Encoder {
             .library(format!("skyhaul {}", crate::VERSION))
             .create(BufWriter::new(file))
             .map_err(mc)?;
-        let mut channels = HashMap::new();
+        self.channels.clear();
         for topic in ALL_TOPICS {
             let (schema_encoding, schema_data, message_encoding) = topic.channel_schema();
             let schema_id = writer
@@ -164,42 +286,59 @@ impl Encoder {
             let id = writer
                 .add_channel(schema_id, topic.name, message_encoding, &BTreeMap::new())
                 .map_err(mc)?;
-            channels.insert(topic.name, id);
+            self.channels.insert(topic.name, id);
+        }
+        let mut metadata = self.info.to_metadata();
+        if self.split.splits() {
+            metadata.insert("piece".into(), self.piece.to_string());
+            if let Some(name) = planner {
+                metadata.insert(SELECTED_PLANNER.into(), name.to_string());
+            }
         }
         writer
             .write_metadata(&mcap::records::Metadata {
                 name: SESSION_METADATA.into(),
-                metadata: info.to_metadata(),
+                metadata,
             })
             .map_err(mc)?;
-        let geometry = SceneGeometry {
-            drone_radius_m: scenario.drone.collision_radius_m,
-            arm_m: scenario.drone.arm_length_m,
-            payload_size_m: scenario.payload.size_m,
-            // A validated scenario always has one; without it, cables are not drawn.
-            cables: crate::sim::CableGeometry::nominal(scenario).unwrap_or(
-                crate::sim::CableGeometry {
-                    drone_anchor_m: Vec3::ZERO,
-                    payload_anchors_m: Vec::new(),
-                    length_m: 0.0,
-                },
-            ),
-        };
-        let mut recorder = Encoder {
-            writer: Some(writer),
-            last_flush: Instant::now(),
-            path: path.to_path_buf(),
-            channels,
-            sequence: 0,
-            control_dt_ns: (scenario.world.control_dt_s as f64 * 1e9).round() as u64,
-            steps_before_episode: 0,
-            episode_seed: 0,
-            steps_in_episode: 0,
-            geometry,
-        };
+        self.writer = Some(writer);
+        self.steps_before_piece = self.steps_before_episode;
+        // Every later piece carries the models the session has so far, for `replay --replan`.
+        for (name, media, data) in std::mem::take(&mut self.attachments) {
+            self.attach(&name, &media, &data)?;
+        }
+        if let Ok(mut pieces) = self.pieces.lock() {
+            pieces.push(path);
+            if let Some(keep) = self.split.keep {
+                while pieces.len() > keep {
+                    let old = pieces.remove(0);
+                    std::fs::remove_file(&old).map_err(|source| RecordError::Io {
+                        path: old.display().to_string(),
+                        source,
+                    })?;
+                }
+            }
+        }
         // The header, schemas, channels and metadata are on disk before the first step.
-        recorder.flush()?;
-        Ok(recorder)
+        self.flush()
+    }
+
+    /// At an episode's end: closes the piece if it has reached a limit of the split policy
+    /// (the next episode's start opens the next one).
+    fn split_if_due(&mut self) -> Result<(), RecordError> {
+        let span_s = (self.steps_before_episode - self.steps_before_piece) as f64
+            * self.control_dt_ns as f64
+            * 1e-9;
+        let by_time = self.split.every_s.is_some_and(|s| span_s >= s);
+        let by_size = self
+            .split
+            .every_bytes
+            .is_some_and(|b| std::fs::metadata(&self.path).is_ok_and(|m| m.len() >= b));
+        if by_time || by_size {
+            self.finish_in_place()?;
+            self.split_due = true;
+        }
+        Ok(())
     }
 
     fn log_time_ns(&self, steps_into_episode: u64) -> u64 {
@@ -263,7 +402,14 @@ impl Encoder {
         &mut self,
         msg: &EpisodeEventMsg,
         state: &TeamState,
+        planner: Option<&str>,
     ) -> Result<(), RecordError> {
+        if self.split_due {
+            self.split_due = false;
+            self.piece += 1;
+            self.path = piece_path(&self.base_path, self.piece);
+            self.open_piece(planner)?;
+        }
         self.steps_in_episode = 0;
         self.episode_seed = msg.seed;
         let t = self.log_time_ns(0);
@@ -341,11 +487,21 @@ impl Encoder {
         self.write_json(schema::EPISODE, t, &msg)?;
         self.steps_before_episode += self.steps_in_episode;
         self.steps_in_episode = 0;
-        self.flush()
+        self.flush()?;
+        if self.split.splits() {
+            self.split_if_due()?;
+        }
+        Ok(())
     }
 
     /// Stores a file (a learned model's weights) as an attachment.
     fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> Result<(), RecordError> {
+        if self.split.splits() {
+            // A later attachment of the same name replaces the earlier one (as replay reads it).
+            self.attachments.retain(|(n, _, _)| n != name);
+            self.attachments
+                .push((name.to_string(), media_type.to_string(), data.to_vec()));
+        }
         let t = self.log_time_ns(self.steps_in_episode);
         let attachment = mcap::Attachment {
             log_time: t,
@@ -373,233 +529,20 @@ impl Encoder {
         Ok(())
     }
 
-    /// Foxglove transforms (`/tf`) and scene (`/scene`) of a state, in protobuf.
+    /// Foxglove transforms (`/tf`), scene (`/scene`) and cloud (`/points`) of a state.
     fn write_scene(
         &mut self,
         log_time_ns: u64,
         state: &TeamState,
         goal_m: Vec3,
     ) -> Result<(), RecordError> {
-        use foxglove::messages::{
-            line_primitive, Color, CubePrimitive, Duration as FgDuration, FrameTransform,
-            FrameTransforms, LinePrimitive, Point3, Pose, Quaternion, SceneEntity, SceneUpdate,
-            SpherePrimitive, Timestamp, Vector3,
-        };
-        let stamp = Some(Timestamp::new(
-            (log_time_ns / 1_000_000_000) as u32,
-            (log_time_ns % 1_000_000_000) as u32,
-        ));
-        // Display only: f32 precision is plenty.
-        let v3 = |v: Vec3| Vector3 {
-            x: v.x as f64,
-            y: v.y as f64,
-            z: v.z as f64,
-        };
-        let quat = |a: Vec3| {
-            let q = rotation_from_attitude(a);
-            Quaternion {
-                x: q.x as f64,
-                y: q.y as f64,
-                z: q.z as f64,
-                w: q.w as f64,
-            }
-        };
-        let transform = |child: String, position: Vec3, attitude: Vec3| FrameTransform {
-            timestamp: stamp,
-            parent_frame_id: "world".into(),
-            child_frame_id: child,
-            translation: Some(v3(position)),
-            rotation: Some(quat(attitude)),
-        };
-        let mut transforms: Vec<FrameTransform> = state
-            .drones
-            .iter()
-            .enumerate()
-            .map(|(i, d)| transform(format!("drone{i}"), d.position_m, d.attitude_rad))
-            .collect();
-        if let Some(p) = &state.payload {
-            transforms.push(transform("payload".into(), p.position_m, p.attitude_rad));
-        }
-        self.write_protobuf(schema::TF, log_time_ns, &FrameTransforms { transforms })?;
         // Bodies follow their /tf frames, so their shapes are re-sent only once a second (and at
         // an episode's start); cables and goal change every step.
         let full = self.steps_in_episode.is_multiple_of(20);
-
-        let g = &self.geometry;
-        let color = |r: f64, g: f64, b: f64, a: f64| Some(Color { r, g, b, a });
-        let at = |position: Vec3| {
-            Some(Pose {
-                position: Some(v3(position)),
-                orientation: Some(Quaternion {
-                    x: 0.0,
-                    y: 0.0,
-                    z: 0.0,
-                    w: 1.0,
-                }),
-            })
-        };
-        let size = |x: f32, y: f32, z: f32| Some(v3(Vec3::new(x, y, z)));
-        let entity = |id: String, frame: String| SceneEntity {
-            timestamp: stamp,
-            frame_id: frame,
-            id,
-            lifetime: Some(FgDuration::new(0, 0)),
-            frame_locked: true,
-            ..Default::default()
-        };
-        let mut entities = Vec::new();
-        for i in (0..state.drones.len()).filter(|_| full) {
-            // The body as a flat box across the rotors, and a sphere for the hub.
-            let hub = g.drone_radius_m * 0.5;
-            entities.push(SceneEntity {
-                cubes: vec![CubePrimitive {
-                    pose: at(Vec3::ZERO),
-                    size: size(g.arm_m * 2.0, g.arm_m * 2.0, 0.04),
-                    color: if i == 0 {
-                        color(0.95, 0.55, 0.1, 1.0)
-                    } else {
-                        color(0.2, 0.6, 0.95, 1.0)
-                    },
-                }],
-                spheres: vec![SpherePrimitive {
-                    pose: at(Vec3::ZERO),
-                    size: size(hub, hub, hub),
-                    color: color(0.9, 0.9, 0.9, 1.0),
-                }],
-                ..entity(format!("drone{i}"), format!("drone{i}"))
-            });
-        }
-        if state.payload.is_some() {
-            if full {
-                let [sx, sy, sz] = g.payload_size_m;
-                entities.push(SceneEntity {
-                    cubes: vec![CubePrimitive {
-                        pose: at(Vec3::ZERO),
-                        size: size(sx, sy, sz),
-                        color: color(0.6, 0.45, 0.3, 1.0),
-                    }],
-                    ..entity("payload".into(), "payload".into())
-                });
-            }
-            let points = crate::metrics::cable_anchors_world(state, &g.cables)
-                .into_iter()
-                .flat_map(|(a, b)| [a, b])
-                .map(|p| Point3 {
-                    x: p.x as f64,
-                    y: p.y as f64,
-                    z: p.z as f64,
-                })
-                .collect();
-            entities.push(SceneEntity {
-                lines: vec![LinePrimitive {
-                    r#type: line_primitive::Type::LineList as i32,
-                    pose: at(Vec3::ZERO),
-                    thickness: 0.02,
-                    scale_invariant: false,
-                    points,
-                    color: color(0.85, 0.85, 0.85, 1.0),
-                    colors: vec![],
-                    indices: vec![],
-                }],
-                ..entity("cables".into(), "world".into())
-            });
-        }
-        entities.push(SceneEntity {
-            spheres: vec![SpherePrimitive {
-                pose: at(goal_m),
-                size: size(0.3, 0.3, 0.3),
-                color: color(0.2, 0.9, 0.3, 0.6),
-            }],
-            ..entity("goal".into(), "world".into())
-        });
-        self.write_protobuf(
-            schema::SCENE,
-            log_time_ns,
-            &SceneUpdate {
-                deletions: vec![],
-                entities,
-            },
-        )?;
-        self.write_points(log_time_ns, state, goal_m)
-    }
-
-    /// The `/points` cloud: x, y, z (f32) and r, g, b, a (u8) per point, in `world`.
-    fn write_points(
-        &mut self,
-        log_time_ns: u64,
-        state: &TeamState,
-        goal_m: Vec3,
-    ) -> Result<(), RecordError> {
-        use foxglove::messages::packed_element_field::NumericType;
-        use foxglove::messages::{PackedElementField, PointCloud, Timestamp};
-        const STRIDE: usize = 16;
-        const CABLE_POINTS: usize = 8;
-        let mut data = Vec::with_capacity(STRIDE * 64);
-        let mut point = |p: Vec3, rgba: [u8; 4]| {
-            for v in [p.x, p.y, p.z] {
-                data.extend_from_slice(&v.to_le_bytes());
-            }
-            data.extend_from_slice(&rgba);
-        };
-        for (i, d) in state.drones.iter().enumerate() {
-            let leader = i == 0;
-            point(
-                d.position_m,
-                if leader {
-                    [242, 140, 26, 255]
-                } else {
-                    [51, 153, 242, 255]
-                },
-            );
-        }
-        if let Some(p) = &state.payload {
-            point(p.position_m, [153, 115, 77, 255]);
-            for (a, b) in crate::metrics::cable_anchors_world(state, &self.geometry.cables) {
-                for k in 1..CABLE_POINTS {
-                    let t = k as f32 / CABLE_POINTS as f32;
-                    point(a + (b - a) * t, [217, 217, 217, 255]);
-                }
-            }
-        }
-        point(goal_m, [51, 230, 77, 255]);
-        let field = |name: &str, offset: u32, kind: NumericType| PackedElementField {
-            name: name.into(),
-            offset,
-            r#type: kind as i32,
-        };
-        let cloud = PointCloud {
-            timestamp: Some(Timestamp::new(
-                (log_time_ns / 1_000_000_000) as u32,
-                (log_time_ns % 1_000_000_000) as u32,
-            )),
-            frame_id: "world".into(),
-            pose: None,
-            point_stride: STRIDE as u32,
-            fields: vec![
-                field("x", 0, NumericType::Float32),
-                field("y", 4, NumericType::Float32),
-                field("z", 8, NumericType::Float32),
-                field("red", 12, NumericType::Uint8),
-                field("green", 13, NumericType::Uint8),
-                field("blue", 14, NumericType::Uint8),
-                field("alpha", 15, NumericType::Uint8),
-            ],
-            data: foxglove::bytes::Bytes::from(data),
-        };
-        self.write_protobuf(schema::POINTS, log_time_ns, &cloud)
-    }
-
-    fn write_protobuf<T: foxglove::Encode>(
-        &mut self,
-        topic: Topic,
-        log_time_ns: u64,
-        message: &T,
-    ) -> Result<(), RecordError> {
-        let mut data = Vec::with_capacity(message.encoded_len().unwrap_or(512));
-        message
-            .encode(&mut data)
-            .expect("a Vec grows to fit a message");
-        self.write_raw(topic, log_time_ns, data)
+        let [tf, scene, points] = scene_messages(&self.geometry, log_time_ns, state, goal_m, full);
+        self.write_raw(schema::TF, log_time_ns, tf)?;
+        self.write_raw(schema::SCENE, log_time_ns, scene)?;
+        self.write_raw(schema::POINTS, log_time_ns, points)
     }
 }
 
@@ -611,7 +554,7 @@ impl Drop for Encoder {
 
 /// What the recorder's thread is asked to do.
 enum Event {
-    EpisodeStart(Box<(EpisodeEventMsg, TeamState)>),
+    EpisodeStart(Box<(EpisodeEventMsg, TeamState, Option<String>)>),
     Step(u64, Box<StepReport>, Vec<String>),
     EpisodeEnd(Box<EpisodeSummary>),
     Attach(String, String, Vec<u8>),
@@ -625,6 +568,8 @@ pub struct Recorder {
     events: Option<std::sync::mpsc::Sender<Vec<Event>>>,
     handle: Option<std::thread::JoinHandle<Result<(), RecordError>>>,
     failed: std::sync::Arc<std::sync::Mutex<Option<String>>>,
+    /// The files written so far (one, or the pieces of a split recording still kept).
+    pieces: std::sync::Arc<std::sync::Mutex<Vec<PathBuf>>>,
     /// Events not yet handed over (one wake-up of the thread per batch), and when the last went.
     pending: Vec<Event>,
     pending_since: Instant,
@@ -638,7 +583,20 @@ impl Recorder {
         scenario: &Scenario,
         info: &SessionInfo,
     ) -> Result<Recorder, RecordError> {
-        let mut encoder = Encoder::create(path, scenario, info)?;
+        Recorder::create_split(path, scenario, info, SplitPolicy::default())
+    }
+
+    /// As [`Recorder::create`], going on in a new piece (`piece_path`) at the first episode
+    /// boundary after each limit of `split`.
+    pub fn create_split(
+        path: &Path,
+        scenario: &Scenario,
+        info: &SessionInfo,
+        split: SplitPolicy,
+    ) -> Result<Recorder, RecordError> {
+        let mut encoder = Encoder::create(path, scenario, info, split)?;
+        let pieces = encoder.pieces.clone();
+        let first = encoder.path.clone();
         let (events, queue) = std::sync::mpsc::channel::<Vec<Event>>();
         let failed = std::sync::Arc::new(std::sync::Mutex::new(None::<String>));
         let report = failed.clone();
@@ -658,7 +616,9 @@ impl Recorder {
                     }
                     for event in batch {
                         let done = match event {
-                            Event::EpisodeStart(start) => encoder.episode_start(&start.0, &start.1),
+                            Event::EpisodeStart(start) => {
+                                encoder.episode_start(&start.0, &start.1, start.2.as_deref())
+                            }
                             Event::Step(episode, r, sources) => encoder.step(episode, &r, &sources),
                             Event::EpisodeEnd(summary) => encoder.episode_end(&summary),
                             Event::Attach(name, media, data) => {
@@ -686,15 +646,21 @@ impl Recorder {
             events: Some(events),
             handle: Some(handle),
             failed,
+            pieces,
             pending: Vec::new(),
             pending_since: Instant::now(),
-            path: path.to_path_buf(),
+            path: first,
         })
     }
 
-    /// The file being written.
+    /// The (first) file written: the recording, or piece 0 of a split one.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// The files written so far, oldest first: the recording, or the pieces still kept.
+    pub fn pieces(&self) -> Vec<PathBuf> {
+        self.pieces.lock().map(|p| p.clone()).unwrap_or_default()
     }
 
     fn stopped(&self, why: String) -> RecordError {
@@ -737,17 +703,23 @@ impl Recorder {
         controller: &str,
     ) -> Result<(), RecordError> {
         let msg = EpisodeEventMsg::of_runner(runner, controller, None);
-        self.episode_started(msg, runner.sim().true_state())
+        self.episode_started(msg, runner.sim().true_state(), None)
     }
 
     /// Records an episode's start event, already built (the session publishes the same one),
-    /// with the true state it starts from.
+    /// with the true state it starts from and the planner flying the MPC mode (named in the
+    /// header of a piece that starts here).
     pub fn episode_started(
         &mut self,
         event: EpisodeEventMsg,
         state: TeamState,
+        planner: Option<&str>,
     ) -> Result<(), RecordError> {
-        self.push(Event::EpisodeStart(Box::new((event, state))), false)
+        let planner = planner.map(str::to_string);
+        self.push(
+            Event::EpisodeStart(Box::new((event, state, planner))),
+            false,
+        )
     }
 
     /// Records one control step: its inputs, action, diagnostics, state, reward, metrics, scene.
@@ -781,10 +753,11 @@ impl Recorder {
         self.attach(name, "application/json", attachment)
     }
 
-    /// Writes the summary and footer and closes the file.
-    pub fn finish(mut self) -> Result<PathBuf, RecordError> {
+    /// Writes the summary and footer and closes the file; returns the files written (the
+    /// recording, or the pieces kept, oldest first).
+    pub fn finish(mut self) -> Result<Vec<PathBuf>, RecordError> {
         self.finish_in_place()?;
-        Ok(self.path.clone())
+        Ok(self.pieces())
     }
 
     fn finish_in_place(&mut self) -> Result<(), RecordError> {
@@ -804,5 +777,36 @@ impl Drop for Recorder {
     fn drop(&mut self) {
         // Panics and early returns still leave a finished, readable file.
         let _ = self.finish_in_place();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pieces_are_named_after_the_recording_in_order() {
+        let p = Path::new("recordings/run.mcap");
+        assert_eq!(piece_path(p, 0), Path::new("recordings/run-000.mcap"));
+        assert_eq!(piece_path(p, 12), Path::new("recordings/run-012.mcap"));
+        assert_eq!(piece_path(Path::new("x"), 1), Path::new("x-001.mcap"));
+    }
+
+    #[test]
+    fn split_flags_become_a_policy_and_zero_turns_a_limit_off() {
+        let p = SplitPolicy::from_flags(Some(0.0), Some(2.5), Some(3)).unwrap();
+        assert_eq!(
+            p,
+            SplitPolicy {
+                every_s: None,
+                every_bytes: Some(2_500_000),
+                keep: Some(3),
+            }
+        );
+        assert!(!SplitPolicy::from_flags(Some(0.0), None, None)
+            .unwrap()
+            .splits());
+        assert!(SplitPolicy::from_flags(Some(f64::NAN), None, None).is_err());
+        assert!(SplitPolicy::from_flags(None, None, Some(2)).is_err());
     }
 }

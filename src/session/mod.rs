@@ -274,8 +274,8 @@ impl Session {
     }
 
     /// Ends the current episode (interrupted if it was still flying), finishes the recording
-    /// and closes the bus. Returns the recording's path.
-    pub fn finish(mut self, why: &str) -> Result<Option<PathBuf>, SessionError> {
+    /// and closes the bus. Returns the files recorded (one, or the pieces kept).
+    pub fn finish(mut self, why: &str) -> Result<Option<Vec<PathBuf>>, SessionError> {
         self.runner.interrupt(why);
         self.end_episode()?;
         let path = match self.recorder.take() {
@@ -293,7 +293,8 @@ impl Session {
         // One start event, for the recording and the bus.
         let start = self.event(None);
         if let Some(r) = self.recorder.as_mut() {
-            r.episode_started(start.clone(), self.runner.sim().true_state())?;
+            let planner = self.controller.planner_name();
+            r.episode_started(start.clone(), self.runner.sim().true_state(), planner)?;
         }
         if let Some(b) = &self.bus {
             b.publish_event(&start);

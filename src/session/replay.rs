@@ -110,6 +110,21 @@ pub fn session_controller(
     for (name, planner) in planners {
         controller.add_planner(&name, planner);
     }
+    // A piece of a split recording starts with the planner chosen in an earlier piece.
+    let selected = rec
+        .metadata
+        .get(schema::SESSION_METADATA)
+        .and_then(|m| m.get(schema::SELECTED_PLANNER));
+    if let Some(name) = selected {
+        if controller.planner_name() != Some(name.as_str()) {
+            controller.on_input(&OperatorInput::Model { name: name.clone() });
+            if controller.planner_name() != Some(name.as_str()) {
+                return Err(format!(
+                    "the piece starts with planner `{name}`, which is not attached to it"
+                ));
+            }
+        }
+    }
     Ok(controller)
 }
 

@@ -41,6 +41,8 @@ pub struct LiveOptions {
     pub seed: u64,
     /// Record to this file (None: no recording).
     pub record: Option<PathBuf>,
+    /// When the recording goes on in a new piece.
+    pub split: crate::record::SplitPolicy,
     /// The mode the session starts in.
     pub mode: Mode,
     /// The command line, for the recording.
@@ -98,7 +100,7 @@ pub fn simulation_loop(
     opts: LiveOptions,
     dashboard: Arc<Mutex<Dashboard>>,
     commands: Receiver<SimCommand>,
-) -> Result<Option<PathBuf>, super::TuiError> {
+) -> Result<Option<Vec<PathBuf>>, super::TuiError> {
     let s = &opts.scenario;
     let planner: Option<Box<dyn Controller>> = match &opts.mpc {
         Ok(m) => {
@@ -124,7 +126,7 @@ pub fn simulation_loop(
     };
     let recorder = match &opts.record {
         Some(p) => {
-            let mut r = Recorder::create(p, s, &info)?;
+            let mut r = Recorder::create_split(p, s, &info, opts.split)?;
             // The MPC's model and settings, so that replay can re-run a switch to MPC.
             if let Ok(m) = &opts.mpc {
                 r.attach_model(
@@ -139,7 +141,14 @@ pub fn simulation_loop(
     let recording_label = opts
         .record
         .as_ref()
-        .map(|p| p.display().to_string())
+        .map(|p| match (opts.split.splits(), opts.split.every_s) {
+            (false, _) => p.display().to_string(),
+            (true, Some(s)) => format!(
+                "{} (pieces -000, -001, …: a new one after {s} s)",
+                p.display()
+            ),
+            (true, None) => format!("{} (pieces -000, -001, …)", p.display()),
+        })
         .unwrap_or_else(|| "off".into());
     let mut waypoint_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ca1_ab1e);
     let mut session = Session::start(SessionParts {
@@ -468,8 +477,16 @@ fn start_learning(
     match super::learning::Trainer::start(k, data, s, &opts.learning.train) {
         Ok(t) => {
             *trainer = Some(t);
+            // A long session's older flight is let go (`--learn-window-s`): say so.
+            let window = match flown.forgotten {
+                0 => String::new(),
+                n => format!(
+                    " (the latest {:.0} s; {n} older let go)",
+                    opts.learning.window_s
+                ),
+            };
             format!(
-                "learning {} from {rows} transitions",
+                "learning {} from {rows} transitions{window}",
                 super::learning::model_name(k)
             )
         }
@@ -481,11 +498,11 @@ fn start_learning(
 /// recording is finished before the process ends.
 struct SimulationGuard {
     commands: Sender<SimCommand>,
-    handle: Option<JoinHandle<Result<Option<PathBuf>, super::TuiError>>>,
+    handle: Option<JoinHandle<Result<Option<Vec<PathBuf>>, super::TuiError>>>,
 }
 
 impl SimulationGuard {
-    fn stop(&mut self) -> Result<Option<PathBuf>, super::TuiError> {
+    fn stop(&mut self) -> Result<Option<Vec<PathBuf>>, super::TuiError> {
         let _ = self.commands.send(SimCommand::Quit);
         match self.handle.take() {
             Some(h) => match h.join() {
@@ -514,7 +531,7 @@ pub struct SimulationThread {
     /// Set when the thread has finished (its recording is closed).
     pub finished: Arc<AtomicBool>,
     /// The thread; it returns the recording's path.
-    pub handle: JoinHandle<Result<Option<PathBuf>, super::TuiError>>,
+    pub handle: JoinHandle<Result<Option<Vec<PathBuf>>, super::TuiError>>,
 }
 
 /// Starts [`simulation_loop`] in its own thread, with a dashboard showing the first episode.
@@ -550,7 +567,7 @@ pub fn spawn_simulation(opts: LiveOptions) -> Result<SimulationThread, super::Tu
 pub fn run_live(
     opts: LiveOptions,
     interrupted: &'static AtomicBool,
-) -> Result<Option<PathBuf>, super::TuiError> {
+) -> Result<Option<Vec<PathBuf>>, super::TuiError> {
     let SimulationThread {
         dashboard,
         commands: tx,

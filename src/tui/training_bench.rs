@@ -50,6 +50,7 @@ pub fn bench_dashboard_training(
         scenario: s.clone(),
         seed: 1,
         record: Some(dir.join("session.mcap")),
+        split: Default::default(),
         mode: crate::control::Mode::Teleop,
         command_line: "skyhaul bench --dashboard-training".into(),
         speed: SPEEDS.len() - 1,
