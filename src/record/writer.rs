@@ -312,10 +312,16 @@ impl Encoder {
             if let Some(keep) = self.split.keep {
                 while pieces.len() > keep {
                     let old = pieces.remove(0);
-                    std::fs::remove_file(&old).map_err(|source| RecordError::Io {
-                        path: old.display().to_string(),
-                        source,
-                    })?;
+                    // A piece already moved away (copied off and deleted) is no error.
+                    match std::fs::remove_file(&old) {
+                        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                            return Err(RecordError::Io {
+                                path: old.display().to_string(),
+                                source: e,
+                            })
+                        }
+                        _ => {}
+                    }
                 }
             }
         }
