@@ -379,6 +379,16 @@ fn recorder_dropped_without_finish_still_writes_a_valid_file() {
     assert_eq!(rec.messages_on("/skyhaul/state").count(), 10);
 }
 
+/// The names of the files in `dir`, sorted.
+fn file_names(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
+}
+
 /// `fly --record-split-s`: a new piece at the first episode boundary after the limit, each piece
 /// a whole recording (replays alone); `replay` and `inspect` take the folder and check that the
 /// pieces join up; `--record-keep` deletes the oldest.
@@ -401,16 +411,8 @@ fn a_split_recording_is_pieces_that_each_replay_and_join_up() {
         "3",
     ]);
     assert!(fly.status.success(), "{}", text(&fly));
-    let names = |d: &Path| {
-        let mut v: Vec<String> = std::fs::read_dir(d)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        v
-    };
     assert_eq!(
-        names(dir.path()),
+        file_names(dir.path()),
         ["long-000.mcap", "long-001.mcap", "long-002.mcap"]
     );
     assert!(
@@ -478,12 +480,7 @@ fn a_recording_split_by_size_keeps_the_newest_pieces() {
         "2",
     ]);
     assert!(fly.status.success(), "{}", text(&fly));
-    let mut names: Vec<String> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    names.sort();
-    assert_eq!(names, ["size-002.mcap", "size-003.mcap"]);
+    assert_eq!(file_names(dir.path()), ["size-002.mcap", "size-003.mcap"]);
     let all = run(&["replay", "--verify", s(dir.path())]);
     assert!(all.status.success(), "{}", text(&all));
     assert!(

@@ -58,39 +58,54 @@ pub(super) fn expand_recordings(args: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>
     Ok(files)
 }
 
+/// What checking that pieces join up needs of each: its name, its session metadata and the
+/// episodes it starts (kept instead of the whole recording, so a day of pieces is not held).
+pub(super) struct PieceInfo {
+    path: PathBuf,
+    session: std::collections::BTreeMap<String, String>,
+    episodes: Vec<u64>,
+}
+
+impl PieceInfo {
+    pub(super) fn of(path: &Path, rec: &Recording) -> PieceInfo {
+        use crate::record::{messages::EpisodeEventMsg, schema};
+        let starts: Vec<EpisodeEventMsg> = rec.decode(schema::EPISODE.name).unwrap_or_default();
+        PieceInfo {
+            path: path.to_path_buf(),
+            session: rec
+                .metadata
+                .get(schema::SESSION_METADATA)
+                .cloned()
+                .unwrap_or_default(),
+            episodes: starts
+                .into_iter()
+                .filter(|e| e.event == "start")
+                .map(|e| e.episode)
+                .collect(),
+        }
+    }
+
+    fn piece(&self) -> Option<u64> {
+        self.session.get("piece").and_then(|p| p.parse().ok())
+    }
+}
+
 /// Whether recordings read in this order are the pieces of one session that join up: the same
 /// session, consecutive piece numbers, and each piece's first episode right after the last one's.
 /// Returns what does not hold (empty: they join, or there is one).
-pub(super) fn piece_problems(pieces: &[(PathBuf, &Recording)]) -> Vec<String> {
+pub(super) fn piece_problems(pieces: &[PieceInfo]) -> Vec<String> {
     let mut problems = Vec::new();
-    let meta = |r: &Recording| {
-        r.metadata
-            .get(crate::record::schema::SESSION_METADATA)
-            .cloned()
-    };
-    let episodes = |r: &Recording| -> Vec<u64> {
-        r.decode::<crate::record::messages::EpisodeEventMsg>(crate::record::schema::EPISODE.name)
-            .unwrap_or_default()
-            .into_iter()
-            .filter(|e| e.event == "start")
-            .map(|e| e.episode)
-            .collect()
-    };
     for pair in pieces.windows(2) {
-        let ((a_path, a), (b_path, b)) = (&pair[0], &pair[1]);
-        let (a_meta, b_meta) = (meta(a).unwrap_or_default(), meta(b).unwrap_or_default());
+        let (a, b) = (&pair[0], &pair[1]);
+        let (an, bn) = (a.path.display(), b.path.display());
         let same = ["command_line", "base_seed", "scenario_toml"]
             .iter()
-            .all(|k| a_meta.get(*k) == b_meta.get(*k));
-        let (an, bn) = (a_path.display(), b_path.display());
+            .all(|k| a.session.get(*k) == b.session.get(*k));
         if !same {
             problems.push(format!("{an} and {bn} are not pieces of one session"));
             continue;
         }
-        let piece = |m: &std::collections::BTreeMap<String, String>| {
-            m.get("piece").and_then(|p| p.parse::<u64>().ok())
-        };
-        match (piece(&a_meta), piece(&b_meta)) {
+        match (a.piece(), b.piece()) {
             (Some(x), Some(y)) if y == x + 1 => {}
             (x, y) => problems.push(format!(
                 "{an} is piece {} and {bn} piece {}: a piece is missing or out of order",
@@ -98,7 +113,7 @@ pub(super) fn piece_problems(pieces: &[(PathBuf, &Recording)]) -> Vec<String> {
                 y.map_or("?".into(), |v| v.to_string())
             )),
         }
-        if let (Some(last), Some(first)) = (episodes(a).last(), episodes(b).first()) {
+        if let (Some(last), Some(first)) = (a.episodes.last(), b.episodes.first()) {
             if *first != last + 1 {
                 problems.push(format!(
                     "{an} ends with episode {last} and {bn} starts with episode {first}"
@@ -107,6 +122,32 @@ pub(super) fn piece_problems(pieces: &[(PathBuf, &Recording)]) -> Vec<String> {
         }
     }
     problems
+}
+
+/// Prints one file's result as JSON (its fields in order), or several as `{"file", <key>}`
+/// objects: an array, or with `problems` an object `{"pieces", "problems"}`.
+fn print_per_file_json<T: serde::Serialize>(
+    results: &[(String, T)],
+    key: &str,
+    problems: Option<&[String]>,
+) -> anyhow::Result<()> {
+    let text = match results {
+        [(_, one)] => serde_json::to_string_pretty(one)?,
+        several => {
+            let all: Vec<serde_json::Value> = several
+                .iter()
+                .map(|(file, r)| serde_json::json!({ "file": file, key: r }))
+                .collect();
+            match problems {
+                Some(p) => serde_json::to_string_pretty(
+                    &serde_json::json!({ "pieces": all, "problems": p }),
+                )?,
+                None => serde_json::to_string_pretty(&all)?,
+            }
+        }
+    };
+    println!("{text}");
+    Ok(())
 }
 
 pub(super) fn replay_cmd(args: ReplayArgs) -> anyhow::Result<ExitCode> {
@@ -125,14 +166,13 @@ pub(super) fn replay_cmd(args: ReplayArgs) -> anyhow::Result<ExitCode> {
     let verifying = args.verify || args.replan;
     let mut failed = false;
     let mut outcomes = Vec::new();
-    let mut summaries = Vec::new();
-    let mut read = Vec::new();
+    let mut pieces = Vec::new();
     for file in &files {
         let rec = read_recording(file)?;
         let name = file.display().to_string();
         let outcome = replay(&rec, &name, args.replan)?;
         failed |= rec.damage.is_some();
-        summaries.extend(outcome.summaries.iter().cloned());
+        pieces.push(PieceInfo::of(file, &rec));
         let differs = outcome.first_difference.clone();
         if verifying && !args.json && differs.is_none() {
             println!(
@@ -147,31 +187,24 @@ pub(super) fn replay_cmd(args: ReplayArgs) -> anyhow::Result<ExitCode> {
             );
         }
         outcomes.push((name.clone(), outcome));
-        read.push((file.clone(), rec));
         if let Some(d) = differs {
             eprintln!("{name}: replay differs: {d}");
             failed = true;
             break;
         }
     }
-    let pieces: Vec<(PathBuf, &Recording)> = read.iter().map(|(p, r)| (p.clone(), r)).collect();
     let problems = piece_problems(&pieces);
     for p in &problems {
         eprintln!("error: {p}");
     }
     failed |= !problems.is_empty();
     if args.json {
-        match outcomes.as_slice() {
-            [(_, one)] => println!("{}", serde_json::to_string_pretty(one)?),
-            several => {
-                let all: Vec<serde_json::Value> = several
-                    .iter()
-                    .map(|(file, o)| serde_json::json!({ "file": file, "outcome": o }))
-                    .collect();
-                println!("{}", serde_json::to_string_pretty(&all)?);
-            }
-        }
+        print_per_file_json(&outcomes, "outcome", None)?;
     } else if !verifying {
+        let summaries: Vec<EpisodeSummary> = outcomes
+            .iter()
+            .flat_map(|(_, o)| o.summaries.iter().cloned())
+            .collect();
         println!("{}", table_header());
         for s in &summaries {
             println!("{}", table_row(s));
@@ -263,7 +296,7 @@ pub(super) fn inspect_cmd(args: &[PathBuf], json: bool) -> anyhow::Result<ExitCo
     let files = expand_recordings(args)?;
     let mut failed = false;
     let mut reports = Vec::new();
-    let mut read = Vec::new();
+    let mut pieces = Vec::new();
     for file in &files {
         let rec = Recording::read(file)?;
         let report = inspect(&rec);
@@ -283,23 +316,12 @@ pub(super) fn inspect_cmd(args: &[PathBuf], json: bool) -> anyhow::Result<ExitCo
         }
         failed |= !report.problems.is_empty();
         reports.push((file.display().to_string(), report));
-        read.push((file.clone(), rec));
+        pieces.push(PieceInfo::of(file, &rec));
     }
-    let pieces: Vec<(PathBuf, &Recording)> = read.iter().map(|(p, r)| (p.clone(), r)).collect();
     let joins = piece_problems(&pieces);
     failed |= !joins.is_empty();
     if json {
-        match reports.as_slice() {
-            [(_, one)] => println!("{}", serde_json::to_string_pretty(one)?),
-            several => {
-                let all: Vec<serde_json::Value> = several
-                    .iter()
-                    .map(|(file, r)| serde_json::json!({ "file": file, "inspection": r }))
-                    .collect();
-                let out = serde_json::json!({ "pieces": all, "problems": joins });
-                println!("{}", serde_json::to_string_pretty(&out)?);
-            }
-        }
+        print_per_file_json(&reports, "inspection", Some(&joins))?;
     } else if files.len() > 1 {
         let bytes: u64 = reports.iter().map(|(_, r)| r.size_bytes).sum();
         let messages: u64 = reports.iter().map(|(_, r)| r.messages).sum();

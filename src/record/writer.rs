@@ -330,7 +330,7 @@ impl Encoder {
     }
 
     /// At an episode's end: closes the piece if it has reached a limit of the split policy
-    /// (the next episode's start opens the next one).
+    /// (the next episode's start opens the next one); an unsplit recording has no limits.
     fn split_if_due(&mut self) -> Result<(), RecordError> {
         let span_s = (self.steps_before_episode - self.steps_before_piece) as f64
             * self.control_dt_ns as f64
@@ -494,10 +494,7 @@ impl Encoder {
         self.steps_before_episode += self.steps_in_episode;
         self.steps_in_episode = 0;
         self.flush()?;
-        if self.split.splits() {
-            self.split_if_due()?;
-        }
-        Ok(())
+        self.split_if_due()
     }
 
     /// Stores a file (a learned model's weights) as an attachment.
