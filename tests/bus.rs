@@ -402,3 +402,281 @@ fn the_documented_user_password_config_admits_only_its_user() {
     let _ = fly.kill();
     let _ = fly.wait();
 }
+
+/// Freezes a process (SIGSTOP): it keeps its connection and never reads again.
+fn freeze(child: &Child) {
+    let ok = std::process::Command::new("kill")
+        .args(["-STOP", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "kill -STOP failed");
+}
+
+#[test]
+fn a_stalled_subscriber_neither_stops_the_flight_nor_costs_a_live_one_an_event() {
+    use std::io::BufRead;
+    // 30 episodes of 20 s flat out: tens of MB of samples, far beyond what the frozen
+    // subscriber's socket buffers hold.
+    let episodes = 30;
+    let mut fly = flight(
+        8,
+        "stalled",
+        &[
+            "--episodes",
+            &episodes.to_string(),
+            "--duration",
+            "20",
+            "--no-record",
+            "--realtime",
+            "16",
+        ],
+    );
+    let live = client(8);
+    wait_alive(&live, "stalled");
+    let (starts, ends) = (
+        std::sync::Arc::new(std::sync::Mutex::new(Vec::new())),
+        std::sync::Arc::new(std::sync::Mutex::new(Vec::new())),
+    );
+    let (s2, e2) = (starts.clone(), ends.clone());
+    let _events = live
+        .declare_subscriber("skyhaul/stalled/event")
+        .callback(move |sample| {
+            let v: serde_json::Value =
+                serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+            match v["event"].as_str() {
+                Some("start") => s2.lock().unwrap().push(v["episode"].as_u64().unwrap()),
+                Some("end") => e2.lock().unwrap().push(v["episode"].as_u64().unwrap()),
+                _ => {}
+            }
+        })
+        .wait()
+        .unwrap();
+    // The stalled subscriber: `attach` frozen once it has printed its first message.
+    let mut stalled = skyhaul()
+        .args(["attach", "--json", "--connect", &endpoint(8)])
+        .args(["--session", "stalled", "--wait", "20"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    std::io::BufReader::new(stalled.stdout.as_mut().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    assert!(first.contains("skyhaul/stalled/"), "{first}");
+    freeze(&stalled);
+    // Episode 0 may have started before the live subscriber: count from the first it saw.
+    let flown = {
+        let mut out = String::new();
+        let stdout = fly.stdout.take().unwrap();
+        std::io::BufReader::new(stdout)
+            .lines()
+            .for_each(|l| out.push_str(&(l.unwrap() + "\n")));
+        out
+    };
+    let status = fly.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut fly.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(status.success(), "{err}");
+    assert_eq!(flown.lines().count(), episodes, "{flown}");
+    // The session closes its bus only after putting every queued event.
+    std::thread::sleep(Duration::from_millis(500));
+    let frozen = std::fs::read_to_string(format!("/proc/{}/stat", stalled.id()))
+        .unwrap()
+        .rsplit(')')
+        .next()
+        .unwrap()
+        .trim_start()
+        .starts_with('T');
+    let _ = stalled.kill();
+    let _ = stalled.wait();
+    assert!(frozen, "the stalled subscriber should have stayed frozen");
+    let starts = starts.lock().unwrap().clone();
+    let first_seen = *starts
+        .first()
+        .expect("no start event reached the live subscriber");
+    let expected: Vec<u64> = (first_seen..episodes as u64).collect();
+    assert_eq!(starts, expected, "a start event was lost or reordered");
+    let mut ends = ends.lock().unwrap().clone();
+    ends.retain(|e| *e >= first_seen);
+    assert_eq!(ends, expected, "an end event was lost or reordered");
+}
+
+/// `assets/zenoh-tls.json5` with its certificates from `tests/fixtures/tls` (made by
+/// `tools/make_tls_certs.sh` for localhost / 127.0.0.1) and its dictionary by absolute path;
+/// `(user, password)` replace the ones the file presents.
+fn tls_config(dir: &Path, name: &str, (user, password): (&str, &str)) -> std::path::PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let certs = root.join("tests/fixtures/tls");
+    let text = std::fs::read_to_string(root.join("assets/zenoh-tls.json5"))
+        .unwrap()
+        .replace("\"tls/", &format!("\"{}/", certs.display()))
+        .replace(
+            "\"assets/zenoh-credentials.txt\"",
+            &format!(
+                "\"{}\"",
+                root.join("assets/zenoh-credentials.txt").display()
+            ),
+        );
+    let text = text
+        .replace("user: \"pilot\"", &format!("user: \"{user}\""))
+        .replace(
+            "password: \"change-me\"",
+            &format!("password: \"{password}\""),
+        );
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Whether Python has `zenoh` (eclipse-zenoh, tools/requirements-bus.txt); under `CI=true`
+/// its absence fails the test instead of skipping it.
+fn python_zenoh() -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", "import zenoh"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "python3 cannot import zenoh: pip install -r tools/requirements-bus.txt"
+        );
+        eprintln!(
+            "skipped: python3 cannot import zenoh (pip install -r tools/requirements-bus.txt)"
+        );
+    }
+    ok
+}
+
+/// What `tools/zenoh_subscribe_check.py` received in 3 s at `endpoint`.
+fn python_subscriber(endpoint: &str, who: Option<(&str, &str)>) -> serde_json::Value {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut c = std::process::Command::new("python3");
+    c.arg(root.join("tools/zenoh_subscribe_check.py"))
+        .args([endpoint, "tls", "3", "--ca"])
+        .arg(root.join("tests/fixtures/tls/ca-cert.pem"));
+    if let Some((user, password)) = who {
+        c.args(["--user", user, "--password", password]);
+    }
+    let out = c.output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    serde_json::from_slice(out.stdout.trim_ascii())
+        .unwrap_or_else(|e| panic!("{e}: {}", text(&out)))
+}
+
+#[test]
+fn the_tls_config_admits_a_python_subscriber_with_credentials_and_refuses_others() {
+    if !python_zenoh() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let session_config = tls_config(dir.path(), "session.json5", ("pilot", "change-me"));
+    let tls = format!("tls/127.0.0.1:{}", port(9));
+    let mut fly = skyhaul()
+        .args(["fly", "--no-record", "--realtime", "1", "--duration", "40"])
+        .args([
+            "--session-id",
+            "tls",
+            "--zenoh-listen",
+            &tls,
+            "--zenoh-config",
+        ])
+        .arg(&session_config)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let admitted = loop {
+        let got = python_subscriber(&tls, Some(("viewer", "look-only")));
+        if got["received"]["state"].as_u64().unwrap_or(0) > 0 {
+            break got;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(25),
+            "the right credentials never received a state: {got}"
+        );
+    };
+    assert!(
+        admitted["received"]["metrics"].as_u64().unwrap_or(0) > 0,
+        "{admitted}"
+    );
+    for (who, what) in [
+        (Some(("viewer", "wrong")), "a wrong password"),
+        (None, "no credentials"),
+    ] {
+        let got = python_subscriber(&tls, who);
+        assert_eq!(
+            got["received"]["state"].as_u64().unwrap_or(0),
+            0,
+            "{what} was admitted: {got}"
+        );
+    }
+    // Plain TCP to a TLS endpoint does not get in either.
+    let plain = python_subscriber(
+        &format!("tcp/127.0.0.1:{}", port(9)),
+        Some(("viewer", "look-only")),
+    );
+    assert_eq!(
+        plain["received"]["state"].as_u64().unwrap_or(0),
+        0,
+        "{plain}"
+    );
+    let _ = fly.kill();
+    let _ = fly.wait();
+}
+
+#[test]
+fn the_access_list_lets_a_viewer_read_but_not_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let session_config = tls_config(dir.path(), "session.json5", ("pilot", "change-me"));
+    let viewer = tls_config(dir.path(), "viewer.json5", ("viewer", "look-only"));
+    let tls = format!("tls/127.0.0.1:{}", port(10));
+    let mut fly = skyhaul()
+        .args(["fly", "--no-record", "--realtime", "1", "--duration", "40"])
+        .args(["--accept-remote-commands", "--session-id", "acl"])
+        .args(["--zenoh-listen", &tls, "--zenoh-config"])
+        .arg(&session_config)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let attach = |config: &Path, extra: &[&str]| {
+        skyhaul()
+            .args([
+                "attach",
+                "--connect",
+                &tls,
+                "--session",
+                "acl",
+                "--wait",
+                "20",
+            ])
+            .arg("--zenoh-config")
+            .arg(config)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    // The viewer reads the stream...
+    let read = attach(&viewer, &["--json", "--count", "3"]);
+    assert!(read.status.success(), "{}", text(&read));
+    assert!(text(&read).contains("skyhaul/acl/state"), "{}", text(&read));
+    // ...but its waypoint never reaches the session, while the pilot's does.
+    let sent = attach(&viewer, &["--waypoint", "1.5", "-1.5", "2.5"]);
+    assert!(sent.status.success(), "{}", text(&sent));
+    std::thread::sleep(Duration::from_secs(1));
+    let pilot = attach(&session_config, &["--waypoint", "-1.5", "1.5", "2.0"]);
+    assert!(pilot.status.success(), "{}", text(&pilot));
+    std::thread::sleep(Duration::from_secs(1));
+    let _ = fly.kill();
+    let out = fly.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    let accepted: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("remote command accepted"))
+        .collect();
+    assert_eq!(accepted.len(), 1, "{err}");
+    assert!(accepted[0].contains("-1.5"), "the pilot's waypoint: {err}");
+}

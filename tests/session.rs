@@ -23,7 +23,7 @@ fn endpoint(base: u16) -> String {
 struct Watched {
     dashboard: Arc<std::sync::Mutex<skyhaul::tui::dashboard::Dashboard>>,
     tx: std::sync::mpsc::Sender<SimCommand>,
-    sim: std::thread::JoinHandle<Result<Option<Vec<std::path::PathBuf>>, skyhaul::tui::TuiError>>,
+    sim: std::thread::JoinHandle<Result<Option<skyhaul::record::Recorded>, skyhaul::tui::TuiError>>,
     client: zenoh::Session,
     events: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
 }
@@ -155,8 +155,9 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
     assert_eq!(current["seed"].as_u64(), Some(seed), "{current}");
 
     tx.send(SimCommand::Quit).unwrap();
-    let files = sim.join().unwrap().unwrap().expect("a recording");
-    assert_eq!(files, std::slice::from_ref(&record));
+    let recorded = sim.join().unwrap().unwrap().expect("a recording");
+    assert_eq!(recorded.files, std::slice::from_ref(&record));
+    assert!(recorded.losses.is_empty(), "{:?}", recorded.losses);
 
     let mut seen = Vec::new();
     while let Ok(Some(sample)) = events.try_recv() {

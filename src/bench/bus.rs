@@ -20,6 +20,24 @@ pub struct BusBenchResult {
     pub realtime_factor_plain: f64,
     /// Real-time factor flying flat out, publishing every step to a subscriber.
     pub realtime_factor_publishing: f64,
+    /// Real-time factor paced at 16x with 20 more subscribers (each its own Zenoh session in
+    /// this process, counting what it gets) against the same without them.
+    pub realtime_factor_16x: f64,
+    /// ... with the 20 subscribers.
+    pub realtime_factor_16x_20_subscribers: f64,
+    /// Fewest state samples any of the 20 received at 16x, of those sent.
+    pub states_16x_fewest_received: u64,
+    /// State samples sent at 16x.
+    pub states_16x_sent: u64,
+    /// Real-time factor flat out with the 20 subscribers.
+    pub realtime_factor_20_subscribers: f64,
+    /// Real-time factor flat out (at least 1,200 simulated s) with a subscriber that stopped
+    /// reading (a `skyhaul attach` process frozen with SIGSTOP) beside the live one.
+    pub realtime_factor_stalled_subscriber: f64,
+    /// ... the same flight once that subscriber is gone.
+    pub realtime_factor_same_without_stalled: f64,
+    /// What the bus sent and let go over the whole bench.
+    pub traffic: crate::bus::BusTraffic,
 }
 
 /// Measures latency and rate at the control rate (paced to real time for `paced_s` seconds),
@@ -30,9 +48,6 @@ pub fn bench_bus(
     sim_seconds: f64,
 ) -> anyhow::Result<BusBenchResult> {
     use crate::bus::{open_session, Bus, BusOptions};
-    use crate::control::modal::ModalController;
-    use crate::control::{Controller, Mode};
-    use crate::episode::EpisodeRunner;
     use std::sync::{Arc, Mutex};
     use zenoh::Wait;
 
@@ -84,30 +99,15 @@ pub fn bench_bus(
     std::thread::sleep(std::time::Duration::from_millis(500)); // let the subscription reach the publisher
 
     // Paced at the control rate.
-    let mut s = base.clone();
-    s.episode.duration_s = paced_s as f32;
-    let mut controller = ModalController::new(&s, Mode::Pid);
-    let mut runner = EpisodeRunner::new(&s, 0, 1)?;
-    controller.reset();
-    let dt = std::time::Duration::from_secs_f64(s.world.control_dt_s as f64);
-    let start = Instant::now();
-    let mut deadline = start;
     received.store(0, std::sync::atomic::Ordering::SeqCst);
-    let mut states_sent = 0;
-    while !runner.is_done() {
-        let now = Instant::now();
-        if deadline > now {
-            std::thread::sleep(deadline - now);
-        }
-        deadline += dt;
-        let report = runner.step(&mut controller, &[])?;
+    let start = Instant::now();
+    let (_, states_sent) = fly_paced(base, Some(1.0), paced_s, 1, |report| {
         if let Ok(mut v) = sent.lock() {
             v.resize(report.step as usize + 1, None);
             v[report.step as usize] = Some(Instant::now());
         }
-        bus.publish_step(0, &report);
-        states_sent += 1;
-    }
+        bus.publish_step(0, report);
+    })?;
     std::thread::sleep(std::time::Duration::from_millis(300));
     let paced_wall = start.elapsed().as_secs_f64() - 0.3;
     let messages_per_s = received.load(std::sync::atomic::Ordering::SeqCst) as f64 / paced_wall;
@@ -122,24 +122,88 @@ pub fn bench_bus(
     };
 
     // Flat out, with and without publishing.
-    let fly = |publish: bool| -> anyhow::Result<f64> {
-        let mut s = base.clone();
-        s.episode.duration_s = sim_seconds as f32;
-        let mut controller = ModalController::new(&s, Mode::Pid);
-        let mut runner = EpisodeRunner::new(&s, 0, 2)?;
-        controller.reset();
-        let start = Instant::now();
-        while !runner.is_done() {
-            let report = runner.step(&mut controller, &[])?;
+    let fly_for = |publish: bool, seconds: f64| -> anyhow::Result<f64> {
+        let (factor, _) = fly_paced(base, None, seconds, 2, |report| {
             if publish {
-                bus.publish_step(0, &report);
+                bus.publish_step(0, report);
             }
-        }
-        Ok(runner.summary().sim_time_s / start.elapsed().as_secs_f64())
+        })?;
+        Ok(factor)
     };
+    let fly = |publish: bool| fly_for(publish, sim_seconds);
     let realtime_factor_plain = fly(false)?;
     let realtime_factor_publishing = fly(true)?;
     let states_received = l.len() as u64;
+
+    // Paced at 16x, without and then with 20 more subscribers.
+    let paced = |factor: f64, seconds: f64| {
+        fly_paced(base, Some(factor), seconds, 3, |report| {
+            bus.publish_step(0, report)
+        })
+    };
+    let paced_seconds = (sim_seconds * 0.5).max(16.0);
+    let (realtime_factor_16x, _) = paced(16.0, paced_seconds)?;
+    let mut many = Vec::new();
+    for _ in 0..20 {
+        let session = open_session(&subscriber_opts)?;
+        let count = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let c = count.clone();
+        let subscriber = session
+            .declare_subscriber("skyhaul/bench/state")
+            .callback(move |_| {
+                c.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        many.push((session, subscriber, count));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let (realtime_factor_16x_20_subscribers, states_16x_sent) = paced(16.0, paced_seconds)?;
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let states_16x_fewest_received = many
+        .iter()
+        .map(|(_, _, c)| c.load(std::sync::atomic::Ordering::Relaxed))
+        .min()
+        .unwrap_or(0);
+    let realtime_factor_20_subscribers = fly(true)?;
+    for (session, subscriber, _) in many {
+        drop(subscriber);
+        let _ = session.close().wait();
+    }
+    // A subscriber that stops reading: its own process, frozen.
+    let stalled = std::process::Command::new(std::env::current_exe()?)
+        .args(["attach", "--json", "--connect", &subscriber_opts.connect[0]])
+        .args(["--session", "bench", "--wait", "10"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()?;
+    let mut stalled = StalledChild(stalled);
+    // It attaches while states flow (paced), and freezes once it has printed one.
+    let warm = std::thread::scope(|scope| -> anyhow::Result<()> {
+        let child = &mut stalled.0;
+        let reader = scope.spawn(move || {
+            use std::io::BufRead;
+            let mut line = String::new();
+            let out = child.stdout.as_mut().expect("piped");
+            let _ = std::io::BufReader::new(out).read_line(&mut line);
+            line
+        });
+        while !reader.is_finished() {
+            paced(16.0, 1.0)?;
+        }
+        let _ = reader.join();
+        Ok(())
+    });
+    warm?;
+    std::process::Command::new("kill")
+        .args(["-STOP", &stalled.0.id().to_string()])
+        .status()?;
+    // Long enough (about 30 MB of samples) to fill the frozen process's socket buffers.
+    let stalled_seconds = sim_seconds.max(1200.0);
+    let realtime_factor_stalled_subscriber = fly_for(true, stalled_seconds)?;
+    drop(stalled);
+    let realtime_factor_same_without_stalled = fly_for(true, stalled_seconds)?;
+    let traffic = bus.traffic();
     bus.close();
     let _ = client.close().wait();
     Ok(BusBenchResult {
@@ -150,5 +214,61 @@ pub fn bench_bus(
         messages_per_s,
         realtime_factor_plain,
         realtime_factor_publishing,
+        realtime_factor_16x,
+        realtime_factor_16x_20_subscribers,
+        states_16x_fewest_received,
+        states_16x_sent,
+        realtime_factor_20_subscribers,
+        realtime_factor_stalled_subscriber,
+        realtime_factor_same_without_stalled,
+        traffic,
     })
+}
+
+/// Flies one PID episode of `seconds` from `seed`, paced at `factor` × real time (`None`: flat
+/// out), handing each step to `after`; returns the real-time factor and the steps flown.
+fn fly_paced(
+    base: &Scenario,
+    factor: Option<f64>,
+    seconds: f64,
+    seed: u64,
+    mut after: impl FnMut(&crate::episode::StepReport),
+) -> anyhow::Result<(f64, u64)> {
+    use crate::control::modal::ModalController;
+    use crate::control::{Controller, Mode};
+    let mut s = base.clone();
+    s.episode.duration_s = seconds as f32;
+    let mut controller = ModalController::new(&s, Mode::Pid);
+    let mut runner = crate::episode::EpisodeRunner::new(&s, 0, seed)?;
+    controller.reset();
+    let dt = factor.map(|f| std::time::Duration::from_secs_f64(s.world.control_dt_s as f64 / f));
+    let start = Instant::now();
+    let mut deadline = start;
+    let mut steps = 0;
+    while !runner.is_done() {
+        if let Some(dt) = dt {
+            let now = Instant::now();
+            if deadline > now {
+                std::thread::sleep(deadline - now);
+            }
+            deadline += dt;
+        }
+        let report = runner.step(&mut controller, &[])?;
+        after(&report);
+        steps += 1;
+    }
+    Ok((
+        runner.summary().sim_time_s / start.elapsed().as_secs_f64(),
+        steps,
+    ))
+}
+
+/// A child process killed (and reaped) when dropped.
+struct StalledChild(std::process::Child);
+
+impl Drop for StalledChild {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }

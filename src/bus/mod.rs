@@ -7,6 +7,7 @@
 //! `tcp/127.0.0.1:7447` only.
 
 pub mod attach;
+mod outbox;
 
 use crate::control::{Mode, OperatorInput};
 use crate::episode::StepReport;
@@ -18,7 +19,7 @@ use zenoh::bytes::Encoding;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
-use zenoh::qos::CongestionControl;
+use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::Queryable;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
@@ -102,6 +103,13 @@ pub fn zenoh_config(opts: &BusOptions) -> Result<zenoh::Config, BusError> {
     let list = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
     set(&mut c, "listen/endpoints", list(&opts.listen))?;
     set(&mut c, "connect/endpoints", list(&opts.connect))?;
+    // A state sample for a subscriber whose queue is full waits 1 ms by default before it is
+    // dropped: with one stalled subscriber that alone would hold every sample 1 ms (a ceiling
+    // of ~250 steps/s for everyone). 50 us, unless a configuration file chose otherwise.
+    let drop_wait = "transport/link/tx/queue/congestion_control/drop/wait_before_drop";
+    if c.get_json(drop_wait).is_ok_and(|v| v == "1000") {
+        set(&mut c, drop_wait, "50".into())?;
+    }
     Ok(c)
 }
 
@@ -178,6 +186,21 @@ pub fn default_session_id(scenario: &str) -> String {
     format!("{safe}-{}", std::process::id())
 }
 
+/// What a session's bus has sent and let go (see [`Bus::traffic`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct BusTraffic {
+    /// State, action, reward and metrics samples put on the bus.
+    pub samples_sent: u64,
+    /// Samples let go because the sender fell behind the flight.
+    pub samples_dropped: u64,
+    /// Samples waiting.
+    pub samples_queued: u64,
+    /// Events put on the bus.
+    pub events_sent: u64,
+    /// Events waiting (a subscriber that stopped reading holds them until Zenoh closes it).
+    pub events_queued: u64,
+}
+
 /// A remote command as received, before it is accepted or rejected.
 #[derive(Debug, Clone, PartialEq)]
 pub enum RemoteCommand {
@@ -238,11 +261,10 @@ pub fn parse_command(key: &str, payload: &[u8], bounds: ([f32; 3], [f32; 3])) ->
 pub struct Bus {
     session: Session,
     id: String,
-    state: Publisher<'static>,
-    action: Publisher<'static>,
-    reward: Publisher<'static>,
-    metrics: Publisher<'static>,
-    event: Publisher<'static>,
+    /// State, action, reward and metrics samples (publishers 0–3), dropped where they cannot go.
+    samples: outbox::Outbox,
+    /// Episode events and notes: every one reaches every live subscriber.
+    events: outbox::Outbox,
     _alive: LivelinessToken,
     _scenario: Queryable<()>,
     _latest_query: Queryable<()>,
@@ -272,19 +294,32 @@ impl Bus {
         }
         let session = open_session(opts)?;
         let d = |e: zenoh::Error| BusError::Declare(e.to_string());
-        let publisher = |topic: &str| -> Result<Publisher<'static>, BusError> {
+        let publisher = |topic: &str,
+                         congestion: CongestionControl,
+                         priority: Priority|
+         -> Result<Publisher<'static>, BusError> {
             session
                 .declare_publisher(format!("{PREFIX}/{id}/{topic}"))
                 .encoding(Encoding::APPLICATION_JSON)
-                .congestion_control(CongestionControl::Block)
+                .congestion_control(congestion)
+                .priority(priority)
                 .wait()
                 .map_err(d)
         };
-        let state = publisher("state")?;
-        let action = publisher("action")?;
-        let reward = publisher("reward")?;
-        let metrics = publisher("metrics")?;
-        let event = publisher("event")?;
+        let sample = |topic: &str| publisher(topic, CongestionControl::Drop, Priority::Data);
+        let samples = vec![
+            sample("state")?,
+            sample("action")?,
+            sample("reward")?,
+            sample("metrics")?,
+        ];
+        let event = publisher("event", CongestionControl::Block, Priority::InteractiveHigh)?;
+        let outbox_err = |e: std::io::Error| BusError::Declare(format!("a sender thread: {e}"));
+        // A second of samples at 16x the control rate waits at most; older ones go first.
+        let samples = outbox::Outbox::start("skyhaul-bus-samples", samples, Some(4 * 320))
+            .map_err(outbox_err)?;
+        let events =
+            outbox::Outbox::start("skyhaul-bus-events", vec![event], None).map_err(outbox_err)?;
         let alive = session
             .liveliness()
             .declare_token(format!("{PREFIX}/{id}/alive"))
@@ -339,11 +374,8 @@ impl Bus {
         Ok(Bus {
             session,
             id: id.to_string(),
-            state,
-            action,
-            reward,
-            metrics,
-            event,
+            samples,
+            events,
             _alive: alive,
             _scenario: scenario_queryable,
             _latest_query: latest_query,
@@ -368,33 +400,45 @@ impl Bus {
         &self.endpoint
     }
 
-    fn put<T: Serialize>(publisher: &Publisher<'static>, message: &T) -> Vec<u8> {
-        let bytes = serde_json::to_vec(message).expect("messages serialize");
-        // A failed put (no route yet) is not the simulation's problem.
-        let _ = publisher.put(bytes.clone()).wait();
-        bytes
+    fn json<T: Serialize>(message: &T) -> Vec<u8> {
+        serde_json::to_vec(message).expect("messages serialize")
     }
 
-    /// Publishes one control step (every `publish_every` steps).
+    /// Publishes one control step (every `publish_every` steps). Only queues: a slow
+    /// subscriber never holds the flight.
     pub fn publish_step(&self, episode: u64, r: &StepReport) {
         if !r.step.is_multiple_of(self.publish_every) {
             return;
         }
-        let state = Self::put(
-            &self.state,
-            &StateMsg::new(episode, r.step, r.time_s, &r.state),
-        );
+        let state = Self::json(&StateMsg::new(episode, r.step, r.time_s, &r.state));
         if let Ok(mut l) = self.latest.lock() {
-            *l = Some(state);
+            *l = Some(state.clone());
         }
-        Self::put(&self.action, &ActionMsg::of_report(episode, r));
-        Self::put(&self.reward, &RewardMsg::new(episode, r));
-        Self::put(&self.metrics, &MetricsMsg::new(episode, r));
+        self.samples.send(0, state);
+        self.samples
+            .send(1, Self::json(&ActionMsg::of_report(episode, r)));
+        self.samples
+            .send(2, Self::json(&RewardMsg::new(episode, r)));
+        self.samples
+            .send(3, Self::json(&MetricsMsg::new(episode, r)));
+    }
+
+    /// What the bus let go so far: samples dropped because the sender fell behind, and
+    /// messages sent (samples, events).
+    pub fn traffic(&self) -> BusTraffic {
+        BusTraffic {
+            samples_sent: self.samples.sent(),
+            samples_dropped: self.samples.dropped(),
+            samples_queued: self.samples.queued() as u64,
+            events_sent: self.events.sent(),
+            events_queued: self.events.queued() as u64,
+        }
     }
 
     /// Publishes an episode event (start or end); a start is also kept for `episode` queries.
     pub fn publish_event(&self, event: &EpisodeEventMsg) {
-        let bytes = Self::put(&self.event, event);
+        let bytes = Self::json(event);
+        self.events.send(0, bytes.clone());
         if event.event == "start" {
             if let Ok(mut e) = self.episode.lock() {
                 *e = Some(bytes);
@@ -404,7 +448,7 @@ impl Bus {
 
     /// Publishes a free-form event (a rejected command, a note).
     pub fn publish_note(&self, note: &serde_json::Value) {
-        Self::put(&self.event, note);
+        self.events.send(0, Self::json(note));
     }
 
     /// Remote commands received since the last call: accepted ones become operator inputs
@@ -431,9 +475,16 @@ impl Bus {
         out
     }
 
-    /// Closes the session (the liveliness token goes with it).
+    /// Puts what is queued, then closes the session (the liveliness token goes with it).
     pub fn close(self) {
-        let Bus { session, .. } = self;
+        let Bus {
+            session,
+            mut samples,
+            mut events,
+            ..
+        } = self;
+        samples.close();
+        events.close();
         let _ = session.close().wait();
     }
 }

@@ -40,6 +40,21 @@ pub struct BenchArgs {
     /// Timed planning steps per optimizer (after one warm-up); the median is reported.
     #[arg(long, default_value_t = 5)]
     pub plans: usize,
+    /// Only the bus on loopback: latency, what publishing costs, 20 subscribers at 16x, and a
+    /// subscriber that stopped reading (JSON).
+    #[arg(long, conflicts_with_all = ["mpc_only", "planning_only", "recording_only", "dashboard_training", "sim_only"])]
+    pub bus_only: bool,
+    /// Only the soak: `--soak-hours` simulated hours in the dashboard's loop at its top speed,
+    /// recording in hourly pieces, with a live and a stalled subscriber (JSON; exits 1 unless
+    /// memory, real-time factor, events and every piece's replay hold).
+    #[arg(long, conflicts_with_all = ["mpc_only", "planning_only", "recording_only", "dashboard_training", "sim_only"])]
+    pub soak: bool,
+    /// Simulated hours of `--soak`.
+    #[arg(long, default_value_t = 6.0)]
+    pub soak_hours: f64,
+    /// Where `--soak` records (kept); default a temporary folder, removed after.
+    #[arg(long, value_name = "DIR")]
+    pub soak_dir: Option<PathBuf>,
 }
 
 pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
@@ -56,6 +71,38 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
         cfg.deadline_s = Some(cfg.live_deadline_s(base.world.control_dt_s, 1.0));
         crate::bench::bench_live_mpc(&base, model, cfg, args.mpc_episodes)
     };
+    if args.bus_only {
+        let bus = crate::bench::bench_bus(&base, 10.0, args.sim_seconds)?;
+        return print_with_cpu("bus", serde_json::to_value(bus)?, 0.5);
+    }
+    if args.soak {
+        let dir = args.soak_dir.clone().unwrap_or_else(|| {
+            std::env::temp_dir().join(format!("skyhaul-soak-{}", std::process::id()))
+        });
+        let learning = crate::tui::learning::LiveLearning {
+            train: args.train.config(1, 1)?,
+            planner: args.planner.config(&base, 1),
+            models_prefix: PathBuf::new(),
+            window_s: TuiArgs::default().learn_window_s,
+        };
+        let split = crate::record::SplitPolicy {
+            every_s: Some(DASHBOARD_SPLIT_S),
+            ..Default::default()
+        };
+        let soak =
+            crate::tui::soak_bench::bench_soak(&base, args.soak_hours, &dir, split, learning);
+        if args.soak_dir.is_none() {
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+        let soak = soak?;
+        let passed = soak.passed;
+        print_with_cpu("soak", serde_json::to_value(soak)?, 0.5)?;
+        return Ok(if passed {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(1)
+        });
+    }
     if args.mpc_only {
         let (model, _) = load_model(args.planner.model.as_ref(), &base)?;
         println!(
@@ -132,14 +179,18 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let bus = crate::bench::bench_bus(&base, 10.0, args.sim_seconds)?;
     if !args.json {
         println!(
-            "zenoh (3 drones, loopback): latency p50 {:.3} ms p99 {:.3} ms, {} of {} states received, {:.0} msg/s at the control rate; {:.0}× real time publishing vs {:.0}× without",
+            "zenoh (3 drones, loopback): latency p50 {:.3} ms p99 {:.3} ms, {} of {} states received, {:.0} msg/s at the control rate; {:.0}× real time publishing vs {:.0}× without; at 16× {:.2}× with 20 subscribers vs {:.2}× without; flat out {:.0}× with 20, {:.0}× with one stalled",
             bus.latency_p50_ms,
             bus.latency_p99_ms,
             bus.states_received,
             bus.states_sent,
             bus.messages_per_s,
             bus.realtime_factor_publishing,
-            bus.realtime_factor_plain
+            bus.realtime_factor_plain,
+            bus.realtime_factor_16x_20_subscribers,
+            bus.realtime_factor_16x,
+            bus.realtime_factor_20_subscribers,
+            bus.realtime_factor_stalled_subscriber
         );
     }
     let planning = crate::bench::bench_planning(&base, threads, args.plans)?;

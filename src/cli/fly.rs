@@ -128,6 +128,9 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
     let mut session = Session::start_at(parts, first, episode_seed(base_seed, first))?;
     let mut summaries = Vec::new();
     let mut interrupted = false;
+    // What a failing disk lost, as told so far (a loss is told when it begins and when the
+    // recording resumes).
+    let mut told = Vec::new();
     for episode in first..first.saturating_add(args.episodes) {
         if episode > first {
             session.next_episode()?;
@@ -162,6 +165,7 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
             trace.add_report(episode, step, &report);
         }
         let summary = session.end_episode()?;
+        tell_losses(&session.recording_losses(), &mut told);
         if args.json {
             let line = FlyJson {
                 summary: &summary,
@@ -181,14 +185,36 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
     if !args.json && !summaries.is_empty() {
         writeln!(out, "{}", totals(&summaries))?;
     }
-    if let Some(files) = session.finish("the session ended")? {
-        eprintln!("recorded to {}", recorded_files_label(&files));
+    let mut lost = false;
+    if let Some(recorded) = session.finish("the session ended")? {
+        tell_losses(&recorded.losses, &mut told);
+        eprintln!("recorded to {}", recorded_files_label(&recorded.files));
+        for loss in &recorded.losses {
+            eprintln!("error: {}", loss.describe());
+        }
+        lost = !recorded.losses.is_empty();
     }
     Ok(if interrupted {
         ExitCode::from(130)
+    } else if lost {
+        // The flight is complete; its recording is not.
+        ExitCode::from(3)
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// Prints each recording loss when it begins and again when the recording resumes.
+fn tell_losses(
+    losses: &[crate::record::RecordingLoss],
+    told: &mut Vec<crate::record::RecordingLoss>,
+) {
+    for loss in losses {
+        if !told.contains(loss) {
+            eprintln!("warning: {}", loss.describe());
+        }
+    }
+    *told = losses.to_vec();
 }
 
 /// One line of `fly --json`: the episode's summary and the fingerprint of its steps.

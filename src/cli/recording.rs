@@ -88,6 +88,31 @@ impl PieceInfo {
     fn piece(&self) -> Option<u64> {
         self.session.get("piece").and_then(|p| p.parse().ok())
     }
+
+    /// The episode a loss began in, where this piece resumes a recording after one.
+    fn lost_from(&self) -> Option<u64> {
+        self.session
+            .get(crate::record::loss::LOST_FROM_EPISODE)
+            .and_then(|p| p.parse().ok())
+    }
+}
+
+/// The spans lost between pieces that join after a failing disk (notes, not problems).
+pub(super) fn piece_gaps(pieces: &[PieceInfo]) -> Vec<String> {
+    pieces
+        .windows(2)
+        .filter_map(|pair| {
+            let from = pair[1].lost_from()?;
+            let resumed = pair[1].episodes.first()?;
+            Some(format!(
+                "{} resumes the recording after a loss: {} missing or cut short (the disk \
+                 failed while writing {})",
+                pair[1].path.display(),
+                crate::record::loss::episodes_label(from, resumed.saturating_sub(1).max(from)),
+                pair[0].path.display()
+            ))
+        })
+        .collect()
 }
 
 /// Whether recordings read in this order are the pieces of one session that join up: the same
@@ -105,7 +130,9 @@ pub(super) fn piece_problems(pieces: &[PieceInfo]) -> Vec<String> {
             problems.push(format!("{an} and {bn} are not pieces of one session"));
             continue;
         }
-        match (a.piece(), b.piece()) {
+        // An unsplit recording that resumed after a loss goes on in piece 1.
+        let a_piece = a.piece().or(b.lost_from().map(|_| 0));
+        match (a_piece, b.piece()) {
             (Some(x), Some(y)) if y == x + 1 => {}
             (x, y) => problems.push(format!(
                 "{an} is piece {} and {bn} piece {}: a piece is missing or out of order",
@@ -114,7 +141,10 @@ pub(super) fn piece_problems(pieces: &[PieceInfo]) -> Vec<String> {
             )),
         }
         if let (Some(last), Some(first)) = (a.episodes.last(), b.episodes.first()) {
-            if *first != last + 1 {
+            let lost = b
+                .lost_from()
+                .is_some_and(|from| from >= *last && from <= *first && first > last);
+            if *first != last + 1 && !lost {
                 problems.push(format!(
                     "{an} ends with episode {last} and {bn} starts with episode {first}"
                 ));
@@ -196,6 +226,9 @@ pub(super) fn replay_cmd(args: ReplayArgs) -> anyhow::Result<ExitCode> {
     let problems = piece_problems(&pieces);
     for p in &problems {
         eprintln!("error: {p}");
+    }
+    for gap in piece_gaps(&pieces) {
+        eprintln!("note: {gap}");
     }
     failed |= !problems.is_empty();
     if args.json {
@@ -284,6 +317,15 @@ pub(super) fn print_inspection(file: &Path, i: &Inspection) {
             None => println!("  {:>3} seed {:<6} incomplete (no end recorded)", e.episode, e.seed),
         }
     }
+    if let Some(stop) = &i.stopped {
+        let get = |k: &str| stop.get(k).map(String::as_str).unwrap_or("?");
+        println!(
+            "stopped early: {} — holds the session up to {} s (episode {}); what followed was not written",
+            get("reason"),
+            get("kept_until_s"),
+            get("episode")
+        );
+    }
     for p in &i.problems {
         println!("problem: {p}");
     }
@@ -320,6 +362,9 @@ pub(super) fn inspect_cmd(args: &[PathBuf], json: bool) -> anyhow::Result<ExitCo
     }
     let joins = piece_problems(&pieces);
     failed |= !joins.is_empty();
+    for gap in piece_gaps(&pieces) {
+        eprintln!("note: {gap}");
+    }
     if json {
         print_per_file_json(&reports, "inspection", Some(&joins))?;
     } else if files.len() > 1 {

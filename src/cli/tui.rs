@@ -125,8 +125,11 @@ pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
         speed: crate::tui::live::REAL_TIME,
         bus: open_bus(&args.zenoh, &scenario_for_bus)?.map(std::sync::Arc::new),
     };
-    if let Some(files) = crate::tui::run_live(opts, &INTERRUPTED)? {
-        eprintln!("recorded to {}", recorded_files_label(&files));
+    if let Some(recorded) = crate::tui::run_live(opts, &INTERRUPTED)? {
+        eprintln!("recorded to {}", recorded_files_label(&recorded.files));
+        for loss in &recorded.losses {
+            eprintln!("error: {}", loss.describe());
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

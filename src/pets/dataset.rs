@@ -251,6 +251,11 @@ impl DatasetBuilder {
         }
     }
 
+    /// Rows kept so far (ended episodes).
+    pub fn rows(&self) -> usize {
+        self.data.header.rows
+    }
+
     /// Keeps only the latest `max_rows` rows (a window of the latest flight), so that a long
     /// session's data and training time stay bounded. Rows go when an episode ends.
     pub fn keeping_latest(mut self, max_rows: usize) -> DatasetBuilder {

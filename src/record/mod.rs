@@ -4,15 +4,16 @@
 
 pub mod dataset;
 pub mod digest;
+pub mod loss;
 pub mod messages;
 pub mod reader;
 mod scene;
 pub mod schema;
+pub mod split;
 pub mod writer;
 
 pub use dataset::dataset_from_recording;
+pub use loss::RecordingLoss;
 pub use reader::{inspect, recover, Recording, RecordingError};
-pub use writer::{
-    default_recording_path, piece_path, recorded_files_label, RecordError, Recorder, SessionInfo,
-    SplitPolicy,
-};
+pub use split::{piece_path, recorded_files_label, SplitPolicy};
+pub use writer::{default_recording_path, RecordError, Recorded, Recorder, SessionInfo};

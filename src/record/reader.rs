@@ -368,6 +368,9 @@ pub struct Inspection {
     pub attachments: Vec<(String, String, usize)>,
     /// What is wrong with the file, if anything.
     pub damage: Option<String>,
+    /// Why the file was closed early, where a failing disk stopped it (`skyhaul.stopped`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stopped: Option<BTreeMap<String, String>>,
     /// Problems decoding skyhaul's own messages.
     pub problems: Vec<String>,
 }
@@ -439,6 +442,7 @@ pub fn inspect(rec: &Recording) -> Inspection {
             .map(|a| (a.name.clone(), a.media_type.clone(), a.data.len()))
             .collect(),
         damage: rec.damage.clone(),
+        stopped: rec.metadata.get(super::loss::STOPPED_METADATA).cloned(),
         problems,
     }
 }

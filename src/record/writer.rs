@@ -3,11 +3,13 @@
 //! closed and written) at least once per second of wall time, so a process killed outright leaves
 //! everything up to the last flush readable; dropping the recorder (panics included) finishes it.
 
+use super::loss::{close_at, Durable, LossLog, RecordingLoss, LOST_FROM_EPISODE};
 use super::messages::{
     ActionMsg, ControllerMsg, EpisodeEventMsg, InputMsg, MetricsMsg, RewardMsg, StateMsg, F32,
 };
 use super::scene::{scene_messages, SceneGeometry};
 use super::schema::{self, Topic, ALL_TOPICS, FORMAT_VERSION, SELECTED_PLANNER, SESSION_METADATA};
+use super::split::{piece_path, SplitPolicy};
 use crate::episode::{EpisodeRunner, EpisodeSummary, StepReport};
 use crate::scenario::Scenario;
 use crate::sim::state::TeamState;
@@ -38,6 +40,20 @@ pub enum RecordError {
         /// The underlying error.
         source: mcap::McapError,
     },
+}
+
+impl RecordError {
+    /// What the system said, without the path (a loss names its file itself).
+    pub fn cause(&self) -> String {
+        match self {
+            RecordError::Io { source, .. } => source.to_string(),
+            RecordError::Mcap {
+                source: mcap::McapError::Io(e),
+                ..
+            } => e.to_string(),
+            RecordError::Mcap { source, .. } => source.to_string(),
+        }
+    }
 }
 
 /// What a session is: stored in the `skyhaul.session` metadata record.
@@ -99,83 +115,6 @@ pub fn default_recording_path(dir: &Path, scenario: &str, seed: u64) -> PathBuf 
     dir.join(format!("{stamp}-{safe}-{seed}.mcap"))
 }
 
-/// When a session's recording goes on in a new file (`--record-split-s`, `--record-split-mb`,
-/// `--record-keep`). A split comes at the first episode boundary after a limit, so every piece
-/// holds whole episodes and replays alone: each has the session's metadata (with its `piece`
-/// number and the planner flying at its start) and every model attached so far.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct SplitPolicy {
-    /// A new piece after this much simulated time in the current one, s (the time its messages
-    /// are logged at, as rosbag2's `--max-bag-duration`: a session at 16x splits 16x as often).
-    pub every_s: Option<f64>,
-    /// A new piece once the current one holds this many bytes.
-    pub every_bytes: Option<u64>,
-    /// Keep only the newest N pieces: older ones are deleted as new ones start.
-    pub keep: Option<usize>,
-}
-
-impl SplitPolicy {
-    /// Whether the recording is split at all (else it is one file, named as given).
-    pub fn splits(&self) -> bool {
-        self.every_s.is_some() || self.every_bytes.is_some()
-    }
-
-    /// The policy of the command-line flags (`0` turns a limit off), checked.
-    pub fn from_flags(
-        every_s: Option<f64>,
-        every_mb: Option<f64>,
-        keep: Option<usize>,
-    ) -> Result<SplitPolicy, String> {
-        let positive = |v: Option<f64>, flag: &str| match v {
-            Some(x) if !x.is_finite() || x < 0.0 => {
-                Err(format!("{flag} must be a non-negative number, got {x}"))
-            }
-            Some(0.0) => Ok(None),
-            other => Ok(other),
-        };
-        let policy = SplitPolicy {
-            every_s: positive(every_s, "--record-split-s")?,
-            every_bytes: positive(every_mb, "--record-split-mb")?
-                .map(|mb| (mb * 1e6).round().max(1.0) as u64),
-            keep,
-        };
-        match keep {
-            Some(0) => Err("--record-keep must keep at least 1 piece".into()),
-            Some(_) if !policy.splits() => {
-                Err("--record-keep needs --record-split-s or --record-split-mb".into())
-            }
-            _ => Ok(policy),
-        }
-    }
-}
-
-/// The file of piece `index` of a split recording named `path`: `run.mcap` → `run-003.mcap`.
-pub fn piece_path(path: &Path, index: usize) -> PathBuf {
-    let stem = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "mcap".into());
-    path.with_file_name(format!("{stem}-{index:03}.{ext}"))
-}
-
-/// How the end of a session names what it recorded: the file, or the pieces kept.
-pub fn recorded_files_label(files: &[PathBuf]) -> String {
-    match files {
-        [] => "nothing".into(),
-        [one] => one.display().to_string(),
-        [first, .., last] => format!(
-            "{} pieces, {} … {}",
-            files.len(),
-            first.display(),
-            last.display()
-        ),
-    }
-}
-
 /// Encodes a session's messages and writes them to the MCAP file. Runs in the recorder's own
 /// thread (see [`Recorder`]); flushes at least once a second.
 struct Encoder {
@@ -196,7 +135,17 @@ struct Encoder {
     steps_before_piece: u64,
     /// The current piece is closed; the next episode opens the next one.
     split_due: bool,
-    /// Every attachment so far (models), for the pieces after the first (only when splitting).
+    /// A write failed: nothing is written until an episode's start opens a new piece.
+    lost: bool,
+    /// What the disk lost, shared with the [`Recorder`].
+    losses: LossLog,
+    /// Where the current piece is complete on disk (what a failed write cuts it back to).
+    durable: Durable,
+    /// Log time of the last message handed to the writer.
+    last_log_ns: u64,
+    /// The episode being written.
+    episode: u64,
+    /// Every attachment so far (models), for the pieces after the first.
     attachments: Vec<(String, String, Vec<u8>)>,
     channels: HashMap<&'static str, u16>,
     sequence: u32,
@@ -235,6 +184,11 @@ impl Encoder {
             piece: 0,
             steps_before_piece: 0,
             split_due: false,
+            lost: false,
+            losses: Default::default(),
+            durable: Durable::default(),
+            last_log_ns: 0,
+            episode: 0,
             attachments: Vec::new(),
             channels: HashMap::new(),
             sequence: 0,
@@ -244,14 +198,15 @@ impl Encoder {
             steps_in_episode: 0,
             geometry,
         };
-        recorder.open_piece(None)?;
+        recorder.open_piece(0, None)?;
         Ok(recorder)
     }
 
-    /// Opens `self.path`: header, schemas, channels, the session metadata (with the piece
-    /// number and `planner`, the planner flying, when split), and the attachments so far;
-    /// deletes the pieces `keep` no longer keeps.
-    fn open_piece(&mut self, planner: Option<&str>) -> Result<(), RecordError> {
+    /// Opens `self.path` as piece `index`: header, schemas, channels, the session metadata
+    /// (with the piece number and `planner`, the planner flying, when split or resumed after a
+    /// loss), and the attachments so far; once all that is on disk, deletes the pieces `keep`
+    /// no longer keeps.
+    fn open_piece(&mut self, index: usize, planner: Option<&str>) -> Result<(), RecordError> {
         let path = self.path.clone();
         let p = path.display().to_string();
         let io = |source| RecordError::Io {
@@ -289,8 +244,18 @@ impl Encoder {
             self.channels.insert(topic.name, id);
         }
         let mut metadata = self.info.to_metadata();
-        if self.split.splits() {
-            metadata.insert("piece".into(), self.piece.to_string());
+        if self.lost {
+            let from = self
+                .losses
+                .lock()
+                .ok()
+                .and_then(|l| l.last().map(|l| l.from_episode));
+            if let Some(episode) = from {
+                metadata.insert(LOST_FROM_EPISODE.into(), episode.to_string());
+            }
+        }
+        if self.split.splits() || index > 0 {
+            metadata.insert("piece".into(), index.to_string());
             if let Some(name) = planner {
                 metadata.insert(SELECTED_PLANNER.into(), name.to_string());
             }
@@ -302,36 +267,108 @@ impl Encoder {
             })
             .map_err(mc)?;
         self.writer = Some(writer);
-        self.steps_before_piece = self.steps_before_episode;
+        self.durable = Durable::default();
         // Every later piece carries the models the session has so far, for `replay --replan`.
-        for (name, media, data) in std::mem::take(&mut self.attachments) {
-            self.attach(&name, &media, &data)?;
+        for (name, media, data) in self.attachments.clone() {
+            self.write_attachment(&name, &media, &data)?;
         }
+        // The header, schemas, channels and metadata are on disk before the first step.
+        self.flush()?;
+        self.steps_before_piece = self.steps_before_episode;
         if let Ok(mut pieces) = self.pieces.lock() {
             pieces.push(path);
             if let Some(keep) = self.split.keep {
                 while pieces.len() > keep {
                     let old = pieces.remove(0);
-                    // A piece already moved away (copied off and deleted) is no error.
-                    match std::fs::remove_file(&old) {
-                        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                            return Err(RecordError::Io {
-                                path: old.display().to_string(),
-                                source: e,
-                            })
-                        }
-                        _ => {}
+                    // A piece already moved away (copied off and deleted) is no error; one
+                    // that cannot be deleted stays listed (and on disk), and recording goes on.
+                    if std::fs::remove_file(&old)
+                        .is_err_and(|e| e.kind() != std::io::ErrorKind::NotFound)
+                    {
+                        pieces.insert(0, old);
+                        break;
                     }
                 }
             }
         }
-        // The header, schemas, channels and metadata are on disk before the first step.
-        self.flush()
+        Ok(())
+    }
+
+    /// A write failed (a full disk, an I/O error): the piece is cut back to its last complete
+    /// chunk and closed there, the loss is noted, and nothing more is written until an
+    /// episode's start can open a new piece. The flight goes on.
+    fn stop_piece(&mut self, error: RecordError) {
+        let reason = error.cause();
+        // The failed writer may still try to finish; what it writes is cut below.
+        drop(self.writer.take());
+        let from_s = self.durable.log_ns as f64 * 1e-9;
+        let note = [
+            ("reason", reason.clone()),
+            ("kept_until_s", format!("{from_s:.3}")),
+            ("episode", self.episode.to_string()),
+        ];
+        close_at(&self.path, self.durable, &note);
+        self.lost = true;
+        self.split_due = false;
+        if let Ok(mut losses) = self.losses.lock() {
+            losses.push(RecordingLoss {
+                file: self.path.clone(),
+                reason,
+                from_s,
+                from_episode: self.episode,
+                resumed_in: None,
+                to_s: None,
+                to_episode: None,
+            });
+        }
+    }
+
+    /// At an episode's start: opens the next piece where one is due (a split, or a loss to
+    /// resume after). A piece that cannot be opened is removed and tried again at the next
+    /// episode.
+    fn open_next_piece(&mut self, planner: Option<&str>) {
+        if !self.split_due && !self.lost {
+            return;
+        }
+        let tried = piece_path(&self.base_path, self.piece + 1);
+        let previous = std::mem::replace(&mut self.path, tried.clone());
+        match self.open_piece(self.piece + 1, planner) {
+            Ok(()) => {
+                self.piece += 1;
+                self.split_due = false;
+                if std::mem::take(&mut self.lost) {
+                    let to_s = self.log_time_ns(0) as f64 * 1e-9;
+                    if let Some(loss) = self.losses.lock().ok().as_mut().and_then(|l| l.last_mut())
+                    {
+                        loss.resumed_in = Some(tried);
+                        loss.to_s = Some(to_s);
+                        loss.to_episode = Some(self.episode);
+                    }
+                }
+            }
+            Err(e) => {
+                drop(self.writer.take());
+                let _ = std::fs::remove_file(&tried);
+                if !self.lost {
+                    // The split's new piece is the first write that failed.
+                    self.durable = Durable {
+                        len: 0,
+                        log_ns: self.log_time_ns(0),
+                    };
+                    self.path = tried;
+                    self.stop_piece(e);
+                }
+                self.path = previous;
+            }
+        }
     }
 
     /// At an episode's end: closes the piece if it has reached a limit of the split policy
     /// (the next episode's start opens the next one); an unsplit recording has no limits.
     fn split_if_due(&mut self) -> Result<(), RecordError> {
+        if self.writer.is_none() {
+            return Ok(());
+        }
         let span_s = (self.steps_before_episode - self.steps_before_piece) as f64
             * self.control_dt_ns as f64
             * 1e-9;
@@ -380,6 +417,7 @@ impl Encoder {
             None => return Ok(()),
         };
         result.map_err(|e| self.mcap_err(e))?;
+        self.last_log_ns = log_time_ns;
         if self.last_flush.elapsed() >= Duration::from_secs(1) {
             self.flush()?;
         }
@@ -400,7 +438,17 @@ impl Encoder {
             Some(w) => w.flush(),
             None => return Ok(()),
         };
-        result.map_err(|e| self.mcap_err(e))
+        result.map_err(|e| self.mcap_err(e))?;
+        // Everything handed over so far is in the file: a later failure cuts back to here.
+        let len = std::fs::metadata(&self.path).map_err(|source| RecordError::Io {
+            path: self.path.display().to_string(),
+            source,
+        })?;
+        self.durable = Durable {
+            len: len.len(),
+            log_ns: self.last_log_ns,
+        };
+        Ok(())
     }
 
     /// Records the start of an episode.
@@ -410,12 +458,8 @@ impl Encoder {
         state: &TeamState,
         planner: Option<&str>,
     ) -> Result<(), RecordError> {
-        if self.split_due {
-            self.split_due = false;
-            self.piece += 1;
-            self.path = piece_path(&self.base_path, self.piece);
-            self.open_piece(planner)?;
-        }
+        self.episode = msg.episode;
+        self.open_next_piece(planner);
         self.steps_in_episode = 0;
         self.episode_seed = msg.seed;
         let t = self.log_time_ns(0);
@@ -499,12 +543,20 @@ impl Encoder {
 
     /// Stores a file (a learned model's weights) as an attachment.
     fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> Result<(), RecordError> {
-        if self.split.splits() {
-            // A later attachment of the same name replaces the earlier one (as replay reads it).
-            self.attachments.retain(|(n, _, _)| n != name);
-            self.attachments
-                .push((name.to_string(), media_type.to_string(), data.to_vec()));
-        }
+        // Kept for the pieces to come (a split, a resumption): a later attachment of the same
+        // name replaces the earlier one (as replay reads it).
+        self.attachments.retain(|(n, _, _)| n != name);
+        self.attachments
+            .push((name.to_string(), media_type.to_string(), data.to_vec()));
+        self.write_attachment(name, media_type, data)
+    }
+
+    fn write_attachment(
+        &mut self,
+        name: &str,
+        media_type: &str,
+        data: &[u8],
+    ) -> Result<(), RecordError> {
         let t = self.log_time_ns(self.steps_in_episode);
         let attachment = mcap::Attachment {
             log_time: t,
@@ -555,6 +607,15 @@ impl Drop for Encoder {
     }
 }
 
+/// What a finished recording wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recorded {
+    /// The files, oldest first: the recording, or the pieces kept.
+    pub files: Vec<PathBuf>,
+    /// The spans a failing disk lost (empty: none).
+    pub losses: Vec<RecordingLoss>,
+}
+
 /// What the recorder's thread is asked to do.
 enum Event {
     EpisodeStart(Box<(EpisodeEventMsg, TeamState, Option<String>)>),
@@ -565,14 +626,17 @@ enum Event {
 }
 
 /// Writes one session to an MCAP file. The flight only hands each step over: the recorder's
-/// own thread encodes, compresses and writes the messages, so recording costs the flight little. A write error is reported by the next call, and by [`Recorder::finish`];
-/// dropping the recorder (a panic, an early return) still finishes the file.
+/// own thread encodes, compresses and writes the messages, so recording costs the flight little.
+/// A write that fails (a full disk) closes the piece at its last complete chunk and the
+/// recording resumes in a new piece when it can ([`Recorder::losses`]); dropping the recorder
+/// (a panic, an early return) still finishes the file.
 pub struct Recorder {
-    events: Option<std::sync::mpsc::Sender<Vec<Event>>>,
+    events: Option<std::sync::mpsc::SyncSender<Vec<Event>>>,
     handle: Option<std::thread::JoinHandle<Result<(), RecordError>>>,
-    failed: std::sync::Arc<std::sync::Mutex<Option<String>>>,
     /// The files written so far (one, or the pieces of a split recording still kept).
     pieces: std::sync::Arc<std::sync::Mutex<Vec<PathBuf>>>,
+    /// The spans a failing disk lost (the flight goes on; see [`RecordingLoss`]).
+    losses: LossLog,
     /// Events not yet handed over (one wake-up of the thread per batch), and when the last went.
     pending: Vec<Event>,
     pending_since: Instant,
@@ -599,14 +663,14 @@ impl Recorder {
     ) -> Result<Recorder, RecordError> {
         let mut encoder = Encoder::create(path, scenario, info, split)?;
         let pieces = encoder.pieces.clone();
+        let losses = encoder.losses.clone();
         let first = encoder.path.clone();
-        let (events, queue) = std::sync::mpsc::channel::<Vec<Event>>();
-        let failed = std::sync::Arc::new(std::sync::Mutex::new(None::<String>));
-        let report = failed.clone();
+        // Bounded: where the disk cannot keep up with a flight flat out, the flight waits for
+        // it (up to 64 batches of 32 steps ahead) instead of the queue growing without end.
+        let (events, queue) = std::sync::mpsc::sync_channel::<Vec<Event>>(64);
         let handle = std::thread::Builder::new()
             .name("skyhaul-recorder".into())
             .spawn(move || {
-                let mut result = Ok(());
                 loop {
                     // Idle (a paused session): flush once a second all the same.
                     let batch = match queue.recv_timeout(Duration::from_secs(1)) {
@@ -614,9 +678,6 @@ impl Recorder {
                         Err(std::sync::mpsc::RecvTimeoutError::Timeout) => vec![Event::Flush],
                         Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
                     };
-                    if result.is_err() {
-                        continue;
-                    }
                     for event in batch {
                         let done = match event {
                             Event::EpisodeStart(start) => {
@@ -629,17 +690,16 @@ impl Recorder {
                             }
                             Event::Flush => encoder.flush(),
                         };
+                        // A full disk or an I/O error loses a span, not the session.
                         if let Err(e) = done {
-                            if let Ok(mut f) = report.lock() {
-                                *f = Some(e.to_string());
-                            }
-                            result = Err(e);
-                            break;
+                            encoder.stop_piece(e);
                         }
                     }
                 }
-                result?;
-                encoder.finish_in_place()
+                if let Err(e) = encoder.finish_in_place() {
+                    encoder.stop_piece(e);
+                }
+                Ok(())
             })
             .map_err(|source| RecordError::Io {
                 path: path.display().to_string(),
@@ -648,8 +708,8 @@ impl Recorder {
         Ok(Recorder {
             events: Some(events),
             handle: Some(handle),
-            failed,
             pieces,
+            losses,
             pending: Vec::new(),
             pending_since: Instant::now(),
             path: first,
@@ -666,6 +726,11 @@ impl Recorder {
         self.pieces.lock().map(|p| p.clone()).unwrap_or_default()
     }
 
+    /// What a failing disk has lost so far, oldest first (empty: nothing).
+    pub fn losses(&self) -> Vec<RecordingLoss> {
+        self.losses.lock().map(|l| l.clone()).unwrap_or_default()
+    }
+
     fn stopped(&self, why: String) -> RecordError {
         RecordError::Io {
             path: self.path.display().to_string(),
@@ -675,10 +740,6 @@ impl Recorder {
 
     /// Queues an event; hands the queue over when it is long, 0.1 s old, or `now`.
     fn push(&mut self, event: Event, now: bool) -> Result<(), RecordError> {
-        let failed = self.failed.lock().ok().and_then(|f| f.clone());
-        if let Some(why) = failed {
-            return Err(self.stopped(why));
-        }
         self.pending.push(event);
         if now
             || self.pending.len() >= 32
@@ -757,10 +818,13 @@ impl Recorder {
     }
 
     /// Writes the summary and footer and closes the file; returns the files written (the
-    /// recording, or the pieces kept, oldest first).
-    pub fn finish(mut self) -> Result<Vec<PathBuf>, RecordError> {
+    /// recording, or the pieces kept, oldest first) and what a failing disk lost.
+    pub fn finish(mut self) -> Result<Recorded, RecordError> {
         self.finish_in_place()?;
-        Ok(self.pieces())
+        Ok(Recorded {
+            files: self.pieces(),
+            losses: self.losses(),
+        })
     }
 
     fn finish_in_place(&mut self) -> Result<(), RecordError> {
@@ -780,36 +844,5 @@ impl Drop for Recorder {
     fn drop(&mut self) {
         // Panics and early returns still leave a finished, readable file.
         let _ = self.finish_in_place();
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn pieces_are_named_after_the_recording_in_order() {
-        let p = Path::new("recordings/run.mcap");
-        assert_eq!(piece_path(p, 0), Path::new("recordings/run-000.mcap"));
-        assert_eq!(piece_path(p, 12), Path::new("recordings/run-012.mcap"));
-        assert_eq!(piece_path(Path::new("x"), 1), Path::new("x-001.mcap"));
-    }
-
-    #[test]
-    fn split_flags_become_a_policy_and_zero_turns_a_limit_off() {
-        let p = SplitPolicy::from_flags(Some(0.0), Some(2.5), Some(3)).unwrap();
-        assert_eq!(
-            p,
-            SplitPolicy {
-                every_s: None,
-                every_bytes: Some(2_500_000),
-                keep: Some(3),
-            }
-        );
-        assert!(!SplitPolicy::from_flags(Some(0.0), None, None)
-            .unwrap()
-            .splits());
-        assert!(SplitPolicy::from_flags(Some(f64::NAN), None, None).is_err());
-        assert!(SplitPolicy::from_flags(None, None, Some(2)).is_err());
     }
 }

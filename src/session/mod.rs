@@ -121,6 +121,14 @@ impl Session {
         self.recorder.as_ref().map(|r| r.path().to_path_buf())
     }
 
+    /// What a failing disk has lost of the recording so far (empty: nothing, or no recording).
+    pub fn recording_losses(&self) -> Vec<crate::record::RecordingLoss> {
+        self.recorder
+            .as_ref()
+            .map(|r| r.losses())
+            .unwrap_or_default()
+    }
+
     /// Adds an MPC planner under `name` (a model learned in the session) and attaches its
     /// model and settings to the recording, so that replay can fly it too. An
     /// `OperatorInput::Model` input chooses it.
@@ -274,8 +282,9 @@ impl Session {
     }
 
     /// Ends the current episode (interrupted if it was still flying), finishes the recording
-    /// and closes the bus. Returns the files recorded (one, or the pieces kept).
-    pub fn finish(mut self, why: &str) -> Result<Option<Vec<PathBuf>>, SessionError> {
+    /// and closes the bus. Returns what was recorded: the files (one, or the pieces kept) and
+    /// what a failing disk lost.
+    pub fn finish(mut self, why: &str) -> Result<Option<crate::record::Recorded>, SessionError> {
         self.runner.interrupt(why);
         self.end_episode()?;
         let path = match self.recorder.take() {

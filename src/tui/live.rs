@@ -100,7 +100,7 @@ pub fn simulation_loop(
     opts: LiveOptions,
     dashboard: Arc<Mutex<Dashboard>>,
     commands: Receiver<SimCommand>,
-) -> Result<Option<Vec<PathBuf>>, super::TuiError> {
+) -> Result<Option<crate::record::Recorded>, super::TuiError> {
     let s = &opts.scenario;
     let planner: Option<Box<dyn Controller>> = match &opts.mpc {
         Ok(m) => {
@@ -201,6 +201,8 @@ pub fn simulation_loop(
     let mut trainer: Option<super::learning::Trainer> = None;
     let mut learned = 0usize;
     let mut mpc_available = opts.mpc.is_ok();
+    // What a failing disk lost, as shown so far.
+    let mut losses_shown = Vec::new();
 
     while !quit {
         loop {
@@ -345,6 +347,18 @@ pub fn simulation_loop(
                 realtime_factor = (sim_elapsed - rtf_window.1) / window;
                 rtf_window = (Instant::now(), sim_elapsed);
             }
+            if report.step.is_multiple_of(20) {
+                let losses = session.recording_losses();
+                if losses != losses_shown {
+                    let last = losses.last().expect("losses only grow");
+                    message = last.describe();
+                    dashboard.lock().expect("dashboard lock").recording = match last.resumed_in {
+                        Some(_) => format!("{recording_label} · {} lost span(s)", losses.len()),
+                        None => format!("{recording_label} · STOPPED: {}", last.reason),
+                    };
+                    losses_shown = losses;
+                }
+            }
             let mut d = dashboard.lock().expect("dashboard lock");
             d.push_report(&report, session.runner().sim().cable_geometry());
             d.planning_ms = planning_ms;
@@ -368,7 +382,16 @@ pub fn simulation_loop(
                     summary.final_payload_error_m
                 );
             }
+            let forgotten_before = flown.forgotten;
             flown.end_episode();
+            if forgotten_before == 0 && flown.forgotten > 0 {
+                // The learning buffer is full: from now on its oldest rows make room.
+                message = format!(
+                    "{message} · learning buffer full: l keeps the latest {:.0} s ({} rows), older flight is let go",
+                    opts.learning.window_s,
+                    flown.rows()
+                );
+            }
             session.next_episode()?;
             axes.centre();
             pending.clear();
@@ -498,11 +521,11 @@ fn start_learning(
 /// recording is finished before the process ends.
 struct SimulationGuard {
     commands: Sender<SimCommand>,
-    handle: Option<JoinHandle<Result<Option<Vec<PathBuf>>, super::TuiError>>>,
+    handle: Option<JoinHandle<Result<Option<crate::record::Recorded>, super::TuiError>>>,
 }
 
 impl SimulationGuard {
-    fn stop(&mut self) -> Result<Option<Vec<PathBuf>>, super::TuiError> {
+    fn stop(&mut self) -> Result<Option<crate::record::Recorded>, super::TuiError> {
         let _ = self.commands.send(SimCommand::Quit);
         match self.handle.take() {
             Some(h) => match h.join() {
@@ -531,7 +554,7 @@ pub struct SimulationThread {
     /// Set when the thread has finished (its recording is closed).
     pub finished: Arc<AtomicBool>,
     /// The thread; it returns the recording's path.
-    pub handle: JoinHandle<Result<Option<Vec<PathBuf>>, super::TuiError>>,
+    pub handle: JoinHandle<Result<Option<crate::record::Recorded>, super::TuiError>>,
 }
 
 /// Starts [`simulation_loop`] in its own thread, with a dashboard showing the first episode.
@@ -567,7 +590,7 @@ pub fn spawn_simulation(opts: LiveOptions) -> Result<SimulationThread, super::Tu
 pub fn run_live(
     opts: LiveOptions,
     interrupted: &'static AtomicBool,
-) -> Result<Option<Vec<PathBuf>>, super::TuiError> {
+) -> Result<Option<crate::record::Recorded>, super::TuiError> {
     let SimulationThread {
         dashboard,
         commands: tx,

@@ -11,6 +11,7 @@ pub mod keys;
 pub mod learning;
 pub mod live;
 pub mod replay;
+pub mod soak_bench;
 pub mod training_bench;
 
 pub use dashboard::Dashboard;

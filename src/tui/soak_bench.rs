@@ -1,0 +1,282 @@
+//! `skyhaul bench --soak`: hours of simulated time in the dashboard's simulation thread (no
+//! terminal) at its top speed, recording in hourly pieces and publishing on loopback to two
+//! subscribers — one live, counting every event, one that stopped reading (a `skyhaul attach`
+//! process frozen with SIGSTOP). Measures what a long session must keep steady: resident
+//! memory, the real-time factor, every event reaching the live subscriber, and every piece
+//! replaying bit for bit.
+
+use super::learning::LiveLearning;
+use super::live::{LiveOptions, SimCommand, SimulationThread, SPEEDS};
+use crate::scenario::Scenario;
+use serde::Serialize;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// One simulated hour of the soak.
+#[derive(Debug, Clone, Serialize)]
+pub struct SoakHour {
+    /// The hour (1: the first).
+    pub hour: usize,
+    /// Resident memory of the process at the hour's end, MB.
+    pub rss_mb: f64,
+    /// Simulated over wall time during the hour.
+    pub realtime_factor: f64,
+}
+
+/// What a soak measured (`skyhaul bench --soak`).
+#[derive(Debug, Clone, Serialize)]
+pub struct SoakResult {
+    /// Simulated hours flown.
+    pub hours: f64,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// Per simulated hour.
+    pub per_hour: Vec<SoakHour>,
+    /// Resident memory at the end over the memory after the first hour (≤ 1.10 holds).
+    pub rss_end_over_first_hour: f64,
+    /// Real-time factor of the last hour over the first's (within 0.90–1.10 holds).
+    pub rtf_last_over_first_hour: f64,
+    /// Episode start and end events the recording holds.
+    pub events_recorded: u64,
+    /// Of them, received by the live subscriber.
+    pub events_received: u64,
+    /// State samples the live subscriber received.
+    pub states_received: u64,
+    /// The bus's own count: samples put, dropped because its sender fell behind, events put.
+    pub bus: crate::bus::BusTraffic,
+    /// Each piece, with what its replay found.
+    pub pieces: Vec<SoakPiece>,
+    /// Whether the stalled subscriber was still frozen at the end (it never read again).
+    pub stalled_subscriber_frozen: bool,
+    /// Everything the soak must show held.
+    pub passed: bool,
+}
+
+/// A piece of the soak's recording, replayed.
+#[derive(Debug, Clone, Serialize)]
+pub struct SoakPiece {
+    /// The file.
+    pub file: String,
+    /// Its size, bytes.
+    pub bytes: u64,
+    /// Episodes and steps replayed.
+    pub episodes: u64,
+    /// Control steps compared.
+    pub steps: u64,
+    /// Whether every step replayed bit for bit (and the file was undamaged).
+    pub verified: bool,
+}
+
+fn rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// A `skyhaul attach` subscriber in its own process, frozen (SIGSTOP) once it has received
+/// its first message: it holds its connection open and never reads again.
+struct StalledSubscriber(std::process::Child);
+
+impl StalledSubscriber {
+    fn start(endpoint: &str, id: &str) -> std::io::Result<StalledSubscriber> {
+        use std::io::BufRead;
+        let mut child = std::process::Command::new(std::env::current_exe()?)
+            .args(["attach", "--json", "--connect", endpoint, "--session", id])
+            .args(["--wait", "30"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()?;
+        let mut line = String::new();
+        let stdout = child.stdout.as_mut().expect("piped");
+        std::io::BufReader::new(stdout).read_line(&mut line)?;
+        let pid = child.id().to_string();
+        std::process::Command::new("kill")
+            .args(["-STOP", &pid])
+            .status()?;
+        Ok(StalledSubscriber(child))
+    }
+
+    /// Whether it is still there and frozen (state `T` in /proc).
+    fn frozen(&self) -> bool {
+        std::fs::read_to_string(format!("/proc/{}/stat", self.0.id()))
+            .ok()
+            .and_then(|s| {
+                s.rsplit(')')
+                    .next()
+                    .map(|r| r.trim_start().starts_with('T'))
+            })
+            .unwrap_or(false)
+    }
+}
+
+impl Drop for StalledSubscriber {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Flies `hours` simulated hours in the dashboard's loop at its top speed (PID mode),
+/// recording into `dir` split as the dashboard splits (`split`), learning as it learns
+/// (`learning`: its window bounds what `l` keeps), with a live and a stalled subscriber.
+pub fn bench_soak(
+    s: &Scenario,
+    hours: f64,
+    dir: &std::path::Path,
+    split: crate::record::SplitPolicy,
+    learning: LiveLearning,
+) -> anyhow::Result<SoakResult> {
+    use crate::bus::{open_session, Bus, BusOptions};
+    use zenoh::Wait;
+    std::fs::create_dir_all(dir)?;
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let bus = Arc::new(Bus::open(
+        &BusOptions {
+            listen: vec![endpoint.clone()],
+            ..BusOptions::default()
+        },
+        "soak",
+        s,
+    )?);
+    // The live subscriber: counts every event and state sample.
+    let client = open_session(&BusOptions {
+        listen: vec![],
+        connect: vec![endpoint.clone()],
+        ..BusOptions::default()
+    })?;
+    let (events, states) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+    let (e, st) = (events.clone(), states.clone());
+    let _live = client
+        .declare_subscriber("skyhaul/soak/*")
+        .callback(move |sample| match sample.key_expr().as_str() {
+            "skyhaul/soak/event" => {
+                let bytes = sample.payload().to_bytes();
+                let kind = serde_json::from_slice::<serde_json::Value>(&bytes)
+                    .ok()
+                    .and_then(|v| v["event"].as_str().map(str::to_string));
+                if matches!(kind.as_deref(), Some("start" | "end")) {
+                    e.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+            "skyhaul/soak/state" => {
+                st.fetch_add(1, Ordering::Relaxed);
+            }
+            _ => {}
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("live subscriber: {e}"))?;
+    let record = dir.join("soak.mcap");
+    let opts = LiveOptions {
+        scenario: s.clone(),
+        seed: 1,
+        record: Some(record.clone()),
+        split,
+        mode: crate::control::Mode::Pid,
+        command_line: "skyhaul bench --soak".into(),
+        speed: SPEEDS.len() - 1,
+        bus: Some(bus.clone()),
+        mpc: Err("the soak flies PID".into()),
+        learning: LiveLearning {
+            models_prefix: dir.join("soak"),
+            ..learning
+        },
+        script: None,
+    };
+    // The stalled subscriber joins as soon as the session is on the bus.
+    let SimulationThread {
+        dashboard,
+        commands,
+        handle,
+        ..
+    } = super::live::spawn_simulation(opts)?;
+    let stalled = StalledSubscriber::start(&endpoint, "soak")?;
+    let now = || dashboard.lock().expect("dashboard lock").session_time_s;
+    let started = Instant::now();
+    let mut per_hour = Vec::new();
+    let mut hour_start = (Instant::now(), now());
+    while now() < hours * 3600.0 && !handle.is_finished() {
+        std::thread::sleep(Duration::from_millis(200));
+        let t = now();
+        if t >= (per_hour.len() + 1) as f64 * 3600.0 {
+            let wall = hour_start.0.elapsed().as_secs_f64();
+            per_hour.push(SoakHour {
+                hour: per_hour.len() + 1,
+                rss_mb: rss_mb(),
+                realtime_factor: (t - hour_start.1) / wall.max(1e-9),
+            });
+            hour_start = (Instant::now(), t);
+        }
+    }
+    let flown_s = now();
+    let _ = commands.send(SimCommand::Quit);
+    let recorded = handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("the simulation thread panicked"))??
+        .ok_or_else(|| anyhow::anyhow!("the soak recorded nothing"))?;
+    let wall_s = started.elapsed().as_secs_f64();
+    let stalled_subscriber_frozen = stalled.frozen();
+    let traffic = bus.traffic();
+    // Let the live subscriber receive the last events before counting.
+    std::thread::sleep(Duration::from_millis(500));
+    drop(stalled);
+    let mut pieces = Vec::new();
+    let mut events_recorded = 0;
+    for file in &recorded.files {
+        let rec = crate::record::Recording::read(file)?;
+        let name = file.display().to_string();
+        events_recorded += crate::record::inspect(&rec)
+            .episodes
+            .iter()
+            .map(|e| if e.complete { 2 } else { 1 })
+            .sum::<u64>();
+        let outcome = crate::session::replay::replay(&rec, &name, false)?;
+        pieces.push(SoakPiece {
+            file: name,
+            bytes: rec.size_bytes,
+            episodes: outcome.episodes,
+            steps: outcome.steps,
+            verified: outcome.first_difference.is_none() && rec.damage.is_none(),
+        });
+    }
+    let events_received = events.load(Ordering::Relaxed);
+    let first = per_hour.first();
+    let last = per_hour.last();
+    let rss_end_over_first_hour = match (first, last) {
+        (Some(a), Some(b)) => b.rss_mb / a.rss_mb,
+        _ => f64::NAN,
+    };
+    let rtf_last_over_first_hour = match (first, last) {
+        (Some(a), Some(b)) => b.realtime_factor / a.realtime_factor,
+        _ => f64::NAN,
+    };
+    let passed = rss_end_over_first_hour <= 1.10
+        && (0.90..=1.10).contains(&rtf_last_over_first_hour)
+        && events_received == events_recorded
+        && !pieces.is_empty()
+        && pieces.iter().all(|p| p.verified)
+        && recorded.losses.is_empty();
+    Ok(SoakResult {
+        hours: flown_s / 3600.0,
+        wall_s,
+        per_hour,
+        rss_end_over_first_hour,
+        rtf_last_over_first_hour,
+        events_recorded,
+        events_received,
+        states_received: states.load(Ordering::Relaxed),
+        bus: traffic,
+        pieces,
+        stalled_subscriber_frozen,
+        passed,
+    })
+}
