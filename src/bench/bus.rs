@@ -55,8 +55,10 @@ pub fn bench_bus(
         .local_addr()?
         .port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
+    // Every step published, flat out too (no `--publish-max-rate`): the worst case.
     let publisher_opts = BusOptions {
         listen: vec![endpoint.clone()],
+        max_rate_hz: None,
         ..BusOptions::default()
     };
     let bus = Bus::open(&publisher_opts, "bench", base)?;

@@ -28,6 +28,9 @@ use zenoh::{Session, Wait};
 pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
 /// The default endpoint `attach` connects to.
 pub const DEFAULT_CONNECT: &str = DEFAULT_LISTEN;
+/// Steps' samples published per second of wall time at most, by default: every step at 16x
+/// real time (320 per second) passes; a flight flown flat out is thinned to this.
+pub const DEFAULT_MAX_RATE_HZ: f64 = 400.0;
 /// Key prefix of every skyhaul key.
 pub const PREFIX: &str = "skyhaul";
 
@@ -44,6 +47,8 @@ pub struct BusOptions {
     pub accept_remote_commands: bool,
     /// Publish every this many control steps (1: every step).
     pub publish_every: u64,
+    /// At most this many steps' samples per second of wall time (`None`: no limit).
+    pub max_rate_hz: Option<f64>,
     /// Allow listening beyond this machine without TLS (`--insecure`).
     pub insecure: bool,
 }
@@ -56,6 +61,7 @@ impl Default for BusOptions {
             config_file: None,
             accept_remote_commands: false,
             publish_every: 1,
+            max_rate_hz: Some(DEFAULT_MAX_RATE_HZ),
             insecure: false,
         }
     }
@@ -78,6 +84,37 @@ pub enum BusError {
     /// Declaring a publisher, token or queryable failed.
     #[error("zenoh: {0}")]
     Declare(String),
+}
+
+/// Steps the rate limit lets through at once (a burst after a pause).
+const BURST_STEPS: f64 = 20.0;
+
+/// A token bucket: `rate` admissions per second, up to [`BURST_STEPS`] at once.
+#[derive(Debug, Clone, Copy)]
+struct TokenBucket {
+    tokens: f64,
+    last: std::time::Instant,
+}
+
+impl TokenBucket {
+    fn full(now: std::time::Instant) -> TokenBucket {
+        TokenBucket {
+            tokens: BURST_STEPS,
+            last: now,
+        }
+    }
+
+    /// Whether one more is admitted at `now`.
+    fn admit(&mut self, rate: f64, now: std::time::Instant) -> bool {
+        let elapsed = now.saturating_duration_since(self.last).as_secs_f64();
+        self.tokens = (self.tokens + elapsed * rate).min(BURST_STEPS);
+        self.last = now;
+        let admitted = self.tokens >= 1.0;
+        if admitted {
+            self.tokens -= 1.0;
+        }
+        admitted
+    }
 }
 
 /// Builds a Zenoh configuration: the file (if any) for everything but the endpoints, then peer
@@ -189,6 +226,8 @@ pub fn default_session_id(scenario: &str) -> String {
 /// What a session's bus has sent and let go (see [`Bus::traffic`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct BusTraffic {
+    /// Steps whose samples were not published: over `--publish-max-rate`.
+    pub steps_thinned: u64,
     /// State, action, reward and metrics samples put on the bus.
     pub samples_sent: u64,
     /// Samples let go because the sender fell behind the flight.
@@ -274,6 +313,10 @@ pub struct Bus {
     commands: Subscriber<FifoChannelHandler<Sample>>,
     accept_remote_commands: bool,
     publish_every: u64,
+    /// The limit on samples per second of wall time, and its bucket.
+    max_rate_hz: Option<f64>,
+    bucket: Mutex<TokenBucket>,
+    thinned: std::sync::atomic::AtomicU64,
     bounds: ([f32; 3], [f32; 3]),
     endpoint: String,
 }
@@ -385,6 +428,9 @@ impl Bus {
             commands,
             accept_remote_commands: opts.accept_remote_commands,
             publish_every: opts.publish_every.max(1),
+            max_rate_hz: opts.max_rate_hz,
+            bucket: Mutex::new(TokenBucket::full(std::time::Instant::now())),
+            thinned: Default::default(),
             bounds,
             endpoint,
         })
@@ -407,26 +453,40 @@ impl Bus {
     /// Publishes one control step (every `publish_every` steps). Only queues: a slow
     /// subscriber never holds the flight.
     pub fn publish_step(&self, episode: u64, r: &StepReport) {
-        if !r.step.is_multiple_of(self.publish_every) {
+        if !r.step.is_multiple_of(self.publish_every) || !self.within_rate() {
             return;
         }
         let state = Self::json(&StateMsg::new(episode, r.step, r.time_s, &r.state));
         if let Ok(mut l) = self.latest.lock() {
             *l = Some(state.clone());
         }
-        self.samples.send(0, state);
-        self.samples
-            .send(1, Self::json(&ActionMsg::of_report(episode, r)));
-        self.samples
-            .send(2, Self::json(&RewardMsg::new(episode, r)));
-        self.samples
-            .send(3, Self::json(&MetricsMsg::new(episode, r)));
+        self.samples.send_all([
+            (0, state),
+            (1, Self::json(&ActionMsg::of_report(episode, r))),
+            (2, Self::json(&RewardMsg::new(episode, r))),
+            (3, Self::json(&MetricsMsg::new(episode, r))),
+        ]);
+    }
+
+    /// Whether this step's samples fit the rate limit (outside the simulation: the wall clock
+    /// only decides what the bus sends, never what is flown or recorded).
+    fn within_rate(&self) -> bool {
+        let admitted = match (self.max_rate_hz, self.bucket.lock()) {
+            (Some(rate), Ok(mut bucket)) => bucket.admit(rate, std::time::Instant::now()),
+            _ => true,
+        };
+        if !admitted {
+            self.thinned
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+        admitted
     }
 
     /// What the bus let go so far: samples dropped because the sender fell behind, and
     /// messages sent (samples, events).
     pub fn traffic(&self) -> BusTraffic {
         BusTraffic {
+            steps_thinned: self.thinned.load(std::sync::atomic::Ordering::Relaxed),
             samples_sent: self.samples.sent(),
             samples_dropped: self.samples.dropped(),
             samples_queued: self.samples.queued() as u64,
@@ -475,7 +535,10 @@ impl Bus {
         out
     }
 
-    /// Puts what is queued, then closes the session (the liveliness token goes with it).
+    /// Puts what is queued, then closes the session (the liveliness token goes with it). A
+    /// subscriber that stopped reading holds neither for long: queued samples get half a
+    /// second, events two, and the session's close two more (Zenoh's own default is 10 s,
+    /// spent in full on a link that does not read).
     pub fn close(self) {
         let Bus {
             session,
@@ -483,15 +546,56 @@ impl Bus {
             mut events,
             ..
         } = self;
-        samples.close();
-        events.close();
-        let _ = session.close().wait();
+        samples.close(std::time::Duration::from_millis(500));
+        events.close(std::time::Duration::from_secs(2));
+        // Zenoh's close cannot be given a shorter timeout in its stable API: it runs on a
+        // thread of its own, waited for two seconds, and finishes there if it takes longer.
+        let (done, closed) = std::sync::mpsc::channel();
+        let closing = std::thread::Builder::new()
+            .name("skyhaul-bus-close".into())
+            .spawn(move || {
+                let _ = session.close().wait();
+                let _ = done.send(());
+            });
+        if closing.is_ok() {
+            let _ = closed.recv_timeout(std::time::Duration::from_secs(2));
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_rate_limit_admits_a_burst_then_its_rate() {
+        let t0 = std::time::Instant::now();
+        let mut bucket = TokenBucket::full(t0);
+        let burst = (0..100).filter(|_| bucket.admit(400.0, t0)).count();
+        assert_eq!(burst, BURST_STEPS as usize);
+        // One second later: 400 more at most, however many are asked for.
+        let t1 = t0 + std::time::Duration::from_secs(1);
+        let admitted = (0..1000).filter(|_| bucket.admit(400.0, t1)).count();
+        assert_eq!(
+            admitted, BURST_STEPS as usize,
+            "the bucket holds at most a burst"
+        );
+        // Steps every 2.5 ms (400/s) all pass; every 1 ms (1000/s), 40 % do.
+        let mut steady = TokenBucket::full(t0);
+        let at = |ms: f64| t0 + std::time::Duration::from_secs_f64(ms * 1e-3);
+        let paced = (1..=4000)
+            .filter(|k| steady.admit(400.0, at(*k as f64 * 2.5)))
+            .count();
+        assert_eq!(paced, 4000);
+        let mut fast = TokenBucket::full(t0);
+        let flat_out = (1..=10_000)
+            .filter(|k| fast.admit(400.0, at(*k as f64)))
+            .count();
+        assert!(
+            (4000..=4000 + BURST_STEPS as usize).contains(&flat_out),
+            "{flat_out}"
+        );
+    }
 
     #[test]
     fn only_loopback_and_unix_sockets_are_local() {

@@ -12,6 +12,7 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 use zenoh::pubsub::Publisher;
 use zenoh::Wait;
 
@@ -84,18 +85,29 @@ impl Outbox {
 
     /// Queues `bytes` for publisher `index`; never waits for the bus.
     pub fn send(&self, index: usize, bytes: Vec<u8>) {
+        self.send_all([(index, bytes)]);
+    }
+
+    /// Queues several messages at once (one wake-up of the sender).
+    pub fn send_all(&self, messages: impl IntoIterator<Item = (usize, Vec<u8>)>) {
         let Ok(mut q) = self.shared.queue.lock() else {
             return;
         };
-        if let Some(cap) = self.capacity {
-            while q.messages.len() >= cap {
-                q.messages.pop_front();
-                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+        // The sender waits only on an empty queue: wake it only then.
+        let wake = q.messages.is_empty();
+        for m in messages {
+            if let Some(cap) = self.capacity {
+                while q.messages.len() >= cap {
+                    q.messages.pop_front();
+                    self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+                }
             }
+            q.messages.push_back(m);
         }
-        q.messages.push_back((index, bytes));
         drop(q);
-        self.shared.ready.notify_one();
+        if wake {
+            self.shared.ready.notify_one();
+        }
     }
 
     /// Messages let go because the sender fell behind.
@@ -117,13 +129,21 @@ impl Outbox {
             .unwrap_or(0)
     }
 
-    /// Puts what is queued, then stops the thread.
-    pub fn close(&mut self) {
+    /// Puts what is queued, then stops the thread; waits at most `patience` for that (a put
+    /// blocked on a subscriber that stopped reading is left to fail when the session closes).
+    pub fn close(&mut self, patience: Duration) {
         if let Ok(mut q) = self.shared.queue.lock() {
             q.closed = true;
         }
         self.shared.ready.notify_one();
-        if let Some(t) = self.thread.take() {
+        let Some(t) = self.thread.take() else {
+            return;
+        };
+        let started = Instant::now();
+        while !t.is_finished() && started.elapsed() < patience {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        if t.is_finished() {
             let _ = t.join();
         }
     }
@@ -131,6 +151,6 @@ impl Outbox {
 
 impl Drop for Outbox {
     fn drop(&mut self) {
-        self.close();
+        self.close(Duration::from_secs(1));
     }
 }

@@ -362,6 +362,11 @@ pub struct ZenohArgs {
     /// Publish every this many control steps.
     #[arg(long, default_value_t = 1)]
     pub publish_every: u64,
+    /// Publish at most this many steps' samples per second of wall time (0: no limit): a flight
+    /// flown flat out thins its state stream instead of flooding its subscribers; episode
+    /// events always go. The default passes every step at 16x.
+    #[arg(long, default_value_t = crate::bus::DEFAULT_MAX_RATE_HZ)]
+    pub publish_max_rate: f64,
     /// Allow `--zenoh-listen` on an address beyond this machine without TLS (refused otherwise).
     #[arg(long)]
     pub insecure: bool,
@@ -381,6 +386,7 @@ impl ZenohArgs {
             config_file: self.config.clone(),
             accept_remote_commands: self.accept_remote_commands,
             publish_every: self.publish_every.max(1),
+            max_rate_hz: (self.publish_max_rate > 0.0).then_some(self.publish_max_rate),
             insecure: self.insecure,
         }
     }

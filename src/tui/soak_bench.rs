@@ -9,7 +9,6 @@ use super::learning::LiveLearning;
 use super::live::{LiveOptions, SimCommand, SimulationThread, SPEEDS};
 use crate::scenario::Scenario;
 use serde::Serialize;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -22,6 +21,9 @@ pub struct SoakHour {
     pub rss_mb: f64,
     /// Simulated over wall time during the hour.
     pub realtime_factor: f64,
+    /// CPU time the process spent on the hour (all its threads), s: what the session costs,
+    /// which a busy neighbour on a shared machine changes far less than the wall time.
+    pub cpu_s: f64,
 }
 
 /// What a soak measured (`skyhaul bench --soak`).
@@ -35,9 +37,14 @@ pub struct SoakResult {
     pub per_hour: Vec<SoakHour>,
     /// Resident memory at the end over the memory after the first hour (≤ 1.10 holds).
     pub rss_end_over_first_hour: f64,
-    /// Real-time factor of the last hour over the first's (within 0.90–1.10 holds).
+    /// Real-time factor of the last hour over the first's (wall clock: on a shared machine a
+    /// neighbour moves it; reported, not judged).
     pub rtf_last_over_first_hour: f64,
-    /// Episode start and end events the recording holds.
+    /// CPU time of the last hour over the first's (within 0.90–1.10 holds: the session does
+    /// not slow down as it runs).
+    pub cpu_last_over_first_hour: f64,
+    /// Episode start and end events the recording holds, from the first episode the live
+    /// subscriber saw start.
     pub events_recorded: u64,
     /// Of them, received by the live subscriber.
     pub events_received: u64,
@@ -68,6 +75,19 @@ pub struct SoakPiece {
     pub verified: bool,
 }
 
+/// CPU time of this process so far (user + system, all threads), s.
+fn cpu_s() -> f64 {
+    // /proc/self/stat: fields 14 and 15 (utime, stime) in clock ticks, after the `(comm)`.
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            let rest = s.rsplit(')').next()?.split_whitespace().collect::<Vec<_>>();
+            let ticks = rest.get(11)?.parse::<f64>().ok()? + rest.get(12)?.parse::<f64>().ok()?;
+            Some(ticks / 100.0)
+        })
+        .unwrap_or(f64::NAN)
+}
+
 fn rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
@@ -78,6 +98,64 @@ fn rss_mb() -> f64 {
                 .and_then(|kb| kb.parse::<f64>().ok())
         })
         .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// A `skyhaul attach --json` subscriber in its own process, read to the end by a thread that
+/// counts the episode events (start, end) and states it prints.
+struct LiveSubscriber {
+    child: std::process::Child,
+    reader: std::thread::JoinHandle<(u64, Option<u64>, u64)>,
+}
+
+impl LiveSubscriber {
+    fn start(endpoint: &str, id: &str) -> std::io::Result<LiveSubscriber> {
+        use std::io::BufRead;
+        let mut child = std::process::Command::new(std::env::current_exe()?)
+            .args(["attach", "--json", "--connect", endpoint, "--session", id])
+            .args(["--wait", "30"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()?;
+        let stdout = child.stdout.take().expect("piped");
+        let reader = std::thread::spawn(move || {
+            let (mut events, mut first, mut states) = (0, None, 0);
+            for line in std::io::BufReader::new(stdout).lines() {
+                let Ok(line) = line else { break };
+                let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else {
+                    continue;
+                };
+                match v["topic"].as_str() {
+                    Some("state") => states += 1,
+                    Some("event") => {
+                        let m = &v["message"];
+                        match (m["event"].as_str(), m["episode"].as_u64()) {
+                            (Some("start"), Some(e)) => {
+                                first.get_or_insert(e);
+                                events += 1;
+                            }
+                            (Some("end"), Some(e)) if first.is_some_and(|f| e >= f) => events += 1,
+                            _ => {}
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            (events, first, states)
+        });
+        Ok(LiveSubscriber { child, reader })
+    }
+
+    /// Waits (up to 10 s) for it to see the session end; returns the events it counted, the
+    /// first episode it saw start, and the states.
+    fn finish(mut self) -> (u64, Option<u64>, u64) {
+        let started = Instant::now();
+        while !self.reader.is_finished() && started.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        self.reader.join().unwrap_or((0, None, 0))
+    }
 }
 
 /// A `skyhaul attach` subscriber in its own process, frozen (SIGSTOP) once it has received
@@ -133,8 +211,7 @@ pub fn bench_soak(
     split: crate::record::SplitPolicy,
     learning: LiveLearning,
 ) -> anyhow::Result<SoakResult> {
-    use crate::bus::{open_session, Bus, BusOptions};
-    use zenoh::Wait;
+    use crate::bus::{Bus, BusOptions};
     std::fs::create_dir_all(dir)?;
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
@@ -148,33 +225,9 @@ pub fn bench_soak(
         "soak",
         s,
     )?);
-    // The live subscriber: counts every event and state sample.
-    let client = open_session(&BusOptions {
-        listen: vec![],
-        connect: vec![endpoint.clone()],
-        ..BusOptions::default()
-    })?;
-    let (events, states) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
-    let (e, st) = (events.clone(), states.clone());
-    let _live = client
-        .declare_subscriber("skyhaul/soak/*")
-        .callback(move |sample| match sample.key_expr().as_str() {
-            "skyhaul/soak/event" => {
-                let bytes = sample.payload().to_bytes();
-                let kind = serde_json::from_slice::<serde_json::Value>(&bytes)
-                    .ok()
-                    .and_then(|v| v["event"].as_str().map(str::to_string));
-                if matches!(kind.as_deref(), Some("start" | "end")) {
-                    e.fetch_add(1, Ordering::Relaxed);
-                }
-            }
-            "skyhaul/soak/state" => {
-                st.fetch_add(1, Ordering::Relaxed);
-            }
-            _ => {}
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("live subscriber: {e}"))?;
+    // The live subscriber, in its own process as subscribers are: counts every episode event
+    // (by episode) and state sample it prints.
+    let live = LiveSubscriber::start(&endpoint, "soak")?;
     let record = dir.join("soak.mcap");
     let opts = LiveOptions {
         scenario: s.clone(),
@@ -203,18 +256,20 @@ pub fn bench_soak(
     let now = || dashboard.lock().expect("dashboard lock").session_time_s;
     let started = Instant::now();
     let mut per_hour = Vec::new();
-    let mut hour_start = (Instant::now(), now());
+    let mut hour_start = (Instant::now(), now(), cpu_s());
     while now() < hours * 3600.0 && !handle.is_finished() {
         std::thread::sleep(Duration::from_millis(200));
         let t = now();
         if t >= (per_hour.len() + 1) as f64 * 3600.0 {
             let wall = hour_start.0.elapsed().as_secs_f64();
+            let cpu = cpu_s();
             per_hour.push(SoakHour {
                 hour: per_hour.len() + 1,
                 rss_mb: rss_mb(),
                 realtime_factor: (t - hour_start.1) / wall.max(1e-9),
+                cpu_s: cpu - hour_start.2,
             });
-            hour_start = (Instant::now(), t);
+            hour_start = (Instant::now(), t, cpu);
         }
     }
     let flown_s = now();
@@ -226,19 +281,18 @@ pub fn bench_soak(
     let wall_s = started.elapsed().as_secs_f64();
     let stalled_subscriber_frozen = stalled.frozen();
     let traffic = bus.traffic();
-    // Let the live subscriber receive the last events before counting.
-    std::thread::sleep(Duration::from_millis(500));
     drop(stalled);
     let mut pieces = Vec::new();
-    let mut events_recorded = 0;
+    let mut recorded_episodes: Vec<(u64, u64)> = Vec::new();
     for file in &recorded.files {
         let rec = crate::record::Recording::read(file)?;
         let name = file.display().to_string();
-        events_recorded += crate::record::inspect(&rec)
-            .episodes
-            .iter()
-            .map(|e| if e.complete { 2 } else { 1 })
-            .sum::<u64>();
+        recorded_episodes.extend(
+            crate::record::inspect(&rec)
+                .episodes
+                .iter()
+                .map(|e| (e.episode, if e.complete { 2 } else { 1 })),
+        );
         let outcome = crate::session::replay::replay(&rec, &name, false)?;
         pieces.push(SoakPiece {
             file: name,
@@ -248,7 +302,13 @@ pub fn bench_soak(
             verified: outcome.first_difference.is_none() && rec.damage.is_none(),
         });
     }
-    let events_received = events.load(Ordering::Relaxed);
+    let (events_received, first_seen, states_received) = live.finish();
+    // The live subscriber joins while episode 0 may already fly: count from the first it saw.
+    let events_recorded: u64 = recorded_episodes
+        .iter()
+        .filter(|(e, _)| first_seen.is_some_and(|f| *e >= f))
+        .map(|(_, n)| n)
+        .sum();
     let first = per_hour.first();
     let last = per_hour.last();
     let rss_end_over_first_hour = match (first, last) {
@@ -259,8 +319,12 @@ pub fn bench_soak(
         (Some(a), Some(b)) => b.realtime_factor / a.realtime_factor,
         _ => f64::NAN,
     };
+    let cpu_last_over_first_hour = match (first, last) {
+        (Some(a), Some(b)) => b.cpu_s / a.cpu_s,
+        _ => f64::NAN,
+    };
     let passed = rss_end_over_first_hour <= 1.10
-        && (0.90..=1.10).contains(&rtf_last_over_first_hour)
+        && (0.90..=1.10).contains(&cpu_last_over_first_hour)
         && events_received == events_recorded
         && !pieces.is_empty()
         && pieces.iter().all(|p| p.verified)
@@ -271,9 +335,10 @@ pub fn bench_soak(
         per_hour,
         rss_end_over_first_hour,
         rtf_last_over_first_hour,
+        cpu_last_over_first_hour,
         events_recorded,
         events_received,
-        states_received: states.load(Ordering::Relaxed),
+        states_received,
         bus: traffic,
         pieces,
         stalled_subscriber_frozen,
