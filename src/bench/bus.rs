@@ -172,34 +172,18 @@ pub fn bench_bus(
         drop(subscriber);
         let _ = session.close().wait();
     }
-    // A subscriber that stops reading: its own process, frozen.
-    let stalled = std::process::Command::new(std::env::current_exe()?)
-        .args(["attach", "--json", "--connect", &subscriber_opts.connect[0]])
-        .args(["--session", "bench", "--wait", "10"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()?;
-    let mut stalled = StalledChild(stalled);
-    // It attaches while states flow (paced), and freezes once it has printed one.
-    let warm = std::thread::scope(|scope| -> anyhow::Result<()> {
-        let child = &mut stalled.0;
-        let reader = scope.spawn(move || {
-            use std::io::BufRead;
-            let mut line = String::new();
-            let out = child.stdout.as_mut().expect("piped");
-            let _ = std::io::BufReader::new(out).read_line(&mut line);
-            line
-        });
-        while !reader.is_finished() {
+    // A subscriber that stops reading: its own process, frozen once it has printed a state
+    // (states flow, paced, while it attaches).
+    let stalled = std::thread::scope(|scope| -> anyhow::Result<_> {
+        let starting = scope
+            .spawn(|| subscribers::StalledSubscriber::start(&subscriber_opts.connect[0], "bench"));
+        while !starting.is_finished() {
             paced(16.0, 1.0)?;
         }
-        let _ = reader.join();
-        Ok(())
-    });
-    warm?;
-    std::process::Command::new("kill")
-        .args(["-STOP", &stalled.0.id().to_string()])
-        .status()?;
+        Ok(starting
+            .join()
+            .expect("the subscriber's start does not panic")?)
+    })?;
     // Long enough (about 30 MB of samples) to fill the frozen process's socket buffers.
     let stalled_seconds = sim_seconds.max(1200.0);
     let realtime_factor_stalled_subscriber = fly_for(true, stalled_seconds)?;
@@ -263,14 +247,4 @@ fn fly_paced(
         runner.summary().sim_time_s / start.elapsed().as_secs_f64(),
         steps,
     ))
-}
-
-/// A child process killed (and reaped) when dropped.
-struct StalledChild(std::process::Child);
-
-impl Drop for StalledChild {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }

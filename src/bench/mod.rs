@@ -16,6 +16,7 @@ mod peak;
 mod planning;
 mod recording;
 mod simulation;
+pub mod subscribers;
 
 pub use bus::*;
 pub use live_mpc::*;

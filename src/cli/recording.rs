@@ -97,29 +97,12 @@ impl PieceInfo {
     }
 }
 
-/// The spans lost between pieces that join after a failing disk (notes, not problems).
-pub(super) fn piece_gaps(pieces: &[PieceInfo]) -> Vec<String> {
-    pieces
-        .windows(2)
-        .filter_map(|pair| {
-            let from = pair[1].lost_from()?;
-            let resumed = pair[1].episodes.first()?;
-            Some(format!(
-                "{} resumes the recording after a loss: {} missing or cut short (the disk \
-                 failed while writing {})",
-                pair[1].path.display(),
-                crate::record::loss::episodes_label(from, resumed.saturating_sub(1).max(from)),
-                pair[0].path.display()
-            ))
-        })
-        .collect()
-}
-
 /// Whether recordings read in this order are the pieces of one session that join up: the same
 /// session, consecutive piece numbers, and each piece's first episode right after the last one's.
-/// Returns what does not hold (empty: they join, or there is one).
-pub(super) fn piece_problems(pieces: &[PieceInfo]) -> Vec<String> {
-    let mut problems = Vec::new();
+/// Returns what does not hold (empty: they join, or there is one), and the spans a failing disk
+/// lost between pieces that join across them (notes, not problems).
+pub(super) fn piece_joins(pieces: &[PieceInfo]) -> (Vec<String>, Vec<String>) {
+    let (mut problems, mut gaps) = (Vec::new(), Vec::new());
     for pair in pieces.windows(2) {
         let (a, b) = (&pair[0], &pair[1]);
         let (an, bn) = (a.path.display(), b.path.display());
@@ -143,15 +126,21 @@ pub(super) fn piece_problems(pieces: &[PieceInfo]) -> Vec<String> {
         if let (Some(last), Some(first)) = (a.episodes.last(), b.episodes.first()) {
             let lost = b
                 .lost_from()
-                .is_some_and(|from| from >= *last && from <= *first && first > last);
-            if *first != last + 1 && !lost {
+                .filter(|from| from >= last && from <= first && first > last);
+            if let Some(from) = lost {
+                gaps.push(format!(
+                    "{bn} resumes the recording after a loss: {} missing or cut short (the disk \
+                     failed while writing {an})",
+                    crate::record::loss::episodes_label(from, first.saturating_sub(1).max(from)),
+                ));
+            } else if *first != last + 1 {
                 problems.push(format!(
                     "{an} ends with episode {last} and {bn} starts with episode {first}"
                 ));
             }
         }
     }
-    problems
+    (problems, gaps)
 }
 
 /// Prints one file's result as JSON (its fields in order), or several as `{"file", <key>}`
@@ -223,11 +212,11 @@ pub(super) fn replay_cmd(args: ReplayArgs) -> anyhow::Result<ExitCode> {
             break;
         }
     }
-    let problems = piece_problems(&pieces);
+    let (problems, gaps) = piece_joins(&pieces);
     for p in &problems {
         eprintln!("error: {p}");
     }
-    for gap in piece_gaps(&pieces) {
+    for gap in gaps {
         eprintln!("note: {gap}");
     }
     failed |= !problems.is_empty();
@@ -360,9 +349,9 @@ pub(super) fn inspect_cmd(args: &[PathBuf], json: bool) -> anyhow::Result<ExitCo
         reports.push((file.display().to_string(), report));
         pieces.push(PieceInfo::of(file, &rec));
     }
-    let joins = piece_problems(&pieces);
+    let (joins, gaps) = piece_joins(&pieces);
     failed |= !joins.is_empty();
-    for gap in piece_gaps(&pieces) {
+    for gap in gaps {
         eprintln!("note: {gap}");
     }
     if json {

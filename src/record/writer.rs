@@ -308,11 +308,17 @@ impl Encoder {
             ("episode", self.episode.to_string()),
         ];
         close_at(&self.path, self.durable, &note);
+        self.lose(self.path.clone(), reason, from_s);
+    }
+
+    /// Notes a loss that begins at `from_s` in `file`: nothing more is written until an
+    /// episode's start can open a new piece.
+    fn lose(&mut self, file: PathBuf, reason: String, from_s: f64) {
         self.lost = true;
         self.split_due = false;
         if let Ok(mut losses) = self.losses.lock() {
             losses.push(RecordingLoss {
-                file: self.path.clone(),
+                file,
                 reason,
                 from_s,
                 from_episode: self.episode,
@@ -349,16 +355,12 @@ impl Encoder {
             Err(e) => {
                 drop(self.writer.take());
                 let _ = std::fs::remove_file(&tried);
+                self.path = previous;
                 if !self.lost {
                     // The split's new piece is the first write that failed.
-                    self.durable = Durable {
-                        len: 0,
-                        log_ns: self.log_time_ns(0),
-                    };
-                    self.path = tried;
-                    self.stop_piece(e);
+                    let now_s = self.log_time_ns(0) as f64 * 1e-9;
+                    self.lose(tried, e.cause(), now_s);
                 }
-                self.path = previous;
             }
         }
     }

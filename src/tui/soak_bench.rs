@@ -7,6 +7,7 @@
 
 use super::learning::LiveLearning;
 use super::live::{LiveOptions, SimCommand, SimulationThread, SPEEDS};
+use crate::bench::subscribers::{attach_process, StalledSubscriber};
 use crate::scenario::Scenario;
 use serde::Serialize;
 use std::sync::Arc;
@@ -110,12 +111,7 @@ struct LiveSubscriber {
 impl LiveSubscriber {
     fn start(endpoint: &str, id: &str) -> std::io::Result<LiveSubscriber> {
         use std::io::BufRead;
-        let mut child = std::process::Command::new(std::env::current_exe()?)
-            .args(["attach", "--json", "--connect", endpoint, "--session", id])
-            .args(["--wait", "30"])
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::null())
-            .spawn()?;
+        let mut child = attach_process(endpoint, id)?;
         let stdout = child.stdout.take().expect("piped");
         let reader = std::thread::spawn(move || {
             let (mut events, mut first, mut states) = (0, None, 0);
@@ -155,49 +151,6 @@ impl LiveSubscriber {
         let _ = self.child.kill();
         let _ = self.child.wait();
         self.reader.join().unwrap_or((0, None, 0))
-    }
-}
-
-/// A `skyhaul attach` subscriber in its own process, frozen (SIGSTOP) once it has received
-/// its first message: it holds its connection open and never reads again.
-struct StalledSubscriber(std::process::Child);
-
-impl StalledSubscriber {
-    fn start(endpoint: &str, id: &str) -> std::io::Result<StalledSubscriber> {
-        use std::io::BufRead;
-        let mut child = std::process::Command::new(std::env::current_exe()?)
-            .args(["attach", "--json", "--connect", endpoint, "--session", id])
-            .args(["--wait", "30"])
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::null())
-            .spawn()?;
-        let mut line = String::new();
-        let stdout = child.stdout.as_mut().expect("piped");
-        std::io::BufReader::new(stdout).read_line(&mut line)?;
-        let pid = child.id().to_string();
-        std::process::Command::new("kill")
-            .args(["-STOP", &pid])
-            .status()?;
-        Ok(StalledSubscriber(child))
-    }
-
-    /// Whether it is still there and frozen (state `T` in /proc).
-    fn frozen(&self) -> bool {
-        std::fs::read_to_string(format!("/proc/{}/stat", self.0.id()))
-            .ok()
-            .and_then(|s| {
-                s.rsplit(')')
-                    .next()
-                    .map(|r| r.trim_start().starts_with('T'))
-            })
-            .unwrap_or(false)
-    }
-}
-
-impl Drop for StalledSubscriber {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
     }
 }
 
