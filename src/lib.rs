@@ -27,6 +27,7 @@ pub mod nn;
 pub mod pets;
 pub mod record;
 pub mod reward;
+pub mod ros2;
 pub mod scenario;
 pub mod session;
 pub mod sim;

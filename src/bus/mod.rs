@@ -8,6 +8,7 @@
 
 pub mod attach;
 mod outbox;
+pub mod ros;
 
 use crate::control::{Mode, OperatorInput};
 use crate::episode::StepReport;
@@ -51,6 +52,8 @@ pub struct BusOptions {
     pub max_rate_hz: Option<f64>,
     /// Allow listening beyond this machine without TLS (`--insecure`).
     pub insecure: bool,
+    /// Appear in the ROS 2 graph over rmw_zenoh (`--ros2`).
+    pub ros2: Option<ros::RosOptions>,
 }
 
 impl Default for BusOptions {
@@ -63,6 +66,7 @@ impl Default for BusOptions {
             publish_every: 1,
             max_rate_hz: Some(DEFAULT_MAX_RATE_HZ),
             insecure: false,
+            ros2: None,
         }
     }
 }
@@ -188,6 +192,36 @@ pub fn check_listen(opts: &BusOptions) -> Result<(), BusError> {
     }
 }
 
+/// Where a ROS 2 user's router (`rmw_zenohd`, or any Zenoh router) already listens on an
+/// endpoint this session would listen on, connects to it instead and listens on a free port of
+/// the same host (for the direct peer links rmw_zenoh's sessions make): the session then joins
+/// that router's ROS graph. Only loopback TCP endpoints are probed. Returns the routers joined.
+pub fn join_local_routers(opts: &mut BusOptions) -> Vec<String> {
+    let mut joined = Vec::new();
+    for endpoint in opts.listen.iter_mut() {
+        let Some(address) = endpoint.strip_prefix("tcp/") else {
+            continue;
+        };
+        let address = address.split(['?', '#']).next().unwrap_or("").to_string();
+        if !is_local_endpoint(endpoint) {
+            continue;
+        }
+        let Some(socket) = std::net::ToSocketAddrs::to_socket_addrs(&address)
+            .ok()
+            .and_then(|mut a| a.next())
+        else {
+            continue;
+        };
+        let timeout = std::time::Duration::from_millis(300);
+        if std::net::TcpStream::connect_timeout(&socket, timeout).is_ok() {
+            joined.push(endpoint.clone());
+            *endpoint = format!("tcp/{}", std::net::SocketAddr::new(socket.ip(), 0));
+        }
+    }
+    opts.connect.extend(joined.iter().cloned());
+    joined
+}
+
 /// Opens a Zenoh session with a clear error for the usual failures.
 pub fn open_session(opts: &BusOptions) -> Result<Session, BusError> {
     check_listen(opts)?;
@@ -249,6 +283,20 @@ pub enum RemoteCommand {
     Rejected(String),
 }
 
+/// A waypoint inside the world's bounds is accepted; anything else is rejected with why.
+fn waypoint_command(goal_m: [f64; 3], bounds: ([f32; 3], [f32; 3])) -> RemoteCommand {
+    let (lo, hi) = bounds;
+    let inside = (0..3)
+        .all(|k| goal_m[k].is_finite() && goal_m[k] > lo[k] as f64 && goal_m[k] < hi[k] as f64);
+    if inside {
+        RemoteCommand::Accepted(OperatorInput::Waypoint { goal_m })
+    } else {
+        RemoteCommand::Rejected(format!(
+            "waypoint {goal_m:?} is outside the world bounds {lo:?}..{hi:?}"
+        ))
+    }
+}
+
 /// Parses a command sample (`cmd/waypoint` `{"goal_m":[x,y,z]}`, `cmd/mode` `{"mode":"pid"}`).
 pub fn parse_command(key: &str, payload: &[u8], bounds: ([f32; 3], [f32; 3])) -> RemoteCommand {
     #[derive(serde::Deserialize)]
@@ -264,22 +312,7 @@ pub fn parse_command(key: &str, payload: &[u8], bounds: ([f32; 3], [f32; 3])) ->
     let kind = key.rsplit('/').next().unwrap_or("");
     match kind {
         "waypoint" => match serde_json::from_slice::<Waypoint>(payload) {
-            Ok(w) => {
-                let (lo, hi) = bounds;
-                let inside = (0..3).all(|k| {
-                    w.goal_m[k].is_finite()
-                        && w.goal_m[k] > lo[k] as f64
-                        && w.goal_m[k] < hi[k] as f64
-                });
-                if inside {
-                    RemoteCommand::Accepted(OperatorInput::Waypoint { goal_m: w.goal_m })
-                } else {
-                    RemoteCommand::Rejected(format!(
-                        "waypoint {:?} is outside the world bounds {lo:?}..{hi:?}",
-                        w.goal_m
-                    ))
-                }
-            }
+            Ok(w) => waypoint_command(w.goal_m, bounds),
             Err(e) => RemoteCommand::Rejected(format!(
                 "cmd/waypoint: {e} (expected {{\"goal_m\": [x, y, z]}})"
             )),
@@ -319,6 +352,10 @@ pub struct Bus {
     thinned: std::sync::atomic::AtomicU64,
     bounds: ([f32; 3], [f32; 3]),
     endpoint: String,
+    /// The ROS 2 node (`--ros2`).
+    ros: Option<ros::RosNode>,
+    /// The goal of the last step (a ROS goal on the ground keeps its height).
+    goal_m: Mutex<Option<[f64; 3]>>,
 }
 
 impl Bus {
@@ -335,6 +372,12 @@ impl Bus {
                 "session id `{id}`: use letters, digits, '-' and '_'"
             )));
         }
+        let mut opts = opts.clone();
+        let joined = match opts.ros2 {
+            Some(_) => join_local_routers(&mut opts),
+            None => Vec::new(),
+        };
+        let opts = &opts;
         let session = open_session(opts)?;
         let d = |e: zenoh::Error| BusError::Declare(e.to_string());
         let publisher = |topic: &str,
@@ -409,10 +452,19 @@ impl Bus {
             .declare_subscriber(format!("{PREFIX}/{id}/cmd/*"))
             .wait()
             .map_err(d)?;
-        let endpoint = if opts.listen.is_empty() {
+        let endpoint = if !joined.is_empty() {
+            format!("router {}", joined.join(","))
+        } else if opts.listen.is_empty() {
             opts.connect.join(",")
         } else {
             opts.listen.join(",")
+        };
+        let ros = match &opts.ros2 {
+            Some(r) => Some(
+                ros::RosNode::declare(&session, r, id, scenario)
+                    .map_err(|e| BusError::Declare(format!("the ROS 2 node: {e}")))?,
+            ),
+            None => None,
         };
         Ok(Bus {
             session,
@@ -433,7 +485,14 @@ impl Bus {
             thinned: Default::default(),
             bounds,
             endpoint,
+            ros,
+            goal_m: Mutex::new(None),
         })
+    }
+
+    /// The ROS 2 node, with `--ros2`.
+    pub fn ros_node(&self) -> Option<&ros::RosNode> {
+        self.ros.as_ref()
     }
 
     /// The session id.
@@ -453,18 +512,32 @@ impl Bus {
     /// Publishes one control step (every `publish_every` steps). Only queues: a slow
     /// subscriber never holds the flight.
     pub fn publish_step(&self, episode: u64, r: &StepReport) {
+        let stamp_ns = self.ros.as_ref().map(|n| n.count_step(episode, r.step));
+        if self.ros.is_some() {
+            if let Ok(mut g) = self.goal_m.lock() {
+                *g = Some([r.goal_m.x as f64, r.goal_m.y as f64, r.goal_m.z as f64]);
+            }
+        }
         if !r.step.is_multiple_of(self.publish_every) || !self.within_rate() {
             return;
         }
-        let state = Self::json(&StateMsg::new(episode, r.step, r.time_s, &r.state));
+        let (state, reward, metrics) = (
+            StateMsg::new(episode, r.step, r.time_s, &r.state),
+            RewardMsg::new(episode, r),
+            MetricsMsg::new(episode, r),
+        );
+        if let (Some(node), Some(stamp_ns)) = (&self.ros, stamp_ns) {
+            node.publish(stamp_ns, &state, &metrics, &reward);
+        }
+        let state = Self::json(&state);
         if let Ok(mut l) = self.latest.lock() {
             *l = Some(state.clone());
         }
         self.samples.send_all([
             (0, state),
             (1, Self::json(&ActionMsg::of_report(episode, r))),
-            (2, Self::json(&RewardMsg::new(episode, r))),
-            (3, Self::json(&MetricsMsg::new(episode, r))),
+            (2, Self::json(&reward)),
+            (3, Self::json(&metrics)),
         ]);
     }
 
@@ -514,11 +587,28 @@ impl Bus {
     /// Remote commands received since the last call: accepted ones become operator inputs
     /// (only with `--accept-remote-commands`), others are rejected with a reason.
     pub fn poll_commands(&self) -> Vec<RemoteCommand> {
-        let mut out = Vec::new();
+        let mut received = Vec::new();
         while let Ok(Some(sample)) = self.commands.try_recv() {
             let key = sample.key_expr().as_str().to_string();
             let payload = sample.payload().to_bytes();
-            let parsed = parse_command(&key, &payload, self.bounds);
+            received.push((key.clone(), parse_command(&key, &payload, self.bounds)));
+        }
+        for goal in self.ros.iter().flat_map(|n| n.poll_goals()) {
+            let key = crate::ros2::messages::GOAL.name.to_string();
+            let current = self.goal_m.lock().ok().and_then(|g| *g);
+            let parsed = match goal {
+                // rviz2's "2D Goal Pose" sends a pose on the ground: keep the goal's height.
+                Ok([x, y, z]) if z == 0.0 && current.is_some() => {
+                    let height = current.map_or(z, |c| c[2]);
+                    waypoint_command([x, y, height], self.bounds)
+                }
+                Ok(goal_m) => waypoint_command(goal_m, self.bounds),
+                Err(why) => RemoteCommand::Rejected(format!("{key}: {why}")),
+            };
+            received.push((key, parsed));
+        }
+        let mut out = Vec::new();
+        for (key, parsed) in received {
             let result = match parsed {
                 RemoteCommand::Accepted(_) if !self.accept_remote_commands => RemoteCommand::Rejected(format!(
                     "{key}: remote commands are off (start the session with --accept-remote-commands)"
@@ -544,8 +634,12 @@ impl Bus {
             session,
             mut samples,
             mut events,
+            ros,
             ..
         } = self;
+        if let Some(node) = ros {
+            node.close();
+        }
         samples.close(std::time::Duration::from_millis(500));
         events.close(std::time::Duration::from_secs(2));
         // Zenoh's close cannot be given a shorter timeout in its stable API: it runs on a
@@ -594,6 +688,29 @@ mod tests {
         assert!(
             (4000..=4000 + BURST_STEPS as usize).contains(&flat_out),
             "{flat_out}"
+        );
+    }
+
+    #[test]
+    fn a_router_on_the_listen_endpoint_is_joined_not_fought_over() {
+        let router = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let taken = format!("tcp/{}", router.local_addr().unwrap());
+        let free = {
+            let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+            format!("tcp/{}", l.local_addr().unwrap())
+        };
+        let mut opts = BusOptions {
+            listen: vec![taken.clone(), free.clone(), "tcp/0.0.0.0:1".into()],
+            ..BusOptions::default()
+        };
+        let joined = join_local_routers(&mut opts);
+        assert_eq!(joined, std::slice::from_ref(&taken));
+        assert_eq!(opts.connect, [taken]);
+        // It listens on a free port of the same host instead; the rest are untouched (and an
+        // address beyond loopback is never probed).
+        assert_eq!(
+            opts.listen,
+            ["tcp/127.0.0.1:0".to_string(), free, "tcp/0.0.0.0:1".into()]
         );
     }
 

@@ -16,10 +16,13 @@ use std::time::{Duration, Instant};
 use zenoh::pubsub::Publisher;
 use zenoh::Wait;
 
+/// A sample's attachment (rmw_zenoh's: sequence number, timestamp, GID).
+pub type Attachment = [u8; 33];
+
 #[derive(Default)]
 struct Queue {
-    /// (publisher index, payload), oldest first.
-    messages: VecDeque<(usize, Vec<u8>)>,
+    /// (publisher index, payload, attachment), oldest first.
+    messages: VecDeque<(usize, Vec<u8>, Option<Attachment>)>,
     closed: bool,
 }
 
@@ -69,11 +72,16 @@ impl Outbox {
                         q = worker.ready.wait(q).expect("outbox lock");
                     }
                 };
-                let Some((index, bytes)) = next else {
+                let Some((index, bytes, attachment)) = next else {
                     return;
                 };
+                let put = publishers[index].put(bytes);
+                let put = match attachment {
+                    Some(a) => put.attachment(a.to_vec()),
+                    None => put,
+                };
                 // A failed put (no route yet) is not the flight's problem.
-                let _ = publishers[index].put(bytes).wait();
+                let _ = put.wait();
                 worker.sent.fetch_add(1, Ordering::Relaxed);
             })?;
         Ok(Outbox {
@@ -90,6 +98,14 @@ impl Outbox {
 
     /// Queues several messages at once (one wake-up of the sender).
     pub fn send_all(&self, messages: impl IntoIterator<Item = (usize, Vec<u8>)>) {
+        self.send_attached(messages.into_iter().map(|(i, b)| (i, b, None)));
+    }
+
+    /// Queues several messages, each with its attachment if any (one wake-up of the sender).
+    pub fn send_attached(
+        &self,
+        messages: impl IntoIterator<Item = (usize, Vec<u8>, Option<Attachment>)>,
+    ) {
         let Ok(mut q) = self.shared.queue.lock() else {
             return;
         };

@@ -89,6 +89,18 @@ pub enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Write a recording as a ROS 2 bag (`--ros2`): `-o OUT.mcap` one file, `-o DIR` a bag
+    /// directory with its metadata.yaml.
+    Export {
+        /// The recording.
+        file: PathBuf,
+        /// As a ROS 2 bag (MCAP, CDR): the only format so far.
+        #[arg(long, required = true)]
+        ros2: bool,
+        /// Where to write it: `OUT.mcap`, or a directory.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// List live sessions on the bus, stream one's messages, or send it a command.
     Attach(AttachArgs),
     /// Fly PID (or scripted teleop) episodes, or read recordings, into a transition dataset.
@@ -155,6 +167,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Replay(args)) => replay_cmd(args),
         Some(Command::Inspect { files, json }) => inspect_cmd(&files, json),
         Some(Command::Recover { file, output }) => recover_cmd(&file, &output),
+        Some(Command::Export { file, output, .. }) => export_cmd(&file, &output),
         Some(Command::Attach(args)) => attach_cmd(args),
         Some(Command::Collect(args)) => collect_cmd(args),
         Some(Command::Train(args)) => train_cmd(args),
@@ -221,13 +234,20 @@ fn open_bus(z: &ZenohArgs, scenario: &Scenario) -> anyhow::Result<Option<Bus>> {
         .session_id
         .clone()
         .unwrap_or_else(|| default_session_id(&scenario.name));
-    let bus = Bus::open(&z.options(), &id, scenario)?;
+    let bus = Bus::open(&z.options()?, &id, scenario)?;
     eprintln!(
         "zenoh: session {} on {} (key skyhaul/{}/…)",
         bus.id(),
         bus.endpoint(),
         bus.id()
     );
+    if let Some(node) = bus.ros_node() {
+        let n = node.node();
+        eprintln!(
+            "ros2: node /{} in domain {} (rmw_zenoh; topics /tf, /skyhaul/…)",
+            n.name, n.domain
+        );
+    }
     Ok(Some(bus))
 }
 

@@ -370,17 +370,33 @@ pub struct ZenohArgs {
     /// Allow `--zenoh-listen` on an address beyond this machine without TLS (refused otherwise).
     #[arg(long)]
     pub insecure: bool,
+    /// Appear in the ROS 2 graph over rmw_zenoh: /tf, /skyhaul/payload/pose, /skyhaul/markers,
+    /// /skyhaul/metrics, /clock, and /skyhaul/goal (with --accept-remote-commands). Where a
+    /// router (rmw_zenohd) already listens on the listen endpoint, the session joins it.
+    #[arg(long)]
+    pub ros2: bool,
+    /// The ROS 2 domain id (default: ROS_DOMAIN_ID, else 0).
+    #[arg(long, value_name = "ID", requires = "ros2")]
+    pub ros_domain_id: Option<u32>,
 }
 
 impl ZenohArgs {
-    /// The bus options these flags describe.
-    pub fn options(&self) -> BusOptions {
+    /// The bus options these flags describe (an out-of-range ROS domain is an error).
+    pub fn options(&self) -> anyhow::Result<BusOptions> {
+        let ros2 = if self.ros2 {
+            let env = std::env::var("ROS_DOMAIN_ID").ok();
+            let domain = crate::bus::ros::domain_from(self.ros_domain_id, env.as_deref())
+                .map_err(anyhow::Error::msg)?;
+            Some(crate::bus::ros::RosOptions { domain })
+        } else {
+            None
+        };
         let listen = if self.listen.is_empty() {
             vec![crate::bus::DEFAULT_LISTEN.to_string()]
         } else {
             self.listen.clone()
         };
-        BusOptions {
+        Ok(BusOptions {
             listen,
             connect: self.connect.clone(),
             config_file: self.config.clone(),
@@ -388,7 +404,8 @@ impl ZenohArgs {
             publish_every: self.publish_every.max(1),
             max_rate_hz: (self.publish_max_rate > 0.0).then_some(self.publish_max_rate),
             insecure: self.insecure,
-        }
+            ros2,
+        })
     }
 }
 

@@ -378,6 +378,31 @@ pub(super) fn inspect_cmd(args: &[PathBuf], json: bool) -> anyhow::Result<ExitCo
     })
 }
 
+pub(super) fn export_cmd(file: &Path, output: &Path) -> anyhow::Result<ExitCode> {
+    let rec = Recording::read(file)?;
+    if let Some(d) = &rec.damage {
+        eprintln!("warning: {}: {d}; exporting what was read", file.display());
+    }
+    let bag = crate::ros2::bag::export(&rec, &file.display().to_string(), output)
+        .map_err(anyhow::Error::msg)?;
+    let counts: Vec<String> = bag
+        .messages
+        .iter()
+        .map(|(topic, n)| format!("{topic} {n}"))
+        .collect();
+    println!(
+        "{}: {} steps as a ROS 2 bag ({}) in {}{}",
+        file.display(),
+        bag.steps,
+        counts.join(", "),
+        bag.file.display(),
+        bag.metadata_yaml
+            .map(|m| format!(" (and {})", m.display()))
+            .unwrap_or_default()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 pub(super) fn recover_cmd(file: &Path, output: &Path) -> anyhow::Result<ExitCode> {
     let rec = Recording::read(file)?;
     let written = recover(&rec, output).map_err(anyhow::Error::msg)?;

@@ -15,5 +15,6 @@ pub mod writer;
 pub use dataset::dataset_from_recording;
 pub use loss::RecordingLoss;
 pub use reader::{inspect, recover, Recording, RecordingError};
+pub use scene::SceneGeometry;
 pub use split::{piece_path, recorded_files_label, SplitPolicy};
 pub use writer::{default_recording_path, RecordError, Recorded, Recorder, SessionInfo};

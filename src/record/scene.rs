@@ -5,18 +5,22 @@ use crate::scenario::Scenario;
 use crate::sim::state::{rotation_from_attitude, TeamState};
 use rapier3d::glamx::Vec3;
 
-/// Drawing geometry for the Foxglove scene.
+/// Drawing geometry of a team: for the Foxglove scene and the ROS 2 markers.
 #[derive(Debug, Clone)]
-pub(super) struct SceneGeometry {
-    drone_radius_m: f32,
-    arm_m: f32,
-    payload_size_m: [f32; 3],
-    cables: crate::sim::CableGeometry,
+pub struct SceneGeometry {
+    /// A drone's collision radius, m.
+    pub drone_radius_m: f32,
+    /// A drone's arm length, m.
+    pub arm_m: f32,
+    /// The payload's box, m.
+    pub payload_size_m: [f32; 3],
+    /// Where the cables attach.
+    pub cables: crate::sim::CableGeometry,
 }
 
 impl SceneGeometry {
     /// The drawing geometry of a scenario's team.
-    pub(super) fn of(scenario: &Scenario) -> SceneGeometry {
+    pub fn of(scenario: &Scenario) -> SceneGeometry {
         SceneGeometry {
             drone_radius_m: scenario.drone.collision_radius_m,
             arm_m: scenario.drone.arm_length_m,

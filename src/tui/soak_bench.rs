@@ -5,6 +5,7 @@
 //! memory, the real-time factor, every event reaching the live subscriber, and every piece
 //! replaying bit for bit.
 
+use super::keys::KeyAction;
 use super::learning::LiveLearning;
 use super::live::{LiveOptions, SimCommand, SimulationThread, SPEEDS};
 use crate::bench::subscribers::{attach_process, StalledSubscriber};
@@ -41,9 +42,16 @@ pub struct SoakResult {
     /// Real-time factor of the last hour over the first's (wall clock: on a shared machine a
     /// neighbour moves it; reported, not judged).
     pub rtf_last_over_first_hour: f64,
-    /// CPU time of the last hour over the first's (within 0.90–1.10 holds: the session does
-    /// not slow down as it runs).
+    /// CPU time of the last hour over the first's (reported, not judged: on a shared machine
+    /// the same work costs ±15 % from one simulated hour, seconds of wall time, to the next).
     pub cpu_last_over_first_hour: f64,
+    /// What steadiness is judged on: after the soak, the old session and a fresh one (the same
+    /// options, subscribers and speed) fly alternately, slice by slice, on the same machine
+    /// minutes; this is the median CPU time per simulated second of the old one's slices over
+    /// the fresh one's (within 0.90–1.10 holds: six hours of flight do not slow it down).
+    pub cpu_old_over_fresh: f64,
+    /// The slices each session flew for that comparison.
+    pub paired_slices: usize,
     /// Episode start and end events the recording holds, from the first episode the live
     /// subscriber saw start.
     pub events_recorded: u64,
@@ -154,6 +162,124 @@ impl LiveSubscriber {
     }
 }
 
+/// A dashboard session of the soak, on its own bus, with a live and a stalled subscriber.
+struct SoakSession {
+    bus: Arc<crate::bus::Bus>,
+    live: LiveSubscriber,
+    stalled: StalledSubscriber,
+    sim: SimulationThread,
+    paused: bool,
+}
+
+impl SoakSession {
+    fn start(
+        s: &Scenario,
+        id: &str,
+        record: std::path::PathBuf,
+        split: crate::record::SplitPolicy,
+        learning: LiveLearning,
+    ) -> anyhow::Result<SoakSession> {
+        use crate::bus::{Bus, BusOptions};
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let bus = Arc::new(Bus::open(
+            &BusOptions {
+                listen: vec![endpoint.clone()],
+                ..BusOptions::default()
+            },
+            id,
+            s,
+        )?);
+        // The live subscriber, in its own process as subscribers are: counts every episode
+        // event (by episode) and state sample it prints.
+        let live = LiveSubscriber::start(&endpoint, id)?;
+        let opts = LiveOptions {
+            scenario: s.clone(),
+            seed: 1,
+            record: Some(record),
+            split,
+            mode: crate::control::Mode::Pid,
+            command_line: "skyhaul bench --soak".into(),
+            speed: SPEEDS.len() - 1,
+            bus: Some(bus.clone()),
+            mpc: Err("the soak flies PID".into()),
+            learning,
+            script: None,
+        };
+        let sim = super::live::spawn_simulation(opts)?;
+        // The stalled subscriber joins as soon as the session is on the bus.
+        let stalled = StalledSubscriber::start(&endpoint, id)?;
+        Ok(SoakSession {
+            bus,
+            live,
+            stalled,
+            sim,
+            paused: false,
+        })
+    }
+
+    /// Simulated time flown, s.
+    fn now(&self) -> f64 {
+        self.sim
+            .dashboard
+            .lock()
+            .expect("dashboard lock")
+            .session_time_s
+    }
+
+    /// Pauses or resumes it (the dashboard's `p`).
+    fn run(&mut self, running: bool) {
+        if self.paused == running {
+            let _ = self.sim.commands.send(SimCommand::Key(KeyAction::Pause));
+            self.paused = !running;
+        }
+    }
+}
+
+/// Flies the old session and a fresh one alternately, `slices` times each, and returns the
+/// median CPU time per simulated second of each (old, fresh).
+fn paired_costs(old: &mut SoakSession, fresh: &mut SoakSession, slices: usize) -> (f64, f64) {
+    let settle = Duration::from_millis(50);
+    let slice = Duration::from_millis(400);
+    let mut costs = [Vec::new(), Vec::new()];
+    for _ in 0..slices {
+        for (k, session) in [0usize, 1].into_iter().zip([true, false]) {
+            let (run, rest) = if session {
+                (&mut *old, &mut *fresh)
+            } else {
+                (&mut *fresh, &mut *old)
+            };
+            rest.run(false);
+            run.run(true);
+            // The switch takes effect at the paused one's next loop (10 ms).
+            std::thread::sleep(settle);
+            let (t0, c0) = (run.now(), cpu_s());
+            std::thread::sleep(slice);
+            let (t1, c1) = (run.now(), cpu_s());
+            if t1 > t0 {
+                costs[k].push((c1 - c0) / (t1 - t0));
+            }
+        }
+    }
+    let [mut a, mut b] = costs;
+    (median(&mut a), median(&mut b))
+}
+
+/// The median of some values (NaN for none).
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    match values.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => values[n / 2],
+        n => 0.5 * (values[n / 2 - 1] + values[n / 2]),
+    }
+}
+
+/// Slices each session flies in the paired comparison.
+const PAIRED_SLICES: usize = 9;
+
 /// Flies `hours` simulated hours in the dashboard's loop at its top speed (PID mode),
 /// recording into `dir` split as the dashboard splits (`split`), learning as it learns
 /// (`learning`: its window bounds what `l` keeps), with a live and a stalled subscriber.
@@ -164,55 +290,23 @@ pub fn bench_soak(
     split: crate::record::SplitPolicy,
     learning: LiveLearning,
 ) -> anyhow::Result<SoakResult> {
-    use crate::bus::{Bus, BusOptions};
     std::fs::create_dir_all(dir)?;
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let bus = Arc::new(Bus::open(
-        &BusOptions {
-            listen: vec![endpoint.clone()],
-            ..BusOptions::default()
-        },
-        "soak",
+    let mut old = SoakSession::start(
         s,
-    )?);
-    // The live subscriber, in its own process as subscribers are: counts every episode event
-    // (by episode) and state sample it prints.
-    let live = LiveSubscriber::start(&endpoint, "soak")?;
-    let record = dir.join("soak.mcap");
-    let opts = LiveOptions {
-        scenario: s.clone(),
-        seed: 1,
-        record: Some(record.clone()),
+        "soak",
+        dir.join("soak.mcap"),
         split,
-        mode: crate::control::Mode::Pid,
-        command_line: "skyhaul bench --soak".into(),
-        speed: SPEEDS.len() - 1,
-        bus: Some(bus.clone()),
-        mpc: Err("the soak flies PID".into()),
-        learning: LiveLearning {
+        LiveLearning {
             models_prefix: dir.join("soak"),
-            ..learning
+            ..learning.clone()
         },
-        script: None,
-    };
-    // The stalled subscriber joins as soon as the session is on the bus.
-    let SimulationThread {
-        dashboard,
-        commands,
-        handle,
-        ..
-    } = super::live::spawn_simulation(opts)?;
-    let stalled = StalledSubscriber::start(&endpoint, "soak")?;
-    let now = || dashboard.lock().expect("dashboard lock").session_time_s;
+    )?;
     let started = Instant::now();
     let mut per_hour = Vec::new();
-    let mut hour_start = (Instant::now(), now(), cpu_s());
-    while now() < hours * 3600.0 && !handle.is_finished() {
+    let mut hour_start = (Instant::now(), old.now(), cpu_s());
+    while old.now() < hours * 3600.0 && !old.sim.handle.is_finished() {
         std::thread::sleep(Duration::from_millis(200));
-        let t = now();
+        let t = old.now();
         if t >= (per_hour.len() + 1) as f64 * 3600.0 {
             let wall = hour_start.0.elapsed().as_secs_f64();
             let cpu = cpu_s();
@@ -225,7 +319,41 @@ pub fn bench_soak(
             hour_start = (Instant::now(), t, cpu);
         }
     }
-    let flown_s = now();
+    let flown_s = old.now();
+    // Steadiness, paired: a fresh session beside the old one, warmed up for a second, then the
+    // two alternately.
+    old.run(false);
+    let fresh_dir = dir.join("fresh");
+    std::fs::create_dir_all(&fresh_dir)?;
+    let mut fresh = SoakSession::start(
+        s,
+        "soak-fresh",
+        fresh_dir.join("fresh.mcap"),
+        split,
+        LiveLearning {
+            models_prefix: fresh_dir.join("fresh"),
+            ..learning
+        },
+    )?;
+    std::thread::sleep(Duration::from_secs(1));
+    let (old_cost, fresh_cost) = paired_costs(&mut old, &mut fresh, PAIRED_SLICES);
+    let cpu_old_over_fresh = old_cost / fresh_cost;
+    let _ = fresh.sim.commands.send(SimCommand::Quit);
+    let _ = fresh.sim.handle.join();
+    drop(fresh.stalled);
+    let _ = fresh.live.finish();
+    drop(fresh.bus);
+    let _ = std::fs::remove_dir_all(&fresh_dir);
+    old.run(true);
+    let SoakSession {
+        bus,
+        live,
+        stalled,
+        sim: SimulationThread {
+            commands, handle, ..
+        },
+        ..
+    } = old;
     let _ = commands.send(SimCommand::Quit);
     let recorded = handle
         .join()
@@ -277,7 +405,7 @@ pub fn bench_soak(
         _ => f64::NAN,
     };
     let passed = rss_end_over_first_hour <= 1.10
-        && (0.90..=1.10).contains(&cpu_last_over_first_hour)
+        && (0.90..=1.10).contains(&cpu_old_over_fresh)
         && events_received == events_recorded
         && !pieces.is_empty()
         && pieces.iter().all(|p| p.verified)
@@ -289,6 +417,8 @@ pub fn bench_soak(
         rss_end_over_first_hour,
         rtf_last_over_first_hour,
         cpu_last_over_first_hour,
+        cpu_old_over_fresh,
+        paired_slices: PAIRED_SLICES,
         events_recorded,
         events_received,
         states_received,
