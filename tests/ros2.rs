@@ -4,7 +4,8 @@
 //! publishes decodes with rclpy's typesupport (rosbags' for tf2_msgs, which has no wheel) to the
 //! values its recording holds, with rmw_zenoh's tokens and attachments; a goal from ROS moves
 //! the goal only with --accept-remote-commands; an exported bag reads with rosbags' rosbag2
-//! reader and with mcap-ros2-support, message for message.
+//! reader and with mcap-ros2-support, message for message; a Foxglove WebSocket client sees a
+//! `--foxglove` session's channels and messages live.
 
 mod common;
 use common::{skyhaul, text};
@@ -458,5 +459,121 @@ fn exporting_what_is_not_a_recording_is_a_clear_error() {
         text(&without_format).contains("--ros2"),
         "{}",
         text(&without_format)
+    );
+}
+
+/// Foxglove, live: a client speaking `foxglove.websocket.v1` gets the server info, the
+/// recording's channels and their messages from a running session.
+#[test]
+fn a_foxglove_client_sees_the_recordings_channels_live() {
+    let Some(python) = ros_python() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let record = dir.path().join("run.mcap");
+    let address = format!("127.0.0.1:{}", port(5));
+    let flight = skyhaul()
+        .args([
+            "fly",
+            "--no-zenoh",
+            "--foxglove",
+            &address,
+            "--duration",
+            "5",
+            "--realtime",
+            "2",
+            "--record",
+            record.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let client = Command::new(&python)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/foxglove_check.py"))
+        .args([&format!("ws://{address}"), "2"])
+        .output()
+        .unwrap();
+    let out = flight.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(
+        text(&out).contains(&format!("ws://{address}")),
+        "{}",
+        text(&out)
+    );
+    assert!(client.status.success(), "{}", text(&client));
+    let got: serde_json::Value = serde_json::from_str(
+        String::from_utf8_lossy(&client.stdout)
+            .lines()
+            .last()
+            .unwrap(),
+    )
+    .unwrap();
+    let info = &got["server_info"];
+    assert!(
+        info["name"].as_str().unwrap().starts_with("skyhaul"),
+        "{info}"
+    );
+    assert!(
+        info["capabilities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c == "time"),
+        "{info}"
+    );
+    let channels: Vec<&str> = got["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_str().unwrap())
+        .collect();
+    let recorded = skyhaul::record::Recording::read(&record).unwrap();
+    let mut recorded_topics: Vec<&str> = recorded
+        .channels
+        .values()
+        .map(|(c, _)| c.topic.as_str())
+        .collect();
+    recorded_topics.sort();
+    assert_eq!(
+        channels, recorded_topics,
+        "the live channels are the recording's"
+    );
+    assert_eq!(got["encodings"]["/tf"], "protobuf");
+    assert_eq!(got["encodings"]["/skyhaul/state"], "json");
+    for topic in [
+        "/tf",
+        "/scene",
+        "/points",
+        "/skyhaul/state",
+        "/skyhaul/metrics",
+    ] {
+        assert!(
+            got["messages"][topic].as_u64().unwrap_or(0) > 20,
+            "{topic}: {got:#}"
+        );
+    }
+    assert!(got["time_messages"].as_u64().unwrap() > 20, "{got:#}");
+    assert_eq!(got["log_times_ok"], true, "{got:#}");
+    assert!(got["first_state"]["drones"].as_array().unwrap().len() == 3);
+}
+
+#[test]
+fn a_foxglove_server_beyond_loopback_is_refused_without_insecure() {
+    let out = skyhaul()
+        .args([
+            "fly",
+            "--no-zenoh",
+            "--no-record",
+            "--foxglove",
+            "0.0.0.0:1",
+            "--duration",
+            "1",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        text(&out).contains("--insecure") && text(&out).contains("0.0.0.0:1"),
+        "{}",
+        text(&out)
     );
 }

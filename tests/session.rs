@@ -113,6 +113,7 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
         // Flat out: the test should not wait for real time.
         speed: SPEEDS.len() - 1,
         bus: None,
+        foxglove: None,
         mpc: Err("no model in this test".into()),
         learning: learning(&scenario, &dir.path().join("dashboard")),
         script: None,
@@ -204,6 +205,7 @@ fn the_operator_fails_a_drone_and_the_team_flies_on() {
         command_line: "test".into(),
         speed: SPEEDS.len() - 2,
         bus: None,
+        foxglove: None,
         mpc: Err("no model in this test".into()),
         learning: learning(&scenario, &dir.path().join("fail")),
         script: None,
@@ -300,6 +302,7 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
         command_line: "test".into(),
         speed: SPEEDS.len() - 1,
         bus: None,
+        foxglove: None,
         mpc: Err("no model yet".into()),
         learning: learning(&scenario, &dir.path().join("learn")),
         script: Some(script),

@@ -59,6 +59,7 @@ pub fn bench_recording(base: &Scenario, sim_seconds: f64) -> anyhow::Result<Reco
             controller: ModalController::new(&s, Mode::Pid),
             recorder,
             bus: None,
+            foxglove: None,
             hold_mode: false,
         })?;
         for episode in 0..episodes {

@@ -7,6 +7,7 @@
 //! `tcp/127.0.0.1:7447` only.
 
 pub mod attach;
+pub mod foxglove;
 mod outbox;
 pub mod ros;
 

@@ -47,6 +47,9 @@ pub struct FlyArgs {
     /// Zenoh options.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
+    /// The live Foxglove server.
+    #[command(flatten)]
+    pub foxglove: FoxgloveArgs,
     /// Planner options (with `--controller mpc`).
     #[command(flatten)]
     pub planner: PlannerArgs,
@@ -90,6 +93,7 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
         command_line: command_line(),
     };
     let bus = open_bus(&args.zenoh, &scenario)?;
+    let foxglove = open_foxglove(&args.foxglove, &args.zenoh, &scenario)?;
     let recorder = if args.no_record {
         None
     } else {
@@ -123,6 +127,7 @@ pub(super) fn fly_cmd(args: FlyArgs) -> anyhow::Result<ExitCode> {
         controller,
         recorder,
         bus: bus.map(std::sync::Arc::new),
+        foxglove,
         hold_mode: false,
     };
     let mut session = Session::start_at(parts, first, episode_seed(base_seed, first))?;

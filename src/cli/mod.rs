@@ -38,8 +38,8 @@ use data::*;
 use fly::*;
 use learn::*;
 pub use options::{
-    load_model, mpc_planner, PlannerArgs, PlannerWithAttachment, SplitArgs, TrainOpts, ZenohArgs,
-    DASHBOARD_SPLIT_S,
+    load_model, mpc_planner, FoxgloveArgs, PlannerArgs, PlannerWithAttachment, SplitArgs,
+    TrainOpts, ZenohArgs, DASHBOARD_SPLIT_S,
 };
 use recording::*;
 use sweep::*;
@@ -249,6 +249,26 @@ fn open_bus(z: &ZenohArgs, scenario: &Scenario) -> anyhow::Result<Option<Bus>> {
         );
     }
     Ok(Some(bus))
+}
+
+/// Starts the live Foxglove server of a session if `--foxglove`.
+fn open_foxglove(
+    f: &FoxgloveArgs,
+    z: &ZenohArgs,
+    scenario: &Scenario,
+) -> anyhow::Result<Option<std::sync::Arc<crate::bus::foxglove::FoxgloveLive>>> {
+    let Some(address) = &f.foxglove else {
+        return Ok(None);
+    };
+    let (host, port) =
+        crate::bus::foxglove::check_address(address, z.insecure).map_err(anyhow::Error::msg)?;
+    let live = crate::bus::foxglove::FoxgloveLive::start(&host, port, scenario, &scenario.name)
+        .map_err(anyhow::Error::msg)?;
+    eprintln!(
+        "foxglove: {} (Foxglove app: Open connection → Foxglove WebSocket)",
+        live.address()
+    );
+    Ok(Some(std::sync::Arc::new(live)))
 }
 
 fn bar(len: u64, what: &str) -> indicatif::ProgressBar {

@@ -338,6 +338,17 @@ pub(super) fn model_dirs() -> Vec<PathBuf> {
     dirs
 }
 
+/// The live Foxglove view of a session.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct FoxgloveArgs {
+    /// Serve the session on a Foxglove WebSocket at ADDR (default 127.0.0.1:8765) with the
+    /// recording's channels (/tf, /scene, /points, /skyhaul/…): in Foxglove's app, Open
+    /// connection → Foxglove WebSocket. Loopback only unless --insecure.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = crate::bus::foxglove::DEFAULT_ADDRESS)]
+    pub foxglove: Option<String>,
+}
+
 /// Zenoh options of a session.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ZenohArgs {
@@ -367,7 +378,8 @@ pub struct ZenohArgs {
     /// events always go. The default passes every step at 16x.
     #[arg(long, default_value_t = crate::bus::DEFAULT_MAX_RATE_HZ)]
     pub publish_max_rate: f64,
-    /// Allow `--zenoh-listen` on an address beyond this machine without TLS (refused otherwise).
+    /// Allow `--zenoh-listen` on an address beyond this machine without TLS, or `--foxglove`
+    /// beyond loopback (refused otherwise).
     #[arg(long)]
     pub insecure: bool,
     /// Appear in the ROS 2 graph over rmw_zenoh: /tf, /skyhaul/payload/pose, /skyhaul/markers,

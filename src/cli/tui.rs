@@ -26,6 +26,9 @@ pub struct TuiArgs {
     /// Zenoh options.
     #[command(flatten)]
     pub zenoh: ZenohArgs,
+    /// The live Foxglove server.
+    #[command(flatten)]
+    pub foxglove: FoxgloveArgs,
     /// Scripted operator inputs (`[[input]]` tables, as for `fly --script`), taken at their
     /// episode and step beside the keyboard's.
     #[arg(long)]
@@ -124,6 +127,7 @@ pub(super) fn tui_cmd(args: TuiArgs) -> anyhow::Result<ExitCode> {
         command_line: command_line(),
         speed: crate::tui::live::REAL_TIME,
         bus: open_bus(&args.zenoh, &scenario_for_bus)?.map(std::sync::Arc::new),
+        foxglove: open_foxglove(&args.foxglove, &args.zenoh, &scenario_for_bus)?,
     };
     if let Some(recorded) = crate::tui::run_live(opts, &INTERRUPTED)? {
         eprintln!("recorded to {}", recorded_files_label(&recorded.files));

@@ -10,6 +10,7 @@ pub mod reader;
 mod scene;
 pub mod schema;
 pub mod split;
+pub mod stream;
 pub mod writer;
 
 pub use dataset::dataset_from_recording;

@@ -4,17 +4,13 @@
 //! everything up to the last flush readable; dropping the recorder (panics included) finishes it.
 
 use super::loss::{close_at, Durable, LossLog, RecordingLoss, LOST_FROM_EPISODE};
-use super::messages::{
-    ActionMsg, ControllerMsg, EpisodeEventMsg, InputMsg, MetricsMsg, RewardMsg, StateMsg, F32,
-};
-use super::scene::{scene_messages, SceneGeometry};
+use super::messages::EpisodeEventMsg;
 use super::schema::{self, Topic, ALL_TOPICS, FORMAT_VERSION, SELECTED_PLANNER, SESSION_METADATA};
 use super::split::{piece_path, SplitPolicy};
+use super::stream::{Message, MessageStream};
 use crate::episode::{EpisodeRunner, EpisodeSummary, StepReport};
 use crate::scenario::Scenario;
 use crate::sim::state::TeamState;
-use rapier3d::glamx::Vec3;
-use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
@@ -149,13 +145,8 @@ struct Encoder {
     attachments: Vec<(String, String, Vec<u8>)>,
     channels: HashMap<&'static str, u16>,
     sequence: u32,
-    control_dt_ns: u64,
-    /// Control steps flown in earlier episodes: log time runs on across episodes.
-    steps_before_episode: u64,
-    steps_in_episode: u64,
-    /// The current episode's seed (for its team events).
-    episode_seed: u64,
-    geometry: SceneGeometry,
+    /// The messages of each event, and the log time.
+    stream: MessageStream,
 }
 
 impl Encoder {
@@ -167,7 +158,6 @@ impl Encoder {
         info: &SessionInfo,
         split: SplitPolicy,
     ) -> Result<Encoder, RecordError> {
-        let geometry = SceneGeometry::of(scenario);
         let first = if split.splits() {
             piece_path(path, 0)
         } else {
@@ -192,11 +182,7 @@ impl Encoder {
             attachments: Vec::new(),
             channels: HashMap::new(),
             sequence: 0,
-            control_dt_ns: (scenario.world.control_dt_s as f64 * 1e9).round() as u64,
-            steps_before_episode: 0,
-            episode_seed: 0,
-            steps_in_episode: 0,
-            geometry,
+            stream: MessageStream::new(scenario),
         };
         recorder.open_piece(0, None)?;
         Ok(recorder)
@@ -274,7 +260,7 @@ impl Encoder {
         }
         // The header, schemas, channels and metadata are on disk before the first step.
         self.flush()?;
-        self.steps_before_piece = self.steps_before_episode;
+        self.steps_before_piece = self.stream.steps_before_episode();
         if let Ok(mut pieces) = self.pieces.lock() {
             pieces.push(path);
             if let Some(keep) = self.split.keep {
@@ -343,7 +329,7 @@ impl Encoder {
                 self.piece += 1;
                 self.split_due = false;
                 if std::mem::take(&mut self.lost) {
-                    let to_s = self.log_time_ns(0) as f64 * 1e-9;
+                    let to_s = self.stream.log_time_ns(0) as f64 * 1e-9;
                     if let Some(loss) = self.losses.lock().ok().as_mut().and_then(|l| l.last_mut())
                     {
                         loss.resumed_in = Some(tried);
@@ -358,7 +344,7 @@ impl Encoder {
                 self.path = previous;
                 if !self.lost {
                     // The split's new piece is the first write that failed.
-                    let now_s = self.log_time_ns(0) as f64 * 1e-9;
+                    let now_s = self.stream.log_time_ns(0) as f64 * 1e-9;
                     self.lose(tried, e.cause(), now_s);
                 }
             }
@@ -371,8 +357,8 @@ impl Encoder {
         if self.writer.is_none() {
             return Ok(());
         }
-        let span_s = (self.steps_before_episode - self.steps_before_piece) as f64
-            * self.control_dt_ns as f64
+        let span_s = (self.stream.steps_before_episode() - self.steps_before_piece) as f64
+            * self.stream.control_dt_ns() as f64
             * 1e-9;
         let by_time = self.split.every_s.is_some_and(|s| span_s >= s);
         let by_size = self
@@ -386,18 +372,11 @@ impl Encoder {
         Ok(())
     }
 
-    fn log_time_ns(&self, steps_into_episode: u64) -> u64 {
-        (self.steps_before_episode + steps_into_episode) * self.control_dt_ns
-    }
-
-    fn write_json<T: Serialize>(
-        &mut self,
-        topic: Topic,
-        log_time_ns: u64,
-        message: &T,
-    ) -> Result<(), RecordError> {
-        let data = serde_json::to_vec(message).expect("messages serialize");
-        self.write_raw(topic, log_time_ns, data)
+    fn write_all(&mut self, messages: Vec<Message>) -> Result<(), RecordError> {
+        for m in messages {
+            self.write_raw(m.topic, m.log_time_ns, m.data)?;
+        }
+        Ok(())
     }
 
     fn write_raw(
@@ -462,12 +441,8 @@ impl Encoder {
     ) -> Result<(), RecordError> {
         self.episode = msg.episode;
         self.open_next_piece(planner);
-        self.steps_in_episode = 0;
-        self.episode_seed = msg.seed;
-        let t = self.log_time_ns(0);
-        self.write_json(schema::EPISODE, t, msg)?;
-        let goal = Vec3::new(msg.goal_m[0].0, msg.goal_m[1].0, msg.goal_m[2].0);
-        self.write_scene(t, state, goal)
+        let messages = self.stream.episode_start(msg, state);
+        self.write_all(messages)
     }
 
     /// Records one control step: its inputs, action, diagnostics, state, reward, metrics, scene.
@@ -478,67 +453,14 @@ impl Encoder {
         r: &StepReport,
         sources: &[String],
     ) -> Result<(), RecordError> {
-        let start_ns = self.log_time_ns(r.step);
-        let end_ns = self.log_time_ns(r.step + 1);
-        let start_s = r.start_time_s;
-        for (i, input) in r.inputs.iter().enumerate() {
-            let source = sources
-                .get(i)
-                .cloned()
-                .unwrap_or_else(|| "operator".to_string());
-            let msg = InputMsg {
-                episode,
-                step: r.step,
-                time_s: start_s,
-                input: input.clone(),
-                source,
-            };
-            self.write_json(schema::INPUT, start_ns, &msg)?;
-        }
-        self.write_json(schema::ACTION, start_ns, &ActionMsg::of_report(episode, r))?;
-        if !r.diagnostics.is_null() {
-            let msg = ControllerMsg {
-                episode,
-                step: r.step,
-                time_s: start_s,
-                controller: r.controller.clone(),
-                diagnostics: r.diagnostics.clone(),
-            };
-            self.write_json(schema::CONTROLLER, start_ns, &msg)?;
-        }
-        self.write_json(
-            schema::STATE,
-            end_ns,
-            &StateMsg::new(episode, r.step, r.time_s, &r.state),
-        )?;
-        self.write_json(schema::REWARD, end_ns, &RewardMsg::new(episode, r))?;
-        self.write_json(schema::METRICS, end_ns, &MetricsMsg::new(episode, r))?;
-        self.write_scene(end_ns, &r.state, r.goal_m)?;
-        for e in &r.events {
-            let msg = EpisodeEventMsg::of_team_event(episode, self.episode_seed, r, e);
-            self.write_json(schema::EPISODE, end_ns, &msg)?;
-        }
-        self.steps_in_episode = r.step + 1;
-        Ok(())
+        let messages = self.stream.step(episode, r, sources);
+        self.write_all(messages)
     }
 
     /// Records the end of an episode with its summary.
     fn episode_end(&mut self, summary: &EpisodeSummary) -> Result<(), RecordError> {
-        let msg = EpisodeEventMsg {
-            event: "end".into(),
-            episode: summary.episode,
-            seed: summary.seed,
-            time_s: summary.sim_time_s,
-            goal_m: summary.goal_m.map(F32),
-            controller: summary.controller.clone(),
-            params: None,
-            summary: Some(summary.clone()),
-            team: None,
-        };
-        let t = self.log_time_ns(self.steps_in_episode);
-        self.write_json(schema::EPISODE, t, &msg)?;
-        self.steps_before_episode += self.steps_in_episode;
-        self.steps_in_episode = 0;
+        let messages = self.stream.episode_end(summary);
+        self.write_all(messages)?;
         self.flush()?;
         self.split_if_due()
     }
@@ -559,7 +481,7 @@ impl Encoder {
         media_type: &str,
         data: &[u8],
     ) -> Result<(), RecordError> {
-        let t = self.log_time_ns(self.steps_in_episode);
+        let t = self.stream.now_ns();
         let attachment = mcap::Attachment {
             log_time: t,
             create_time: t,
@@ -584,22 +506,6 @@ impl Encoder {
             })?;
         }
         Ok(())
-    }
-
-    /// Foxglove transforms (`/tf`), scene (`/scene`) and cloud (`/points`) of a state.
-    fn write_scene(
-        &mut self,
-        log_time_ns: u64,
-        state: &TeamState,
-        goal_m: Vec3,
-    ) -> Result<(), RecordError> {
-        // Bodies follow their /tf frames, so their shapes are re-sent only once a second (and at
-        // an episode's start); cables and goal change every step.
-        let full = self.steps_in_episode.is_multiple_of(20);
-        let [tf, scene, points] = scene_messages(&self.geometry, log_time_ns, state, goal_m, full);
-        self.write_raw(schema::TF, log_time_ns, tf)?;
-        self.write_raw(schema::SCENE, log_time_ns, scene)?;
-        self.write_raw(schema::POINTS, log_time_ns, points)
     }
 }
 

@@ -6,7 +6,7 @@
 //! commands) and pacing policy; the caller passes inputs to [`Session::step`] and paces with a
 //! [`Pacer`]. The wall clock appears only in the pacer, never in the simulation or controllers.
 
-use crate::bus::Bus;
+use crate::bus::{foxglove::FoxgloveLive, Bus};
 use crate::control::modal::ModalController;
 use crate::control::{Controller, Mode, OperatorInput, Stick, TeamDecision};
 use crate::episode::{episode_seed, EpisodeRunner, EpisodeSummary, StepReport};
@@ -50,6 +50,8 @@ pub struct SessionParts {
     pub recorder: Option<Recorder>,
     /// The session's bus, if Zenoh is on.
     pub bus: Option<Arc<Bus>>,
+    /// The live Foxglove server (`--foxglove`).
+    pub foxglove: Option<Arc<FoxgloveLive>>,
     /// Whether a mode the operator switched to holds into the next episode (the dashboard) or
     /// every episode starts in the controller's start mode (`fly`, whose inputs are per episode).
     pub hold_mode: bool,
@@ -62,6 +64,7 @@ pub struct Session {
     controller: ModalController,
     recorder: Option<Recorder>,
     bus: Option<Arc<Bus>>,
+    foxglove: Option<Arc<FoxgloveLive>>,
     hold_mode: bool,
     runner: EpisodeRunner,
     /// Whether the current episode's end was recorded and published.
@@ -87,6 +90,7 @@ impl Session {
             controller: parts.controller,
             recorder: parts.recorder,
             bus: parts.bus,
+            foxglove: parts.foxglove,
             hold_mode: parts.hold_mode,
             runner,
             ended: false,
@@ -219,6 +223,10 @@ impl Session {
         if let Some(r) = self.recorder.as_mut() {
             r.step(episode, &report, &sources)?;
         }
+        if let Some(f) = &self.foxglove {
+            let sources: Vec<String> = sources.iter().map(|s| s.to_string()).collect();
+            f.step(episode, &report, &sources);
+        }
         if let Some(b) = &self.bus {
             b.publish_step(episode, &report);
             let seed = self.runner.seed();
@@ -238,6 +246,9 @@ impl Session {
             self.ended = true;
             if let Some(r) = self.recorder.as_mut() {
                 r.episode_end(&summary)?;
+            }
+            if let Some(f) = &self.foxglove {
+                f.episode_end(&summary);
             }
             if let Some(b) = &self.bus {
                 b.publish_event(&self.event(Some(summary.clone())));
@@ -294,6 +305,9 @@ impl Session {
         if let Some(b) = self.bus.take().and_then(|b| Arc::try_unwrap(b).ok()) {
             b.close();
         }
+        if let Some(f) = self.foxglove.take().and_then(|f| Arc::try_unwrap(f).ok()) {
+            f.close();
+        }
         Ok(path)
     }
 
@@ -307,6 +321,9 @@ impl Session {
         }
         if let Some(b) = &self.bus {
             b.publish_event(&start);
+        }
+        if let Some(f) = &self.foxglove {
+            f.episode_start(&start, &self.runner.sim().true_state());
         }
         Ok(())
     }

@@ -207,6 +207,7 @@ pub fn replay(rec: &Recording, path: &str, replan: bool) -> Result<ReplayOutcome
         controller,
         recorder: None,
         bus: None,
+        foxglove: None,
         hold_mode: false,
     });
     let mut session: Option<Session> = None;

@@ -51,6 +51,8 @@ pub struct LiveOptions {
     pub speed: usize,
     /// The session's bus, if Zenoh is on.
     pub bus: Option<Arc<crate::bus::Bus>>,
+    /// The live Foxglove server (`--foxglove`).
+    pub foxglove: Option<Arc<crate::bus::foxglove::FoxgloveLive>>,
     /// The model and planner settings of the MPC mode, or why there is no MPC.
     pub mpc: Result<MpcSetup, String>,
     /// How `l` learns.
@@ -157,6 +159,7 @@ pub fn simulation_loop(
         controller,
         recorder,
         bus: opts.bus.clone(),
+        foxglove: opts.foxglove.clone(),
         hold_mode: true,
     })?;
     let reset_dashboard = |d: &mut Dashboard, runner: &EpisodeRunner| {

@@ -204,6 +204,7 @@ impl SoakSession {
             command_line: "skyhaul bench --soak".into(),
             speed: SPEEDS.len() - 1,
             bus: Some(bus.clone()),
+            foxglove: None,
             mpc: Err("the soak flies PID".into()),
             learning,
             script: None,

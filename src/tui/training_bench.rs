@@ -55,6 +55,7 @@ pub fn bench_dashboard_training(
         command_line: "skyhaul bench --dashboard-training".into(),
         speed: SPEEDS.len() - 1,
         bus: None,
+        foxglove: None,
         mpc,
         learning: LiveLearning {
             models_prefix: dir.join("session"),
