@@ -103,6 +103,29 @@ impl Capture {
     }
 }
 
+/// `skyhaul fly ARGS` in the background, its output piped.
+fn spawn_fly<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Child {
+    skyhaul()
+        .arg("fly")
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits until something listens on loopback `port` (a flight's Zenoh session).
+fn wait_listening(port: u16) {
+    let started = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "nothing ever listened on {port}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 fn fly(args: &[&str]) -> std::process::Output {
     let out = skyhaul().arg("fly").args(args).output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
@@ -222,14 +245,21 @@ fn a_session_joins_a_router_and_every_sample_decodes_to_its_recording() {
     ));
     expected.sort();
     assert_eq!(tokens, expected);
-    assert!(
-        tokens.contains(&format!(
-            "@ros2_lv/0/{}/0/1/MP/%/%/skyhaul_ros_router/%tf/tf2_msgs::msg::dds_::TFMessage_/\
-             RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087/::,100:,:,:,,",
-            node.zid
-        )),
-        "{tokens:#?}"
-    );
+    let zid = &node.zid;
+    for literal in [
+        format!("@ros2_lv/0/{zid}/0/0/NN/%/%/skyhaul_ros_router"),
+        format!(
+            "@ros2_lv/0/{zid}/0/1/MP/%/%/skyhaul_ros_router/%tf/tf2_msgs::msg::dds_::TFMessage_/\
+             RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087/::,100:,:,:,,"
+        ),
+        format!(
+            "@ros2_lv/0/{zid}/0/6/MS/%/%/skyhaul_ros_router/%skyhaul%goal/\
+             geometry_msgs::msg::dds_::PoseStamped_/\
+             RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8/::,10:,:,:,,"
+        ),
+    ] {
+        assert!(tokens.contains(&literal), "{literal} not in {tokens:#?}");
+    }
 }
 
 #[test]
@@ -237,38 +267,28 @@ fn without_a_router_the_session_listens_and_ros_peers_find_it_in_its_domain() {
     let Some(python) = ros_python() else { return };
     let dir = tempfile::tempdir().unwrap();
     let record = dir.path().join("run.mcap");
-    let flight = skyhaul()
-        .args([
-            "fly",
-            "--ros2",
-            "--ros-domain-id",
-            "7",
-            "--zenoh-listen",
-            &endpoint(2),
-            "--duration",
-            "6",
-            "--realtime",
-            "2",
-            "--record",
-            record.to_str().unwrap(),
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let flight = spawn_fly(&[
+        "--ros2",
+        "--ros-domain-id",
+        "7",
+        "--zenoh-listen",
+        &endpoint(2),
+        "--duration",
+        "6",
+        "--realtime",
+        "2",
+        "--record",
+        record.to_str().unwrap(),
+    ]);
     // A peer connecting to where the session listens (as a ROS node's session would).
-    let started = Instant::now();
-    let capture = loop {
-        let file = dir.path().join("cap.json");
-        if std::net::TcpStream::connect(("127.0.0.1", port(2))).is_ok() {
-            break Capture::start(&python, "client", &endpoint(2), &file, 7);
-        }
-        assert!(
-            started.elapsed() < Duration::from_secs(20),
-            "the session never listened"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    wait_listening(port(2));
+    let capture = Capture::start(
+        &python,
+        "client",
+        &endpoint(2),
+        &dir.path().join("cap.json"),
+        7,
+    );
     let out = flight.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", text(&out));
     assert!(text(&out).contains("domain 7"), "{}", text(&out));
@@ -293,8 +313,7 @@ fn goal_flight(k: u16, accept: bool, dir: &Path) -> (PathBuf, String) {
     let python = ros_python().expect("checked by the caller");
     let record = dir.join(format!("goal-{accept}.mcap"));
     let mut args = vec![
-        "fly".to_string(),
-        "--ros2".into(),
+        "--ros2".to_string(),
         "--zenoh-listen".into(),
         endpoint(k),
         "--duration".into(),
@@ -307,20 +326,8 @@ fn goal_flight(k: u16, accept: bool, dir: &Path) -> (PathBuf, String) {
     if accept {
         args.push("--accept-remote-commands".into());
     }
-    let flight = skyhaul()
-        .args(&args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let started = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port(k))).is_err() {
-        assert!(
-            started.elapsed() < Duration::from_secs(20),
-            "the session never listened"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let flight = spawn_fly(&args);
+    wait_listening(port(k));
     check(&python, &["goal", &endpoint(k), "1.5", "-1", "2.5"]);
     // Then one on the ground, as rviz2's "2D Goal Pose" sends it.
     check(&python, &["goal", &endpoint(k), "-1", "0.5", "0"]);
@@ -364,10 +371,15 @@ fn a_goal_from_ros_moves_the_goal_only_when_accepted_and_still_replays() {
         .unwrap();
     assert!(verify.status.success(), "{}", text(&verify));
 
-    let (ignored, _) = goal_flight(4, false, dir.path());
+    let (ignored, said) = goal_flight(4, false, dir.path());
     assert!(
         waypoints(&ignored).is_empty(),
         "a goal moved without --accept-remote-commands"
+    );
+    // It arrived, and was turned down with the reason.
+    assert!(
+        said.contains("/skyhaul/goal: remote commands are off"),
+        "{said}"
     );
 }
 
@@ -462,7 +474,8 @@ fn exporting_what_is_not_a_recording_is_a_clear_error() {
     );
 }
 
-/// Foxglove, live: a client speaking `foxglove.websocket.v1` gets the server info, the
+/// Foxglove, live: a client speaking the Foxglove WebSocket protocol (`foxglove.sdk.v1`, the
+/// foxglove crate's name for `foxglove.websocket.v1`) gets the server info, the
 /// recording's channels and their messages from a running session.
 #[test]
 fn a_foxglove_client_sees_the_recordings_channels_live() {
@@ -470,23 +483,17 @@ fn a_foxglove_client_sees_the_recordings_channels_live() {
     let dir = tempfile::tempdir().unwrap();
     let record = dir.path().join("run.mcap");
     let address = format!("127.0.0.1:{}", port(5));
-    let flight = skyhaul()
-        .args([
-            "fly",
-            "--no-zenoh",
-            "--foxglove",
-            &address,
-            "--duration",
-            "5",
-            "--realtime",
-            "2",
-            "--record",
-            record.to_str().unwrap(),
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let flight = spawn_fly(&[
+        "--no-zenoh",
+        "--foxglove",
+        &address,
+        "--duration",
+        "5",
+        "--realtime",
+        "2",
+        "--record",
+        record.to_str().unwrap(),
+    ]);
     let client = Command::new(&python)
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/foxglove_check.py"))
         .args([&format!("ws://{address}"), "2"])
@@ -553,7 +560,24 @@ fn a_foxglove_client_sees_the_recordings_channels_live() {
     }
     assert!(got["time_messages"].as_u64().unwrap() > 20, "{got:#}");
     assert_eq!(got["log_times_ok"], true, "{got:#}");
-    assert!(got["first_state"]["drones"].as_array().unwrap().len() == 3);
+    assert_eq!(got["subprotocol"], "foxglove.sdk.v1");
+    // Every state it received is the recording's message at that log time, byte for byte.
+    let recorded_states: std::collections::HashMap<u64, Vec<u8>> = recorded
+        .messages_on("/skyhaul/state")
+        .map(|m| (m.log_time_ns, m.data.clone()))
+        .collect();
+    let states = got["states"].as_array().unwrap();
+    assert!(states.len() > 20, "{got:#}");
+    for s in states {
+        let t = s[0].as_u64().unwrap();
+        assert_eq!(
+            recorded_states
+                .get(&t)
+                .map(|d| String::from_utf8_lossy(d).to_string()),
+            Some(s[1].as_str().unwrap().to_string()),
+            "the state at {t} ns"
+        );
+    }
 }
 
 #[test]

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""A Foxglove WebSocket client for the tests (tests/foxglove.rs): connects to a running skyhaul
+"""A Foxglove WebSocket client for the tests (tests/ros2.rs): connects to a running skyhaul
 session's `--foxglove` server (offering `foxglove.sdk.v1`, the name the foxglove crate's server
 negotiates for the protocol first published as `foxglove.websocket.v1`, and that old name),
 reads the server
@@ -38,6 +38,7 @@ def main():
             time.sleep(0.1)
     server_info, channels, counts, times = None, {}, {}, 0
     first = {}
+    states = []  # (log time, payload) of the /skyhaul/state messages, for the test to compare
     last_time = None
     log_times_ok = True
     subscribed = False
@@ -71,6 +72,7 @@ def main():
                 if topic == "/skyhaul/state":
                     state = json.loads(payload)
                     first.setdefault(topic, state)
+                    states.append([log_time, payload.decode()])
                     # The log time is simulated time: never before the episode's own time.
                     if log_time < int(state["time_s"] * 1e9) - 1000:
                         log_times_ok = False
@@ -91,6 +93,7 @@ def main():
                 "last_time_ns": last_time,
                 "first_state": first.get("/skyhaul/state"),
                 "log_times_ok": log_times_ok,
+                "states": states,
             },
             sort_keys=True,
         )

@@ -202,14 +202,21 @@ def compare(topic, msg, steps, problems):
         if len(match) != 1:
             return bad(f"no recorded step at episode {values['episode']} t {values['time_s']}")
         s, m, r = steps[match[0]]
+        formation = m["formation_error_m"]
         expected = {
             "goal_error_m": m["goal_error_m"],
             "max_swing_deg": m["max_swing_deg"],
+            "pendulum_deg": m.get("pendulum_deg"),
+            "carried_speed_m_s": m.get("carried_speed_m_s"),
+            "max_formation_error_m": max(f32(formation)) if formation else 0.0,
             "reward": r["reward"],
             "return": r["return"],
         }
         for k, v in expected.items():
-            if v is not None and values[k] != f32([v])[0]:
+            if v is None:  # not finite in the recording: NaN on ROS
+                if not math.isnan(values[k]):
+                    bad(f"{k} {values[k]}, recorded as not finite")
+            elif values[k] != f32([v])[0]:
                 bad(f"{k} {values[k]} != recorded {v}")
         return
     if t not in steps:
@@ -233,15 +240,30 @@ def compare(topic, msg, steps, problems):
             if not near(q, quaternion(body["attitude_rad"])):
                 bad(f"{name} rotation {q}, recorded attitude {body['attitude_rad']}")
     elif topic == "/skyhaul/payload/pose":
-        p = msg.pose.position
+        p, o = msg.pose.position, msg.pose.orientation
+        if msg.header.frame_id != "world":
+            bad(f"payload pose in frame {msg.header.frame_id}")
         if [p.x, p.y, p.z] != f32(state["payload"]["position_m"]):
             bad(f"payload at {(p.x, p.y, p.z)}")
+        if not near((o.x, o.y, o.z, o.w), quaternion(state["payload"]["attitude_rad"])):
+            bad(f"payload orientation {(o.x, o.y, o.z, o.w)}")
     elif topic == "/skyhaul/markers":
         by_ns = {}
         for mk in msg.markers:
             by_ns.setdefault(mk.ns, []).append(mk)
         if len(by_ns.get("drones", [])) != len(state["drones"]):
             bad(f"{len(by_ns.get('drones', []))} drone markers")
+        # visualization_msgs/Marker types: CUBE 1, SPHERE 2, LINE_LIST 5; each in its frame.
+        kinds = {"drones": 1, "payload": 1, "cables": 5, "goal": 2}
+        for ns, markers in by_ns.items():
+            for mk in markers:
+                if mk.type != kinds.get(ns) or mk.action != 0 or not mk.frame_locked:
+                    bad(f"marker {ns}/{mk.id}: type {mk.type}, action {mk.action}")
+                if min(mk.scale.x, mk.color.a) <= 0:
+                    bad(f"marker {ns}/{mk.id} would not show (scale {mk.scale.x}, alpha {mk.color.a})")
+        for i, mk in enumerate(sorted(by_ns["drones"], key=lambda m: m.id)):
+            if mk.header.frame_id != f"drone{i}":
+                bad(f"drone marker {i} in frame {mk.header.frame_id}")
         goal = by_ns["goal"][0].pose.position
         if [goal.x, goal.y, goal.z] != f32(metrics["goal_m"]):
             bad(f"goal marker at {(goal.x, goal.y, goal.z)}, recorded {metrics['goal_m']}")

@@ -1,5 +1,6 @@
 //! A live session on a Foxglove WebSocket (`--foxglove [ADDR]`, the `foxglove` crate's server,
-//! `foxglove.websocket.v1`): the channels a recording has — `/tf`, `/scene`, `/points` in
+//! which negotiates the protocol as `foxglove.sdk.v1`, the name the crate gives what was first
+//! published as `foxglove.websocket.v1`): the channels a recording has — `/tf`, `/scene`, `/points` in
 //! protobuf and the `/skyhaul/…` JSON topics with their schemas — carrying the messages the
 //! recording gets (the same [`MessageStream`]), stamped with simulated time, which the server
 //! also broadcasts as its clock. Foxglove's app connects to `ws://127.0.0.1:8765`. Logging only
@@ -44,7 +45,8 @@ pub fn check_address(address: &str, insecure: bool) -> Result<(String, u16), Str
 
 /// The live Foxglove server of a session.
 pub struct FoxgloveLive {
-    server: foxglove::WebSocketServerHandle,
+    /// Taken when it stops (on [`FoxgloveLive::close`] or drop).
+    server: Option<foxglove::WebSocketServerHandle>,
     /// The server holds its context weakly: it lives as long as this does.
     _context: Arc<Context>,
     channels: HashMap<&'static str, Arc<RawChannel>>,
@@ -81,7 +83,7 @@ impl FoxgloveLive {
             .map_err(|e| format!("--foxglove {host}:{port}: {e}"))?;
         let address = format!("ws://{host}:{}", server.port());
         Ok(FoxgloveLive {
-            server,
+            server: Some(server),
             _context: ctx,
             channels,
             stream: Mutex::new(MessageStream::new(scenario)),
@@ -107,8 +109,8 @@ impl FoxgloveLive {
             }
             latest = Some(latest.map_or(m.log_time_ns, |t: u64| t.max(m.log_time_ns)));
         }
-        if let Some(t) = latest {
-            self.server.broadcast_time(t);
+        if let (Some(t), Some(server)) = (latest, &self.server) {
+            server.broadcast_time(t);
         }
     }
 
@@ -145,9 +147,15 @@ impl FoxgloveLive {
         self.log(messages);
     }
 
-    /// Stops the server (its clients are disconnected).
-    pub fn close(self) {
-        self.server.stop().wait_blocking();
+    /// Stops the server (its clients are disconnected); dropping it does the same.
+    pub fn close(self) {}
+}
+
+impl Drop for FoxgloveLive {
+    fn drop(&mut self) {
+        if let Some(server) = self.server.take() {
+            server.stop().wait_blocking();
+        }
     }
 }
 

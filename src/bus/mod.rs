@@ -200,10 +200,12 @@ pub fn check_listen(opts: &BusOptions) -> Result<(), BusError> {
 pub fn join_local_routers(opts: &mut BusOptions) -> Vec<String> {
     let mut joined = Vec::new();
     for endpoint in opts.listen.iter_mut() {
-        let Some(address) = endpoint.strip_prefix("tcp/") else {
+        let Some(rest) = endpoint.strip_prefix("tcp/") else {
             continue;
         };
-        let address = address.split(['?', '#']).next().unwrap_or("").to_string();
+        // Zenoh's `?metadata` and `#config` suffixes are kept on the endpoint that replaces it.
+        let cut = rest.find(['?', '#']).unwrap_or(rest.len());
+        let (address, suffix) = (rest[..cut].to_string(), rest[cut..].to_string());
         if !is_local_endpoint(endpoint) {
             continue;
         }
@@ -216,7 +218,7 @@ pub fn join_local_routers(opts: &mut BusOptions) -> Vec<String> {
         let timeout = std::time::Duration::from_millis(300);
         if std::net::TcpStream::connect_timeout(&socket, timeout).is_ok() {
             joined.push(endpoint.clone());
-            *endpoint = format!("tcp/{}", std::net::SocketAddr::new(socket.ip(), 0));
+            *endpoint = format!("tcp/{}{suffix}", std::net::SocketAddr::new(socket.ip(), 0));
         }
     }
     opts.connect.extend(joined.iter().cloned());
@@ -379,7 +381,17 @@ impl Bus {
             None => Vec::new(),
         };
         let opts = &opts;
-        let session = open_session(opts)?;
+        let session = open_session(opts).map_err(|e| match e {
+            BusError::Open { endpoints, why } if !joined.is_empty() => BusError::Open {
+                endpoints,
+                why: format!(
+                    "{why} — --ros2 found {} taken and tried to join it as a Zenoh router (as \
+                     rmw_zenohd is); if it is not one, pick another --zenoh-listen",
+                    joined.join(", ")
+                ),
+            },
+            other => other,
+        })?;
         let d = |e: zenoh::Error| BusError::Declare(e.to_string());
         let publisher = |topic: &str,
                          congestion: CongestionControl,
@@ -713,6 +725,13 @@ mod tests {
             opts.listen,
             ["tcp/127.0.0.1:0".to_string(), free, "tcp/0.0.0.0:1".into()]
         );
+        // Zenoh's `#config` suffix stays on the endpoint that replaces it.
+        let mut with_config = BusOptions {
+            listen: vec![format!("{}#iface=lo", opts.connect[0])],
+            ..BusOptions::default()
+        };
+        join_local_routers(&mut with_config);
+        assert_eq!(with_config.listen, ["tcp/127.0.0.1:0#iface=lo"]);
     }
 
     #[test]

@@ -57,7 +57,9 @@ pub fn node_name(session_id: &str) -> String {
 }
 
 /// Counts steps across episodes so stamps are the recording's log times: simulated ns since
-/// the session's start at the end of each step.
+/// the session's start at the end of each step. (The recorder's `MessageStream` counts the same
+/// from explicit episode starts and ends; the bus sees only steps, so a new episode index is
+/// where one ends.)
 #[derive(Debug, Default)]
 struct SessionClock {
     episode: Option<u64>,
@@ -166,7 +168,7 @@ impl RosNode {
             _tokens: tokens,
             goal,
             geometry: SceneGeometry::of(scenario),
-            control_dt_ns: (scenario.world.control_dt_s as f64 * 1e9).round() as u64,
+            control_dt_ns: crate::record::stream::control_dt_ns(scenario),
             clock: Mutex::new(SessionClock::default()),
         })
     }

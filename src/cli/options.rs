@@ -385,7 +385,7 @@ pub struct ZenohArgs {
     /// Appear in the ROS 2 graph over rmw_zenoh: /tf, /skyhaul/payload/pose, /skyhaul/markers,
     /// /skyhaul/metrics, /clock, and /skyhaul/goal (with --accept-remote-commands). Where a
     /// router (rmw_zenohd) already listens on the listen endpoint, the session joins it.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "no_zenoh")]
     pub ros2: bool,
     /// The ROS 2 domain id (default: ROS_DOMAIN_ID, else 0).
     #[arg(long, value_name = "ID", requires = "ros2")]

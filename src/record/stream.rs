@@ -37,6 +37,12 @@ pub struct MessageStream {
     episode_seed: u64,
 }
 
+/// A scenario's control period in whole ns, as every log time counts it (the f32 period widened
+/// and rounded: 50 ms is 50,000,001 ns).
+pub fn control_dt_ns(scenario: &Scenario) -> u64 {
+    (scenario.world.control_dt_s as f64 * 1e9).round() as u64
+}
+
 fn json<T: Serialize>(topic: Topic, log_time_ns: u64, message: &T) -> Message {
     Message {
         topic,
@@ -50,7 +56,7 @@ impl MessageStream {
     pub fn new(scenario: &Scenario) -> MessageStream {
         MessageStream {
             geometry: SceneGeometry::of(scenario),
-            control_dt_ns: (scenario.world.control_dt_s as f64 * 1e9).round() as u64,
+            control_dt_ns: control_dt_ns(scenario),
             steps_before_episode: 0,
             steps_in_episode: 0,
             episode_seed: 0,

@@ -177,7 +177,12 @@ pub fn export(rec: &Recording, source: &str, out: &Path) -> Result<BagSummary, S
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_default();
-    let yaml = metadata_yaml(&file_name, start_ns, last_ns - start_ns, &counts);
+    let yaml = metadata_yaml(
+        &file_name,
+        start_ns,
+        last_ns.saturating_sub(start_ns),
+        &counts,
+    );
     // rosbag2 (Iron and later) keeps its metadata inside the file too, so one .mcap plays.
     writer
         .write_metadata(&mcap::records::Metadata {

@@ -77,11 +77,10 @@ pub const METRIC_LABELS: [&str; 9] = [
     "return",
 ];
 
-/// One step's ROS 2 messages (CDR), stamped at the step's log time.
+/// One step's ROS 2 messages (CDR), stamped at the step's log time (simulated ns since the
+/// session's start).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepMessages {
-    /// Simulated time since the session's start, ns: the recording's log time of the step.
-    pub stamp_ns: u64,
     /// `/tf`.
     pub tf: Vec<u8>,
     /// `/skyhaul/payload/pose` (none without a payload).
@@ -212,7 +211,6 @@ pub fn step_messages(
     let clock = w.finish();
 
     StepMessages {
-        stamp_ns,
         tf,
         payload_pose,
         markers,
@@ -348,12 +346,4 @@ pub fn goal_from_pose(cdr: &[u8]) -> Result<(String, [f64; 3]), super::cdr::CdrE
     r.u32()?;
     let frame = r.string()?;
     Ok((frame, [r.f64()?, r.f64()?, r.f64()?]))
-}
-
-/// A `geometry_msgs/PoseStamped` at `position` (identity orientation), for tests and tools.
-pub fn pose_stamped(stamp_ns: u64, frame: &str, position: [f64; 3]) -> Vec<u8> {
-    let mut w = CdrWriter::new();
-    header(&mut w, stamp_ns, frame);
-    pose(&mut w, position, Vec3::ZERO);
-    w.finish()
 }

@@ -27,29 +27,22 @@ pub fn data_key(domain: u32, topic: &str, ty: MessageType) -> String {
 /// Quality of service as rmw_zenoh writes it in a token:
 /// `reliability:durability:history,depth:deadline:lifespan:liveliness`, each left empty at its
 /// default (reliable, volatile, keep last, infinite, automatic) — only the depth is always
-/// there.
+/// there. skyhaul offers only the defaults, with a depth.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Qos {
     /// Keep-last history depth.
     pub depth: u32,
-    /// Best effort instead of reliable.
-    pub best_effort: bool,
 }
 
 impl Qos {
     /// Reliable, volatile, keep the last `depth`.
     pub fn keep_last(depth: u32) -> Qos {
-        Qos {
-            depth,
-            best_effort: false,
-        }
+        Qos { depth }
     }
 
     /// The token's QoS chunk.
     pub fn to_key(&self) -> String {
-        // rmw's enum values: RELIABLE = 1, BEST_EFFORT = 2 (the default, 1, is left empty).
-        let reliability = if self.best_effort { "2" } else { "" };
-        format!("{reliability}::,{}:,:,:,,", self.depth)
+        format!("::,{}:,:,:,,", self.depth)
     }
 }
 
@@ -225,11 +218,7 @@ mod tests {
             .collect::<Vec<_>>(),
             ["42", "skyhaul", "payload", "pose"]
         );
-        let qos = Qos {
-            depth: 5,
-            best_effort: true,
-        };
-        assert_eq!(qos.to_key(), "2::,5:,:,:,,");
+        assert_eq!(Qos::keep_last(100).to_key(), "::,100:,:,:,,");
     }
 
     #[test]

@@ -305,9 +305,8 @@ impl Session {
         if let Some(b) = self.bus.take().and_then(|b| Arc::try_unwrap(b).ok()) {
             b.close();
         }
-        if let Some(f) = self.foxglove.take().and_then(|f| Arc::try_unwrap(f).ok()) {
-            f.close();
-        }
+        // The server stops when its last owner lets it go (the dashboard's options hold one).
+        drop(self.foxglove.take());
         Ok(path)
     }
 

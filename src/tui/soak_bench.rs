@@ -46,12 +46,15 @@ pub struct SoakResult {
     /// the same work costs ±15 % from one simulated hour, seconds of wall time, to the next).
     pub cpu_last_over_first_hour: f64,
     /// What steadiness is judged on: after the soak, the old session and a fresh one (the same
-    /// options, subscribers and speed) fly alternately, slice by slice, on the same machine
-    /// minutes; this is the median CPU time per simulated second of the old one's slices over
-    /// the fresh one's (within 0.90–1.10 holds: six hours of flight do not slow it down).
+    /// options, subscribers and speed) fly alternately, 0.4 s slices in the order old, fresh,
+    /// fresh, old, …, on the same machine minutes; this is the median CPU time per simulated
+    /// second of the old one's slices over the fresh one's, the idle cost subtracted (within
+    /// 0.90–1.10 holds: six hours of flight do not slow it down).
     pub cpu_old_over_fresh: f64,
-    /// The slices each session flew for that comparison.
-    pub paired_slices: usize,
+    /// The slices of each session (old, fresh) that comparison measured.
+    pub paired_slices: [usize; 2],
+    /// CPU time per wall second with both sessions paused, subtracted from each slice.
+    pub paired_idle_cpu_per_s: f64,
     /// Episode start and end events the recording holds, from the first episode the live
     /// subscriber saw start.
     pub events_recorded: u64,
@@ -239,33 +242,66 @@ impl SoakSession {
     }
 }
 
-/// Flies the old session and a fresh one alternately, `slices` times each, and returns the
-/// median CPU time per simulated second of each (old, fresh).
-fn paired_costs(old: &mut SoakSession, fresh: &mut SoakSession, slices: usize) -> (f64, f64) {
-    let settle = Duration::from_millis(50);
+/// What the paired comparison measured.
+struct PairedCosts {
+    /// Median CPU time per simulated second of the old session's slices, and the fresh one's.
+    old: f64,
+    fresh: f64,
+    /// Slices measured of each (a slice in which a session flew nothing is left out).
+    slices: [usize; 2],
+    /// CPU time per wall second with both paused (what the idle sessions, their subscribers'
+    /// traffic and the recorders' flushes cost): subtracted from every slice.
+    idle_cpu_per_s: f64,
+}
+
+/// Flies the old session and a fresh one alternately, `pairs` times each in the order old,
+/// fresh, fresh, old, … (so a drift of the machine's speed cancels), each slice after the
+/// other session has been paused long enough to finish its queued work.
+fn paired_costs(old: &mut SoakSession, fresh: &mut SoakSession, pairs: usize) -> PairedCosts {
+    let settle = Duration::from_millis(200);
     let slice = Duration::from_millis(400);
+    let measure = |cpu0: f64, wall0: Instant| (cpu_s() - cpu0, wall0.elapsed().as_secs_f64());
+    // Both paused: the cost of doing nothing.
+    old.run(false);
+    fresh.run(false);
+    std::thread::sleep(settle);
+    let (cpu0, wall0) = (cpu_s(), Instant::now());
+    std::thread::sleep(2 * slice);
+    let (idle_cpu, idle_wall) = measure(cpu0, wall0);
+    let idle_cpu_per_s = idle_cpu / idle_wall;
     let mut costs = [Vec::new(), Vec::new()];
-    for _ in 0..slices {
-        for (k, session) in [0usize, 1].into_iter().zip([true, false]) {
-            let (run, rest) = if session {
+    for pair in 0..pairs {
+        let order = if pair % 2 == 0 { [0, 1] } else { [1, 0] };
+        for k in order {
+            let (run, rest) = if k == 0 {
                 (&mut *old, &mut *fresh)
             } else {
                 (&mut *fresh, &mut *old)
             };
             rest.run(false);
             run.run(true);
-            // The switch takes effect at the paused one's next loop (10 ms).
+            // The switch takes effect at the paused one's next loop (10 ms); its recorder
+            // batch and bus queue drain meanwhile.
             std::thread::sleep(settle);
-            let (t0, c0) = (run.now(), cpu_s());
+            let (t0, cpu0, wall0) = (run.now(), cpu_s(), Instant::now());
             std::thread::sleep(slice);
-            let (t1, c1) = (run.now(), cpu_s());
+            let t1 = run.now();
+            let (cpu, wall) = measure(cpu0, wall0);
             if t1 > t0 {
-                costs[k].push((c1 - c0) / (t1 - t0));
+                costs[k].push((cpu - idle_cpu_per_s * wall).max(0.0) / (t1 - t0));
             }
         }
     }
+    old.run(false);
+    fresh.run(false);
+    let slices = [costs[0].len(), costs[1].len()];
     let [mut a, mut b] = costs;
-    (median(&mut a), median(&mut b))
+    PairedCosts {
+        old: median(&mut a),
+        fresh: median(&mut b),
+        slices,
+        idle_cpu_per_s,
+    }
 }
 
 /// The median of some values (NaN for none).
@@ -279,7 +315,7 @@ fn median(values: &mut [f64]) -> f64 {
 }
 
 /// Slices each session flies in the paired comparison.
-const PAIRED_SLICES: usize = 9;
+const PAIRED_SLICES: usize = 10;
 
 /// Flies `hours` simulated hours in the dashboard's loop at its top speed (PID mode),
 /// recording into `dir` split as the dashboard splits (`split`), learning as it learns
@@ -326,7 +362,7 @@ pub fn bench_soak(
     old.run(false);
     let fresh_dir = dir.join("fresh");
     std::fs::create_dir_all(&fresh_dir)?;
-    let mut fresh = SoakSession::start(
+    let fresh = SoakSession::start(
         s,
         "soak-fresh",
         fresh_dir.join("fresh.mcap"),
@@ -335,15 +371,26 @@ pub fn bench_soak(
             models_prefix: fresh_dir.join("fresh"),
             ..learning
         },
-    )?;
+    );
+    let mut fresh = match fresh {
+        Ok(f) => f,
+        Err(e) => {
+            old.run(true);
+            let _ = old.sim.commands.send(SimCommand::Quit);
+            return Err(e);
+        }
+    };
     std::thread::sleep(Duration::from_secs(1));
-    let (old_cost, fresh_cost) = paired_costs(&mut old, &mut fresh, PAIRED_SLICES);
-    let cpu_old_over_fresh = old_cost / fresh_cost;
+    let paired = paired_costs(&mut old, &mut fresh, PAIRED_SLICES);
+    let cpu_old_over_fresh = paired.old / paired.fresh;
     let _ = fresh.sim.commands.send(SimCommand::Quit);
     let _ = fresh.sim.handle.join();
     drop(fresh.stalled);
+    // Closing its bus ends its liveliness token, so its live subscriber stops at once.
+    if let Ok(bus) = Arc::try_unwrap(fresh.bus) {
+        bus.close();
+    }
     let _ = fresh.live.finish();
-    drop(fresh.bus);
     let _ = std::fs::remove_dir_all(&fresh_dir);
     old.run(true);
     let SoakSession {
@@ -419,7 +466,8 @@ pub fn bench_soak(
         rtf_last_over_first_hour,
         cpu_last_over_first_hour,
         cpu_old_over_fresh,
-        paired_slices: PAIRED_SLICES,
+        paired_slices: paired.slices,
+        paired_idle_cpu_per_s: paired.idle_cpu_per_s,
         events_recorded,
         events_received,
         states_received,
