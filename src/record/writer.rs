@@ -368,6 +368,7 @@ impl Encoder {
         if by_time || by_size {
             self.finish_in_place()?;
             self.split_due = true;
+            release_freed_memory();
         }
         Ok(())
     }
@@ -506,6 +507,17 @@ impl Encoder {
             })?;
         }
         Ok(())
+    }
+}
+
+/// Hands the memory a closed piece's writer freed (its chunk buffers, compressor, indexes)
+/// back to the system, so a session that runs for days holds what it uses, not its high-water
+/// mark (glibc keeps freed memory in its arenas otherwise).
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free heap pages to the kernel; it touches no live memory.
+    unsafe {
+        libc::malloc_trim(0);
     }
 }
 
