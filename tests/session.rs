@@ -397,3 +397,97 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
         "{summaries:?}"
     );
 }
+
+/// The dashboard's live Foxglove server (`skyhaul --foxglove`): a WebSocket client gets the
+/// server info, an advertisement of exactly the recording's channels and, once it subscribes,
+/// their messages — with no recording at all.
+#[test]
+fn the_dashboard_serves_its_channels_to_a_foxglove_client() {
+    use tungstenite::client::IntoClientRequest;
+    use tungstenite::Message;
+    let mut scenario = skyhaul::scenario::Scenario::embedded_default();
+    scenario.episode.duration_s = 2.0;
+    let dir = tempfile::tempdir().unwrap();
+    let live = skyhaul::bus::foxglove::FoxgloveLive::start("127.0.0.1", 0, &scenario, "test")
+        .expect("a free loopback port");
+    let url = live.address().to_string();
+    let opts = LiveOptions {
+        scenario: scenario.clone(),
+        seed: 5,
+        record: None,
+        split: Default::default(),
+        mode: Mode::Pid,
+        command_line: "test".into(),
+        // 4x: steady messages without flooding the client.
+        speed: 4,
+        bus: None,
+        foxglove: Some(Arc::new(live)),
+        mpc: Err("no model in this test".into()),
+        learning: learning(&scenario, &dir.path().join("foxglove")),
+        script: None,
+    };
+    let SimulationThread {
+        commands, handle, ..
+    } = spawn_simulation(opts).unwrap();
+    let mut request = url.as_str().into_client_request().unwrap();
+    request
+        .headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut socket, _) = tungstenite::connect(request).expect("the server answers");
+    if let tungstenite::stream::MaybeTlsStream::Plain(tcp) = socket.get_mut() {
+        tcp.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    }
+    let (mut info, mut topics, mut received) = (None, Vec::new(), 0usize);
+    let mut channel_of = std::collections::HashMap::new();
+    let mut seen = std::collections::BTreeSet::new();
+    let start = Instant::now();
+    while received < 60 && start.elapsed() < Duration::from_secs(20) {
+        match socket.read().expect("the server keeps talking") {
+            Message::Text(text) => {
+                let v: serde_json::Value = serde_json::from_str(text.as_str()).unwrap();
+                match v["op"].as_str() {
+                    Some("serverInfo") => info = Some(v),
+                    Some("advertise") => {
+                        let channels = v["channels"].as_array().unwrap().clone();
+                        let subscriptions: Vec<serde_json::Value> = channels
+                            .iter()
+                            .map(|c| serde_json::json!({"id": c["id"], "channelId": c["id"]}))
+                            .collect();
+                        for c in &channels {
+                            topics.push(c["topic"].as_str().unwrap().to_string());
+                            channel_of.insert(
+                                c["id"].as_u64().unwrap(),
+                                c["topic"].as_str().unwrap().to_string(),
+                            );
+                        }
+                        let subscribe =
+                            serde_json::json!({"op": "subscribe", "subscriptions": subscriptions});
+                        socket.send(Message::text(subscribe.to_string())).unwrap();
+                    }
+                    _ => {}
+                }
+            }
+            Message::Binary(data) if data.first() == Some(&1) => {
+                let id = u32::from_le_bytes(data[1..5].try_into().unwrap()) as u64;
+                seen.insert(channel_of[&id].clone());
+                received += 1;
+            }
+            _ => {}
+        }
+    }
+    commands.send(SimCommand::Quit).unwrap();
+    handle.join().unwrap().unwrap();
+    let info = info.expect("server info first");
+    assert_eq!(info["name"], "skyhaul test");
+    topics.sort();
+    let mut expected: Vec<String> = skyhaul::record::schema::ALL_TOPICS
+        .iter()
+        .map(|t| t.name.to_string())
+        .collect();
+    expected.sort();
+    assert_eq!(topics, expected, "the recording's channels");
+    assert!(received >= 60, "{received} messages");
+    for topic in ["/tf", "/scene", "/skyhaul/state"] {
+        assert!(seen.contains(topic), "nothing on {topic}: {seen:?}");
+    }
+}
