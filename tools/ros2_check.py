@@ -343,6 +343,7 @@ def cmd_bag(bag, recording):
     ros_environment()
     steps = recording_steps(recording)
     decode = decoder()
+    store = typestore()
     problems, counts, times = [], {}, {}
     if os.path.isdir(bag):
         from pathlib import Path
@@ -351,7 +352,7 @@ def cmd_bag(bag, recording):
         with Reader(Path(bag)) as reader:
             for connection, t, data in reader.messages():
                 topic = connection.topic
-                msg = typestore().deserialize_cdr(data, connection.msgtype)
+                msg = store.deserialize_cdr(data, connection.msgtype)
                 compare(topic, msg, steps, problems)
                 # The same bytes through rclpy where a wheel has the type.
                 decode(topic, data)

@@ -51,10 +51,7 @@ pub fn bench_bus(
     use std::sync::{Arc, Mutex};
     use zenoh::Wait;
 
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = subscribers::free_loopback_endpoint()?;
     // Every step published, flat out too (no `--publish-max-rate`): the worst case.
     let publisher_opts = BusOptions {
         listen: vec![endpoint.clone()],

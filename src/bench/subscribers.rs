@@ -4,6 +4,14 @@
 
 use std::process::{Child, Command, Stdio};
 
+/// A loopback TCP endpoint on a port free a moment ago, for a bench's own session.
+pub fn free_loopback_endpoint() -> std::io::Result<String> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    Ok(format!("tcp/127.0.0.1:{port}"))
+}
+
 /// Starts `skyhaul attach --json` on session `id` at `endpoint` (it waits up to 30 s for the
 /// session), its stdout piped to the caller.
 pub fn attach_process(endpoint: &str, id: &str) -> std::io::Result<Child> {

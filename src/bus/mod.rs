@@ -525,7 +525,7 @@ impl Bus {
     /// Publishes one control step (every `publish_every` steps). Only queues: a slow
     /// subscriber never holds the flight.
     pub fn publish_step(&self, episode: u64, r: &StepReport) {
-        let stamp_ns = self.ros.as_ref().map(|n| n.count_step(episode, r.step));
+        let stamp_ns = self.ros.as_ref().map(|n| n.count_step(r.step));
         if self.ros.is_some() {
             if let Ok(mut g) = self.goal_m.lock() {
                 *g = Some([r.goal_m.x as f64, r.goal_m.y as f64, r.goal_m.z as f64]);
@@ -583,6 +583,9 @@ impl Bus {
 
     /// Publishes an episode event (start or end); a start is also kept for `episode` queries.
     pub fn publish_event(&self, event: &EpisodeEventMsg) {
+        if let (Some(node), "start" | "end") = (&self.ros, event.event.as_str()) {
+            node.count_episode(event.event == "start");
+        }
         let bytes = Self::json(event);
         self.events.send(0, bytes.clone());
         if event.event == "start" {

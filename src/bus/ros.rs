@@ -6,6 +6,7 @@
 
 use super::outbox::{Attachment, Outbox};
 use crate::record::messages::{MetricsMsg, RewardMsg, StateMsg};
+use crate::record::stream::LogClock;
 use crate::record::SceneGeometry;
 use crate::ros2::messages::{step_messages, GOAL, PUBLISHED};
 use crate::ros2::rmw::{self, EntityKind, NodeName, Qos};
@@ -56,28 +57,6 @@ pub fn node_name(session_id: &str) -> String {
     format!("skyhaul_{safe}")
 }
 
-/// Counts steps across episodes so stamps are the recording's log times: simulated ns since
-/// the session's start at the end of each step. (The recorder's `MessageStream` counts the same
-/// from explicit episode starts and ends; the bus sees only steps, so a new episode index is
-/// where one ends.)
-#[derive(Debug, Default)]
-struct SessionClock {
-    episode: Option<u64>,
-    steps_before_episode: u64,
-    steps_in_episode: u64,
-}
-
-impl SessionClock {
-    fn stamp_ns(&mut self, episode: u64, step: u64, control_dt_ns: u64) -> u64 {
-        if self.episode != Some(episode) {
-            self.steps_before_episode += self.steps_in_episode;
-            self.episode = Some(episode);
-        }
-        self.steps_in_episode = step + 1;
-        (self.steps_before_episode + step + 1) * control_dt_ns
-    }
-}
-
 /// The live ROS 2 node.
 pub struct RosNode {
     node: NodeName,
@@ -87,8 +66,8 @@ pub struct RosNode {
     _tokens: Vec<LivelinessToken>,
     goal: Subscriber<FifoChannelHandler<Sample>>,
     geometry: SceneGeometry,
-    control_dt_ns: u64,
-    clock: Mutex<SessionClock>,
+    /// The recording's log time, driven as the recorder's is: stamps are its log times.
+    clock: Mutex<LogClock>,
 }
 
 impl RosNode {
@@ -168,8 +147,7 @@ impl RosNode {
             _tokens: tokens,
             goal,
             geometry: SceneGeometry::of(scenario),
-            control_dt_ns: crate::record::stream::control_dt_ns(scenario),
-            clock: Mutex::new(SessionClock::default()),
+            clock: Mutex::new(LogClock::new(scenario)),
         })
     }
 
@@ -178,12 +156,27 @@ impl RosNode {
         &self.node
     }
 
-    /// Counts a step (every step, published or not, so stamps stay the recording's).
-    pub fn count_step(&self, episode: u64, step: u64) -> u64 {
+    /// Counts a step (every step, published or not, so stamps stay the recording's) and
+    /// returns its stamp: the log time at its end.
+    pub fn count_step(&self, step: u64) -> u64 {
         self.clock
             .lock()
-            .map(|mut c| c.stamp_ns(episode, step, self.control_dt_ns))
+            .map(|mut c| {
+                c.stepped(step);
+                c.now_ns()
+            })
             .unwrap_or(0)
+    }
+
+    /// An episode started (`true`) or ended (`false`).
+    pub fn count_episode(&self, started: bool) {
+        if let Ok(mut c) = self.clock.lock() {
+            if started {
+                c.start_episode();
+            } else {
+                c.end_episode();
+            }
+        }
     }
 
     /// Queues one step's messages, stamped `stamp_ns` (from [`RosNode::count_step`]).
@@ -246,18 +239,6 @@ impl RosNode {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn stamps_run_on_across_episodes_as_the_recordings_log_times() {
-        let mut c = SessionClock::default();
-        let dt = 50_000_000;
-        assert_eq!(c.stamp_ns(0, 0, dt), dt);
-        assert_eq!(c.stamp_ns(0, 9, dt), 10 * dt);
-        // Episode 1 starts after episode 0's ten steps.
-        assert_eq!(c.stamp_ns(1, 0, dt), 11 * dt);
-        assert_eq!(c.stamp_ns(1, 4, dt), 15 * dt);
-        assert_eq!(c.stamp_ns(2, 0, dt), 16 * dt);
-    }
 
     #[test]
     fn the_domain_comes_from_the_flag_then_the_environment() {

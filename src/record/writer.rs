@@ -260,7 +260,7 @@ impl Encoder {
         }
         // The header, schemas, channels and metadata are on disk before the first step.
         self.flush()?;
-        self.steps_before_piece = self.stream.steps_before_episode();
+        self.steps_before_piece = self.stream.clock().steps_before_episode();
         if let Ok(mut pieces) = self.pieces.lock() {
             pieces.push(path);
             if let Some(keep) = self.split.keep {
@@ -329,7 +329,7 @@ impl Encoder {
                 self.piece += 1;
                 self.split_due = false;
                 if std::mem::take(&mut self.lost) {
-                    let to_s = self.stream.log_time_ns(0) as f64 * 1e-9;
+                    let to_s = self.stream.clock().at(0) as f64 * 1e-9;
                     if let Some(loss) = self.losses.lock().ok().as_mut().and_then(|l| l.last_mut())
                     {
                         loss.resumed_in = Some(tried);
@@ -344,7 +344,7 @@ impl Encoder {
                 self.path = previous;
                 if !self.lost {
                     // The split's new piece is the first write that failed.
-                    let now_s = self.stream.log_time_ns(0) as f64 * 1e-9;
+                    let now_s = self.stream.clock().at(0) as f64 * 1e-9;
                     self.lose(tried, e.cause(), now_s);
                 }
             }
@@ -357,8 +357,8 @@ impl Encoder {
         if self.writer.is_none() {
             return Ok(());
         }
-        let span_s = (self.stream.steps_before_episode() - self.steps_before_piece) as f64
-            * self.stream.control_dt_ns() as f64
+        let span_s = (self.stream.clock().steps_before_episode() - self.steps_before_piece) as f64
+            * self.stream.clock().control_dt_ns() as f64
             * 1e-9;
         let by_time = self.split.every_s.is_some_and(|s| span_s >= s);
         let by_size = self
@@ -482,7 +482,7 @@ impl Encoder {
         media_type: &str,
         data: &[u8],
     ) -> Result<(), RecordError> {
-        let t = self.stream.now_ns();
+        let t = self.stream.clock().now_ns();
         let attachment = mcap::Attachment {
             log_time: t,
             create_time: t,

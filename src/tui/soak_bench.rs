@@ -183,10 +183,7 @@ impl SoakSession {
         learning: LiveLearning,
     ) -> anyhow::Result<SoakSession> {
         use crate::bus::{Bus, BusOptions};
-        let port = std::net::TcpListener::bind("127.0.0.1:0")?
-            .local_addr()?
-            .port();
-        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let endpoint = crate::bench::subscribers::free_loopback_endpoint()?;
         let bus = Arc::new(Bus::open(
             &BusOptions {
                 listen: vec![endpoint.clone()],
