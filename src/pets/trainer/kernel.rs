@@ -4,8 +4,10 @@
 //! autograd. Every product — `z = b + x·W`, `∂W = xᵀ·∂z`, `∂x = ∂z·Wᵀ` — goes through
 //! [`kernel::gemm`](crate::nn::kernel::gemm), one fused multiply-add chain per output in a fixed
 //! order, so a model is the same bits on the scalar, AVX2 and AVX-512 paths and for any thread
-//! count (members are split over the threads; nothing is summed across them but the
-//! log-variance bounds' gradients, in member order, by the caller). The element-wise maths uses
+//! count (a member's step is cut into pieces for all the threads — slices of its rows, slices
+//! of its weights' gradients — each value computed by one piece in one order, see [`Batch`];
+//! nothing is summed across members but the log-variance bounds' gradients, in member order,
+//! by the caller). The element-wise maths uses
 //! `fastmath`'s exp and ln (plain IEEE operations), not the platform's libm.
 //!
 //! dfdx's training (`dfdx.rs`, `--trainer dfdx`) is the reference: the gradients agree with
@@ -17,7 +19,6 @@ use super::{adam_step, rows_to_vecs, split_members, MemberOutcome, MemberStep, V
 use crate::nn::fastmath;
 use crate::nn::kernel::{self, Aligned, Gemm, KernelPath, PackedMember};
 use crate::nn::mlp::{Layer, Member};
-use crate::pets::dataset::Dataset;
 use crate::pets::model::Loss;
 
 /// The members in the kernel's layout (weights `inputs × padded`), with Adam's moments in the
@@ -27,6 +28,8 @@ pub(super) struct KernelMembers {
     members: Vec<KernelMember>,
     /// One per training thread, reused from step to step.
     workspaces: Vec<Workspace>,
+    /// The batch of the member stepping (one at a time, so that its buffers stay in cache).
+    batch: Box<Batch>,
 }
 
 struct KernelMember {
@@ -35,9 +38,20 @@ struct KernelMember {
     moments: Vec<[Vec<f32>; 4]>,
 }
 
-/// A training thread's buffers.
+/// One member's batch through a step: what its rows' work leaves for the weights' gradients.
+/// A step runs in phases over all members at once, each phase's work cut into pieces that the
+/// threads take as they come (`run_pieces`): the batch (inputs, the transposed weights); the
+/// rows, in slices (forward, loss, the sums' gradients down to the first layer); the weights'
+/// gradients, in slices of their rows; Adam, layer by layer. Every value is computed by one
+/// piece alone, in the same order whatever the slices and the threads (a row's forward and
+/// backward depend on that row only; a weight's gradient is one chain over all the batch's
+/// rows), so the bits are those of one member on one thread, and five members keep two cores
+/// busy where whole members on threads left one idle a sixth of the time (and any thread count
+/// is used, not at most one per member).
 #[derive(Default)]
-struct Workspace {
+struct Batch {
+    /// Rows in the batch.
+    rows: usize,
     x: Vec<f32>,
     y: Vec<f32>,
     /// Per layer, `rows × padded`: the sums before SiLU.
@@ -45,20 +59,25 @@ struct Workspace {
     /// Per hidden layer, `rows × padded`: SiLU of `z`, and σ(z).
     h: Vec<Aligned>,
     sig: Vec<Aligned>,
+    /// Per layer, `rows × padded`: the loss's gradient with respect to the sums.
+    dz: Vec<Aligned>,
     /// The loss's flat arrays (`rows × state_dim`): mean, raw log-variance, the bounds, the
     /// gradients of mean and raw log-variance, each value's share of the bounds' gradients.
     loss: [Vec<f32>; 8],
-    /// The gradient of the current layer's sums, and of the one below.
-    dz: Aligned,
-    dz_below: Aligned,
-    /// The gradient of the layer's input.
-    dh: Aligned,
-    /// The layer's weights, transposed (`outputs × padded inputs`).
-    weights_t: Aligned,
-    zeros: Aligned,
+    /// Per layer above the first, its weights transposed (`outputs × padded inputs`).
+    weights_t: Vec<Aligned>,
     /// Per layer: the gradient of the weights (`inputs × padded`) and of the bias.
     grad_w: Vec<Aligned>,
     grad_b: Vec<Vec<f32>>,
+    /// The log-variance bounds' gradients (NLL).
+    bound_grads: Option<[Vec<f32>; 2]>,
+}
+
+/// A training thread's own buffers.
+#[derive(Default)]
+struct Workspace {
+    /// The gradient of a layer's input, for a slice of rows.
+    dh: Aligned,
     forward: kernel::Buffers,
 }
 
@@ -112,6 +131,74 @@ fn transpose(
     }
 }
 
+/// Runs `work` on every piece, the pieces taken in turn by `workspaces.len()` threads (this
+/// one among them), each thread with its own workspace. What a piece computes must not depend
+/// on which thread runs it or when.
+fn run_pieces<P: Send>(
+    pieces: Vec<P>,
+    workspaces: &mut [Workspace],
+    work: &(dyn Fn(P, &mut Workspace) + Sync),
+) {
+    let threads = workspaces.len().clamp(1, pieces.len().max(1));
+    if threads == 1 {
+        let ws = &mut workspaces[0];
+        for piece in pieces {
+            work(piece, ws);
+        }
+        return;
+    }
+    let queue = std::sync::Mutex::new(pieces.into_iter());
+    let take = || {
+        queue
+            .lock()
+            .expect("no piece panics while holding the queue")
+            .next()
+    };
+    std::thread::scope(|scope| {
+        let (first, others) = workspaces[..threads]
+            .split_first_mut()
+            .expect("a workspace");
+        for ws in others {
+            let take = &take;
+            scope.spawn(move || {
+                while let Some(piece) = take() {
+                    work(piece, ws);
+                }
+            });
+        }
+        while let Some(piece) = take() {
+            work(piece, first);
+        }
+    });
+}
+
+/// `buffer`'s first `rows × stride` values cut at the given row bounds (consecutive, from 0).
+fn row_slices<'a>(
+    buffer: &'a mut [f32],
+    stride: usize,
+    bounds: &[(usize, usize)],
+) -> Vec<&'a mut [f32]> {
+    let mut rest = buffer;
+    let mut slices = Vec::with_capacity(bounds.len());
+    for &(r0, r1) in bounds {
+        let (slice, after) = std::mem::take(&mut rest).split_at_mut((r1 - r0) * stride);
+        debug_assert!(r0 * stride + slice.len() == r1 * stride);
+        slices.push(slice);
+        rest = after;
+    }
+    slices
+}
+
+/// Consecutive `(first, end)` bounds cutting `n` into at most `parts` slices of whole groups
+/// of `group` (the kernel's row group), the last one holding the rest.
+fn bounds(n: usize, parts: usize, group: usize) -> Vec<(usize, usize)> {
+    let per = n.div_ceil(parts.max(1)).div_ceil(group).max(1) * group;
+    (0..n)
+        .step_by(per)
+        .map(|r0| (r0, (r0 + per).min(n)))
+        .collect()
+}
+
 impl KernelMembers {
     /// Members from their initial layers (`(inputs, outputs, weights)`, biases zero).
     pub(super) fn new(path: KernelPath, initial: Vec<Vec<(usize, usize, Vec<f32>)>>) -> Self {
@@ -145,6 +232,7 @@ impl KernelMembers {
             path,
             members,
             workspaces: Vec::new(),
+            batch: Box::default(),
         }
     }
 
@@ -182,7 +270,8 @@ impl KernelMembers {
         split_members(&mut self.members, &mut self.workspaces, work)
     }
 
-    /// One Adam step of every member, member `k` on `rows_of(k)`.
+    /// One Adam step of every member, member `k` on `rows_of(k)`: member after member, each
+    /// in the phases of [`Batch`] over all the threads.
     pub(super) fn step<'r>(
         &mut self,
         step: &MemberStep,
@@ -190,9 +279,51 @@ impl KernelMembers {
         threads: usize,
     ) -> Vec<MemberOutcome> {
         let path = self.path;
-        self.each(threads, &|k, member, ws| {
-            member_step(path, step, member, rows_of(k), ws)
-        })
+        let threads = threads.max(1);
+        self.workspaces.resize_with(threads, Workspace::default);
+        let workspaces = &mut self.workspaces[..threads];
+        let batch = &mut self.batch;
+        let (lr, t) = (step.cfg.learning_rate, step.t);
+        let mut outcomes = Vec::with_capacity(self.members.len());
+        for (k, member) in self.members.iter_mut().enumerate() {
+            let net = &member.net;
+            prepare(step, net, rows_of(k), batch);
+            // The rows, in slices (of whole row groups of the kernel).
+            let cuts = bounds(batch.rows, threads, 6);
+            run_pieces(row_pieces(net, batch, &cuts), workspaces, &|piece, ws| {
+                rows_piece(path, step, piece, ws)
+            });
+            // The weights' gradients in slices of their rows, the biases' and bounds' sums.
+            run_pieces(
+                gradient_pieces(net, batch, threads),
+                workspaces,
+                &|piece, _| gradient_piece(path, piece),
+            );
+            // Adam, layer by layer.
+            let grads = batch.grad_w.iter().zip(&batch.grad_b);
+            let pieces: Vec<_> = member
+                .net
+                .layers
+                .iter_mut()
+                .zip(member.moments.iter_mut())
+                .zip(grads)
+                .collect();
+            run_pieces(
+                pieces,
+                workspaces,
+                &|((layer, [m_w, v_w, m_b, v_b]), (grad_w, grad_b)), _| {
+                    let n = layer.inputs * layer.padded;
+                    let weights = &mut layer.weights.as_mut_slice()[..n];
+                    adam(path, weights, &grad_w.as_slice()[..n], m_w, v_w, lr, t);
+                    adam(path, layer.bias.as_mut_slice(), grad_b, m_b, v_b, lr, t);
+                },
+            );
+            outcomes.push(MemberOutcome {
+                bound_grads: batch.bound_grads.take(),
+                rows: batch.rows,
+            });
+        }
+        outcomes
     }
 
     /// Validation MSE and NLL per value of the members' predictions, averaged over members.
@@ -237,156 +368,259 @@ impl KernelMembers {
     }
 }
 
-/// One member's forward, backward and Adam step on `rows`. The element-wise work (SiLU, the
-/// loss, Adam) is compiled once per vector width: plain IEEE arithmetic (Rust never fuses a
-/// multiply and an add by itself), so the bits do not depend on the width.
-fn member_step(
+/// Adam on the vector width of the kernel's path (plain IEEE arithmetic: the same bits on
+/// every width).
+fn adam(
     path: KernelPath,
-    step: &MemberStep,
-    member: &mut KernelMember,
-    rows: &[usize],
-    ws: &mut Workspace,
-) -> MemberOutcome {
+    values: &mut [f32],
+    grads: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    lr: f32,
+    t: i32,
+) {
     match path {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the training path is one this CPU runs (checked when it was chosen).
-        KernelPath::Avx512 => unsafe { member_step_avx512(path, step, member, rows, ws) },
+        KernelPath::Avx512 => unsafe { adam_avx512(values, grads, m, v, lr, t) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        KernelPath::Avx2 => unsafe { member_step_avx2(path, step, member, rows, ws) },
-        _ => member_step_body(path, step, member, rows, ws),
+        KernelPath::Avx2 => unsafe { adam_avx2(values, grads, m, v, lr, t) },
+        _ => adam_step(values, grads, m, v, lr, t),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq")]
-unsafe fn member_step_avx512(
-    path: KernelPath,
-    step: &MemberStep,
-    member: &mut KernelMember,
-    rows: &[usize],
-    ws: &mut Workspace,
-) -> MemberOutcome {
-    member_step_body(path, step, member, rows, ws)
+unsafe fn adam_avx512(
+    values: &mut [f32],
+    grads: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    lr: f32,
+    t: i32,
+) {
+    adam_step(values, grads, m, v, lr, t)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn member_step_avx2(
-    path: KernelPath,
-    step: &MemberStep,
-    member: &mut KernelMember,
-    rows: &[usize],
-    ws: &mut Workspace,
-) -> MemberOutcome {
-    member_step_body(path, step, member, rows, ws)
+unsafe fn adam_avx2(
+    values: &mut [f32],
+    grads: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    lr: f32,
+    t: i32,
+) {
+    adam_step(values, grads, m, v, lr, t)
 }
 
-#[inline(always)]
-fn member_step_body(
-    path: KernelPath,
-    step: &MemberStep,
-    member: &mut KernelMember,
-    rows: &[usize],
-    ws: &mut Workspace,
-) -> MemberOutcome {
-    let bound_grads = backward(path, step, &member.net, rows, ws);
-    let (lr, t) = (step.cfg.learning_rate, step.t);
-    for (k, layer) in member.net.layers.iter_mut().enumerate() {
-        let [m_w, v_w, m_b, v_b] = &mut member.moments[k];
-        let n = layer.inputs * layer.padded;
-        adam_step(
-            &mut layer.weights.as_mut_slice()[..n],
-            &ws.grad_w[k].as_slice()[..n],
-            m_w,
-            v_w,
-            lr,
-            t,
-        );
-        adam_step(layer.bias.as_mut_slice(), &ws.grad_b[k], m_b, v_b, lr, t);
-    }
-    MemberOutcome {
-        bound_grads,
-        rows: rows.len(),
-    }
-}
-
-/// The kernel trainer's gradients of `member`'s loss on `rows`, unpadded (for tests).
-#[cfg(test)]
-pub(super) fn gradients(
-    path: KernelPath,
-    step: &MemberStep,
-    member: &Member,
-    rows: &[usize],
-) -> Gradients {
-    let net = PackedMember::pack(member);
-    let mut ws = Workspace::default();
-    let bounds = backward(path, step, &net, rows, &mut ws);
-    Gradients {
-        weights: net
-            .layers
-            .iter()
-            .zip(&ws.grad_w)
-            .map(|(l, g)| l.unpad(g.as_slice()))
-            .collect(),
-        biases: net
-            .layers
-            .iter()
-            .zip(&ws.grad_b)
-            .map(|(l, g)| g[..l.outputs].to_vec())
-            .collect(),
-        bounds,
-    }
-}
-
-/// The forward keeping every layer's sums and activations, then the backward pass: the
-/// gradients of the weights and biases into `ws.grad_w`/`ws.grad_b`, and those of the
-/// log-variance bounds returned (NLL).
-#[inline(always)]
-fn backward(
-    path: KernelPath,
-    step: &MemberStep,
-    net: &PackedMember,
-    rows: &[usize],
-    ws: &mut Workspace,
-) -> Option<[Vec<f32>; 2]> {
-    let data: &Dataset = step.data;
-    let s = data.header.state_dim;
-    let n_rows = rows.len();
-    rows_to_vecs(data, rows, step.norms, &mut ws.x, &mut ws.y);
+/// The batch of `rows`: normalized inputs and targets, every buffer sized, each layer above
+/// the first transposed for the backward products.
+fn prepare(step: &MemberStep, net: &PackedMember, rows: &[usize], batch: &mut Batch) {
+    let s = step.data.header.state_dim;
+    let n = rows.len();
+    batch.rows = n;
+    batch.bound_grads = (step.cfg.loss == Loss::Nll).then(|| [Vec::new(), Vec::new()]);
+    rows_to_vecs(step.data, rows, step.norms, &mut batch.x, &mut batch.y);
     let layers = net.layers.len();
-    ws.z.resize_with(layers, Aligned::default);
-    ws.h.resize_with(layers - 1, Aligned::default);
-    ws.sig.resize_with(layers - 1, Aligned::default);
-    ws.grad_w.resize_with(layers, Aligned::default);
-    ws.grad_b.resize_with(layers, Vec::new);
-    // The zero bias of the backward products (at most a layer's padded width).
-    room(&mut ws.zeros, net.max_padded());
+    batch.z.resize_with(layers, Aligned::default);
+    batch.dz.resize_with(layers, Aligned::default);
+    batch.h.resize_with(layers - 1, Aligned::default);
+    batch.sig.resize_with(layers - 1, Aligned::default);
+    batch.weights_t.resize_with(layers, Aligned::default);
+    batch.grad_w.resize_with(layers, Aligned::default);
+    batch.grad_b.resize_with(layers, Vec::new);
+    for (k, l) in net.layers.iter().enumerate() {
+        room(&mut batch.z[k], n * l.padded);
+        room(&mut batch.dz[k], n * l.padded);
+        room(&mut batch.grad_w[k], l.inputs * l.padded);
+        if k + 1 < layers {
+            room(&mut batch.h[k], n * l.padded);
+            room(&mut batch.sig[k], n * l.padded);
+        }
+        if k > 0 {
+            let below = net.layers[k - 1].padded;
+            room(&mut batch.weights_t[k], l.outputs * below);
+            let wt = batch.weights_t[k].as_mut_slice();
+            transpose(
+                l.weights.as_slice(),
+                l.padded,
+                l.inputs,
+                l.outputs,
+                wt,
+                below,
+            );
+            for row in wt[..l.outputs * below].chunks_exact_mut(below) {
+                row[l.inputs..].fill(0.0);
+            }
+        }
+    }
+    for buffer in batch.loss.iter_mut() {
+        buffer.clear();
+        buffer.resize(n * s, 0.0);
+    }
+}
+
+/// A slice of a batch's rows: its inputs and targets, and its rows of every layer's buffers.
+struct RowsPiece<'a> {
+    net: &'a PackedMember,
+    weights_t: &'a [Aligned],
+    /// Rows in the whole batch (the loss is their mean).
+    batch_rows: usize,
+    rows: usize,
+    x: &'a [f32],
+    y: &'a [f32],
+    z: Vec<&'a mut [f32]>,
+    h: Vec<&'a mut [f32]>,
+    sig: Vec<&'a mut [f32]>,
+    dz: Vec<&'a mut [f32]>,
+    loss: Vec<&'a mut [f32]>,
+}
+
+/// The batch cut at `bounds` into pieces of rows.
+fn row_pieces<'a>(
+    net: &'a PackedMember,
+    batch: &'a mut Batch,
+    bounds: &[(usize, usize)],
+) -> Vec<RowsPiece<'a>> {
+    let n = batch.rows;
+    let layers = net.layers.len();
     let in0 = net.layers[0].inputs;
+    let s = batch.y.len() / n.max(1);
+    let Batch {
+        x,
+        y,
+        z,
+        h,
+        sig,
+        dz,
+        loss,
+        weights_t,
+        ..
+    } = batch;
+    // Per buffer, its slices; then regrouped piece by piece.
+    let per_layer = |buffers: &'a mut [Aligned], count: usize| -> Vec<Vec<&'a mut [f32]>> {
+        buffers[..count]
+            .iter_mut()
+            .zip(&net.layers)
+            .map(|(b, l)| row_slices(&mut b.as_mut_slice()[..n * l.padded], l.padded, bounds))
+            .collect()
+    };
+    let mut z = per_layer(z, layers);
+    let mut dz = per_layer(dz, layers);
+    let mut h = per_layer(h, layers - 1);
+    let mut sig = per_layer(sig, layers - 1);
+    let mut loss: Vec<Vec<&mut [f32]>> = loss
+        .iter_mut()
+        .map(|b| row_slices(&mut b[..n * s], s, bounds))
+        .collect();
+    let (x, y, weights_t) = (&x[..], &y[..], &weights_t[..]);
+    let mut pieces: Vec<RowsPiece> = bounds
+        .iter()
+        .rev()
+        .map(|&(r0, r1)| {
+            let take = |v: &mut Vec<Vec<&'a mut [f32]>>| -> Vec<&'a mut [f32]> {
+                v.iter_mut()
+                    .map(|slices| slices.pop().expect("a slice per piece"))
+                    .collect()
+            };
+            RowsPiece {
+                net,
+                weights_t,
+                batch_rows: n,
+                rows: r1 - r0,
+                x: &x[r0 * in0..r1 * in0],
+                y: &y[r0 * s..r1 * s],
+                z: take(&mut z),
+                h: take(&mut h),
+                sig: take(&mut sig),
+                dz: take(&mut dz),
+                loss: take(&mut loss),
+            }
+        })
+        .collect();
+    pieces.reverse();
+    pieces
+}
+
+/// [`rows_piece_body`] compiled for the kernel's vector width (the element-wise work: SiLU,
+/// the loss): plain IEEE arithmetic (Rust never fuses a multiply and an add by itself), so the
+/// bits do not depend on the width.
+fn rows_piece(path: KernelPath, step: &MemberStep, piece: RowsPiece, ws: &mut Workspace) {
+    match path {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the training path is one this CPU runs (checked when it was chosen).
+        KernelPath::Avx512 => unsafe { rows_piece_avx512(path, step, piece, ws) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        KernelPath::Avx2 => unsafe { rows_piece_avx2(path, step, piece, ws) },
+        _ => rows_piece_body(path, step, piece, ws),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq")]
+unsafe fn rows_piece_avx512(
+    path: KernelPath,
+    step: &MemberStep,
+    piece: RowsPiece,
+    ws: &mut Workspace,
+) {
+    rows_piece_body(path, step, piece, ws)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn rows_piece_avx2(
+    path: KernelPath,
+    step: &MemberStep,
+    piece: RowsPiece,
+    ws: &mut Workspace,
+) {
+    rows_piece_body(path, step, piece, ws)
+}
+
+/// A slice of rows through the member: the forward keeping every layer's sums and
+/// activations, the loss's gradient with respect to the output sums (and each value's share of
+/// the bounds' gradients), then down the layers the gradient of every layer's sums.
+#[inline(always)]
+fn rows_piece_body(path: KernelPath, step: &MemberStep, piece: RowsPiece, ws: &mut Workspace) {
+    let RowsPiece {
+        net,
+        weights_t,
+        batch_rows,
+        rows: n_rows,
+        x,
+        y,
+        mut z,
+        mut h,
+        mut sig,
+        mut dz,
+        mut loss,
+    } = piece;
+    let s = step.data.header.state_dim;
+    let layers = net.layers.len();
+    let in0 = net.layers[0].inputs;
+    let zeros = vec![0.0f32; net.max_padded()];
 
     // Forward, keeping every layer's sums and activations.
     for k in 0..layers {
         let l = &net.layers[k];
-        room(&mut ws.z[k], n_rows * l.padded);
         let g = Gemm {
             silu: false,
             ..l.gemm()
         };
-        let z = ws.z[k].as_mut_slice();
         if k == 0 {
-            kernel::gemm(path, &g, &ws.x, in0, n_rows, z);
+            kernel::gemm(path, &g, x, in0, n_rows, &mut *z[k]);
         } else {
             let below = net.layers[k - 1].padded;
-            kernel::gemm(path, &g, ws.h[k - 1].as_slice(), below, n_rows, z);
+            kernel::gemm(path, &g, &*h[k - 1], below, n_rows, &mut *z[k]);
         }
         if k + 1 < layers {
             // SiLU as z · σ(z), σ kept for the backward pass (one exp per value).
-            room(&mut ws.h[k], n_rows * l.padded);
-            room(&mut ws.sig[k], n_rows * l.padded);
-            let z = &ws.z[k].as_slice()[..n_rows * l.padded];
-            let sig = &mut ws.sig[k].as_mut_slice()[..n_rows * l.padded];
-            let h = &mut ws.h[k].as_mut_slice()[..n_rows * l.padded];
-            for ((h, sg), z) in h.iter_mut().zip(sig).zip(z) {
+            for ((h, sg), z) in h[k].iter_mut().zip(sig[k].iter_mut()).zip(z[k].iter()) {
                 *sg = sigmoid(*z);
                 *h = z * *sg;
             }
@@ -394,41 +628,37 @@ fn backward(
     }
 
     // The loss's gradient with respect to the output sums (mean, raw log-variance).
-    let out_layer = &net.layers[layers - 1];
-    let po = out_layer.padded;
-    room(&mut ws.dz, n_rows * po);
-    let n = (n_rows * s) as f32;
-    let mut bound_grads = (step.cfg.loss == Loss::Nll).then(|| [vec![0.0f32; s], vec![0.0f32; s]]);
+    let po = net.layers[layers - 1].padded;
+    let n = (batch_rows * s) as f32;
     {
-        // Over all values of the batch as flat arrays (no branches, no strides), so that it
-        // vectorizes; then scattered into the rows and summed over rows in row order.
-        let out = ws.z[layers - 1].as_slice();
-        let values = n_rows * s;
-        for buffer in ws.loss.iter_mut() {
-            buffer.clear();
-            buffer.resize(values, 0.0);
-        }
-        let [mean, raw, hi, lo, d_mean, d_raw, c_hi, c_lo] = &mut ws.loss;
+        // Over all values of the rows as flat arrays (no branches, no strides), so that it
+        // vectorizes; then scattered into the rows (and summed over rows in row order, by
+        // `gradient_piece`).
+        let out = &*z[layers - 1];
+        let [mean, raw, hi, lo, d_mean, d_raw, c_hi, c_lo]: [&mut [f32]; 8] =
+            std::mem::take(&mut loss)
+                .try_into()
+                .expect("eight loss arrays");
         for r in 0..n_rows {
             mean[r * s..(r + 1) * s].copy_from_slice(&out[r * po..r * po + s]);
             raw[r * s..(r + 1) * s].copy_from_slice(&out[r * po + s..r * po + 2 * s]);
             hi[r * s..(r + 1) * s].copy_from_slice(&step.max_lv[..s]);
             lo[r * s..(r + 1) * s].copy_from_slice(&step.min_lv[..s]);
         }
-        match &mut bound_grads {
-            None => {
-                for ((g, m), y) in d_mean.iter_mut().zip(&*mean).zip(&ws.y[..values]) {
+        match step.cfg.loss {
+            Loss::Mse => {
+                for ((g, m), y) in d_mean.iter_mut().zip(&*mean).zip(y) {
                     *g = 2.0 * (m - y) / n;
                 }
             }
-            Some([g_hi, g_lo]) => {
+            Loss::Nll => {
                 let grads = d_mean
                     .iter_mut()
                     .zip(d_raw.iter_mut())
                     .zip(c_hi.iter_mut().zip(c_lo.iter_mut()));
                 let inputs = mean
                     .iter()
-                    .zip(&ws.y[..values])
+                    .zip(y)
                     .zip(raw.iter().zip(hi.iter().zip(lo.iter())));
                 for (((g_mean, g_raw), (g_hi, g_lo)), ((m, y), (raw, (hi, lo)))) in
                     grads.zip(inputs)
@@ -442,108 +672,259 @@ fn backward(
                     *g_hi = g_lv * s_b * (1.0 - s_a);
                     *g_lo = g_lv * (1.0 - s_b);
                 }
-                for r in 0..n_rows {
-                    for j in 0..s {
-                        g_hi[j] += c_hi[r * s + j];
-                        g_lo[j] += c_lo[r * s + j];
-                    }
-                }
             }
         }
-        let dz = ws.dz.as_mut_slice();
+        let top = &mut *dz[layers - 1];
         for r in 0..n_rows {
-            let row = &mut dz[r * po..(r + 1) * po];
+            let row = &mut top[r * po..(r + 1) * po];
             row[..s].copy_from_slice(&d_mean[r * s..(r + 1) * s]);
             row[s..2 * s].copy_from_slice(&d_raw[r * s..(r + 1) * s]);
             row[2 * s..].fill(0.0);
         }
     }
-    if let Some([g_hi, g_lo]) = &mut bound_grads {
-        // The regularizer 0.01 · (Σ hi − Σ lo) that keeps the bounds tight.
-        for g in g_hi.iter_mut() {
-            *g += 0.01;
-        }
-        for g in g_lo.iter_mut() {
-            *g -= 0.01;
-        }
-    }
 
-    // Backward, top layer first.
-    for k in (0..layers).rev() {
-        let (inputs, outputs, padded) = {
-            let l = &net.layers[k];
-            (l.inputs, l.outputs, l.padded)
-        };
-        let (input, input_stride): (&[f32], usize) = if k == 0 {
-            (&ws.x, in0)
-        } else {
-            (ws.h[k - 1].as_slice(), net.layers[k - 1].padded)
-        };
-        // ∂W = inputᵀ · ∂z (the input read transposed in place).
-        room(&mut ws.grad_w[k], inputs * padded);
-        let dz = &ws.dz.as_slice()[..n_rows * padded];
-        kernel::gemm_t(
+    // Down the layers: ∂input = ∂z · Wᵀ, then through the SiLU below: ∂z' = ∂input ⊙ silu'(z').
+    for k in (1..layers).rev() {
+        let (outputs, padded) = (net.layers[k].outputs, net.layers[k].padded);
+        let below = net.layers[k - 1].padded;
+        room(&mut ws.dh, n_rows * below);
+        kernel::gemm(
             path,
             &Gemm {
-                inputs: n_rows,
-                padded,
-                weights: dz,
-                bias: &ws.zeros.as_slice()[..padded],
+                inputs: outputs,
+                padded: below,
+                weights: &weights_t[k].as_slice()[..outputs * below],
+                bias: &zeros[..below],
                 silu: false,
             },
-            input,
-            input_stride,
-            inputs,
-            ws.grad_w[k].as_mut_slice(),
+            &*dz[k],
+            padded,
+            n_rows,
+            ws.dh.as_mut_slice(),
         );
-        // ∂b = Σ over rows of ∂z, rows in order.
-        let grad_b = &mut ws.grad_b[k];
-        grad_b.clear();
-        grad_b.resize(padded, 0.0);
-        for row in dz.chunks_exact(padded) {
-            for (g, d) in grad_b.iter_mut().zip(row) {
-                *g += d;
-            }
-        }
-        if k > 0 {
-            // ∂input = ∂z · Wᵀ, then through the SiLU below: ∂z' = ∂input ⊙ silu'(z').
-            let below = net.layers[k - 1].padded;
-            room(&mut ws.weights_t, outputs * below);
-            {
-                let wt = ws.weights_t.as_mut_slice();
-                let w = net.layers[k].weights.as_slice();
-                transpose(w, padded, inputs, outputs, wt, below);
-                for row in wt[..outputs * below].chunks_exact_mut(below) {
-                    row[inputs..].fill(0.0);
-                }
-            }
-            room(&mut ws.dh, n_rows * below);
-            kernel::gemm(
-                path,
-                &Gemm {
-                    inputs: outputs,
-                    padded: below,
-                    weights: &ws.weights_t.as_slice()[..outputs * below],
-                    bias: &ws.zeros.as_slice()[..below],
-                    silu: false,
-                },
-                dz,
-                padded,
-                n_rows,
-                ws.dh.as_mut_slice(),
-            );
-            room(&mut ws.dz_below, n_rows * below);
-            let z = &ws.z[k - 1].as_slice()[..n_rows * below];
-            let sig = &ws.sig[k - 1].as_slice()[..n_rows * below];
-            let dh = &ws.dh.as_slice()[..n_rows * below];
-            let below_grads = ws.dz_below.as_mut_slice().iter_mut();
-            for (((g, d), z), sg) in below_grads.zip(dh).zip(z).zip(sig) {
-                *g = d * (sg * (1.0 + z * (1.0 - sg)));
-            }
-            std::mem::swap(&mut ws.dz, &mut ws.dz_below);
+        let dh = &ws.dh.as_slice()[..n_rows * below];
+        let below_grads = dz[k - 1].iter_mut();
+        for (((g, d), z), sg) in below_grads
+            .zip(dh)
+            .zip(z[k - 1].iter())
+            .zip(sig[k - 1].iter())
+        {
+            *g = d * (sg * (1.0 + z * (1.0 - sg)));
         }
     }
-    bound_grads
+}
+
+/// A piece of the weights' gradients: rows `first..end` of layer `layer`'s, or (`sums`) the
+/// biases' and the bounds' gradients, sums over the batch's rows in row order.
+enum GradientPiece<'a> {
+    Weights {
+        /// The layer's input (`rows × input_stride`) and its sums' gradient (`rows × padded`).
+        input: &'a [f32],
+        input_stride: usize,
+        dz: &'a [f32],
+        padded: usize,
+        rows: usize,
+        first: usize,
+        end: usize,
+        /// Rows `first..end` of the weights' gradient.
+        out: &'a mut [f32],
+    },
+    Sums {
+        batch: SumsOf<'a>,
+    },
+}
+
+/// What the sums of a batch read and write.
+struct SumsOf<'a> {
+    net: &'a PackedMember,
+    rows: usize,
+    s: usize,
+    dz: &'a [Aligned],
+    c_hi: &'a [f32],
+    c_lo: &'a [f32],
+    grad_b: &'a mut [Vec<f32>],
+    bound_grads: &'a mut Option<[Vec<f32>; 2]>,
+}
+
+/// A batch's gradient pieces: each layer's weights in about `threads` slices of rows, and its
+/// sums.
+fn gradient_pieces<'a>(
+    net: &'a PackedMember,
+    batch: &'a mut Batch,
+    threads: usize,
+) -> Vec<GradientPiece<'a>> {
+    let n = batch.rows;
+    let s = batch.y.len() / n.max(1);
+    let Batch {
+        x,
+        h,
+        dz,
+        loss,
+        grad_w,
+        grad_b,
+        bound_grads,
+        ..
+    } = batch;
+    let mut pieces = Vec::new();
+    for (k, (l, grad)) in net.layers.iter().zip(grad_w.iter_mut()).enumerate() {
+        let (input, input_stride): (&[f32], usize) = if k == 0 {
+            (&x[..], l.inputs)
+        } else {
+            (h[k - 1].as_slice(), net.layers[k - 1].padded)
+        };
+        let cuts = bounds(l.inputs, threads, 6);
+        let grad = &mut grad.as_mut_slice()[..l.inputs * l.padded];
+        for (out, &(first, end)) in row_slices(grad, l.padded, &cuts).into_iter().zip(&cuts) {
+            pieces.push(GradientPiece::Weights {
+                input,
+                input_stride,
+                dz: &dz[k].as_slice()[..n * l.padded],
+                padded: l.padded,
+                rows: n,
+                first,
+                end,
+                out,
+            });
+        }
+    }
+    pieces.push(GradientPiece::Sums {
+        batch: SumsOf {
+            net,
+            rows: n,
+            s,
+            dz: &dz[..],
+            c_hi: &loss[6][..n * s],
+            c_lo: &loss[7][..n * s],
+            grad_b: &mut grad_b[..],
+            bound_grads,
+        },
+    });
+    pieces
+}
+
+/// One [`GradientPiece`].
+fn gradient_piece(path: KernelPath, piece: GradientPiece) {
+    match piece {
+        GradientPiece::Weights {
+            input,
+            input_stride,
+            dz,
+            padded,
+            rows,
+            first,
+            end,
+            out,
+        } => {
+            // ∂W = inputᵀ · ∂z (the input read transposed in place), rows first..end.
+            let zeros = vec![0.0f32; padded];
+            kernel::gemm_t(
+                path,
+                &Gemm {
+                    inputs: rows,
+                    padded,
+                    weights: dz,
+                    bias: &zeros,
+                    silu: false,
+                },
+                &input[first..],
+                input_stride,
+                end - first,
+                out,
+            );
+        }
+        GradientPiece::Sums { batch } => {
+            let SumsOf {
+                net,
+                rows,
+                s,
+                dz,
+                c_hi,
+                c_lo,
+                grad_b,
+                bound_grads,
+            } = batch;
+            // ∂b = Σ over rows of ∂z, rows in order.
+            for (k, l) in net.layers.iter().enumerate() {
+                let g = &mut grad_b[k];
+                g.clear();
+                g.resize(l.padded, 0.0);
+                for row in dz[k].as_slice()[..rows * l.padded].chunks_exact(l.padded) {
+                    for (g, d) in g.iter_mut().zip(row) {
+                        *g += d;
+                    }
+                }
+            }
+            if let Some([g_hi, g_lo]) = bound_grads {
+                g_hi.clear();
+                g_hi.resize(s, 0.0);
+                g_lo.clear();
+                g_lo.resize(s, 0.0);
+                for r in 0..rows {
+                    for j in 0..s {
+                        g_hi[j] += c_hi[r * s + j];
+                        g_lo[j] += c_lo[r * s + j];
+                    }
+                }
+                // The regularizer 0.01 · (Σ hi − Σ lo) that keeps the bounds tight.
+                for g in g_hi.iter_mut() {
+                    *g += 0.01;
+                }
+                for g in g_lo.iter_mut() {
+                    *g -= 0.01;
+                }
+            }
+        }
+    }
+}
+
+/// The kernel trainer's gradients of `member`'s loss on `rows`, unpadded (for tests), computed
+/// in `slices` slices of rows on one thread.
+#[cfg(test)]
+pub(super) fn gradients(
+    path: KernelPath,
+    step: &MemberStep,
+    member: &Member,
+    rows: &[usize],
+) -> Gradients {
+    gradients_in_slices(path, step, member, rows, 1)
+}
+
+#[cfg(test)]
+fn gradients_in_slices(
+    path: KernelPath,
+    step: &MemberStep,
+    member: &Member,
+    rows: &[usize],
+    slices: usize,
+) -> Gradients {
+    let net = PackedMember::pack(member);
+    let mut batch = Batch::default();
+    let mut ws = vec![Workspace::default()];
+    prepare(step, &net, rows, &mut batch);
+    let cuts = bounds(batch.rows, slices, 6);
+    run_pieces(row_pieces(&net, &mut batch, &cuts), &mut ws, &|p, ws| {
+        rows_piece(path, step, p, ws)
+    });
+    run_pieces(
+        gradient_pieces(&net, &mut batch, slices),
+        &mut ws,
+        &|p, _| gradient_piece(path, p),
+    );
+    Gradients {
+        weights: net
+            .layers
+            .iter()
+            .zip(&batch.grad_w)
+            .map(|(l, g)| l.unpad(g.as_slice()))
+            .collect(),
+        biases: net
+            .layers
+            .iter()
+            .zip(&batch.grad_b)
+            .map(|(l, g)| g[..l.outputs].to_vec())
+            .collect(),
+        bounds: batch.bound_grads,
+    }
 }
 
 #[cfg(test)]
@@ -564,6 +945,73 @@ mod tests {
                 (a - b).abs() <= 2e-5 * scale,
                 "{what}[{i}]: kernel {a} vs dfdx {b} (largest {scale})"
             );
+        }
+    }
+
+    /// A batch cut into slices of rows, and the weights' gradients into slices of theirs, gives
+    /// every gradient's bits as one piece does: what lets a step spread members over threads
+    /// piece by piece without changing a model.
+    #[test]
+    fn slices_of_rows_give_the_same_gradient_bits() {
+        let mut s = Scenario::embedded_default();
+        s.episode.duration_s = 2.0;
+        let mut builder = DatasetBuilder::new(&s);
+        let mut controller = ModalController::new(&s, Mode::Pid);
+        builder
+            .fly(&s, &mut controller, 7..8, &|_, _| Vec::new(), &mut || {})
+            .unwrap();
+        let data = builder.finish();
+        let (sd, ad) = (data.header.state_dim, data.header.action_dim);
+        let norms = [
+            Normalizer::fit(&data.states, sd),
+            Normalizer::fit(&data.actions, ad),
+            Normalizer::fit(&data.deltas, sd),
+        ];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let member = Member {
+            layers: initial_weights(&[sd + ad, 40, 24, 2 * sd], &mut rng)
+                .into_iter()
+                .map(|(inputs, outputs, weights)| Layer {
+                    inputs,
+                    outputs,
+                    weights,
+                    bias: (0..outputs).map(|_| rng.random_range(-0.2..0.2)).collect(),
+                })
+                .collect(),
+        };
+        let max_lv: Vec<f32> = (0..sd).map(|j| 0.2 + 0.05 * (j % 7) as f32).collect();
+        let min_lv: Vec<f32> = (0..sd).map(|j| -0.8 - 0.1 * (j % 5) as f32).collect();
+        // 37 rows: slices of 6-row groups that end inside a group.
+        let rows: Vec<usize> = (0..data.len()).step_by(3).take(37).collect();
+        let bits = |v: &[Vec<f32>]| -> Vec<Vec<u32>> {
+            v.iter()
+                .map(|x| x.iter().map(|f| f.to_bits()).collect())
+                .collect()
+        };
+        for loss in [Loss::Nll, Loss::Mse] {
+            let cfg = TrainConfig {
+                loss,
+                ..TrainConfig::default()
+            };
+            let step = MemberStep {
+                data: &data,
+                norms: [&norms[0], &norms[1], &norms[2]],
+                max_lv: &max_lv,
+                min_lv: &min_lv,
+                cfg: &cfg,
+                t: 1,
+            };
+            for path in KernelPath::supported_paths() {
+                let one = gradients_in_slices(path, &step, &member, &rows, 1);
+                for slices in [2, 3, 7] {
+                    let cut = gradients_in_slices(path, &step, &member, &rows, slices);
+                    let what = format!("{loss:?}, {}, {slices} slices", path.name());
+                    assert_eq!(bits(&one.weights), bits(&cut.weights), "{what}: weights");
+                    assert_eq!(bits(&one.biases), bits(&cut.biases), "{what}: biases");
+                    let bounds = |g: &Gradients| g.bounds.clone().map(|b| bits(&b));
+                    assert_eq!(bounds(&one), bounds(&cut), "{what}: bounds");
+                }
+            }
         }
     }
 

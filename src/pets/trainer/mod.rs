@@ -343,8 +343,13 @@ pub fn train(
     let threads = match cfg.threads {
         0 => crate::nn::cpu::default_threads(),
         n => n,
-    }
-    .clamp(1, cfg.ensemble);
+    };
+    // dfdx steps whole members on their threads; the kernel cuts every member's step into
+    // pieces for all of them (`kernel::KernelMembers::step`).
+    let threads = match cfg.trainer {
+        Trainer::Dfdx => threads.clamp(1, cfg.ensemble),
+        Trainer::Kernel => threads.max(1),
+    };
     let mut members = match cfg.trainer {
         Trainer::Dfdx => {
             let dev = Cpu::seed_from_u64(cfg.seed);
