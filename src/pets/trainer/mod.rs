@@ -5,6 +5,7 @@
 
 mod dfdx;
 mod kernel;
+mod pieces;
 
 pub use dfdx::dfdx_forward;
 use dfdx::{evaluate, MemberParams, T1, T2};
