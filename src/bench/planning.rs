@@ -18,6 +18,15 @@ pub struct PlanTiming {
     pub percent_of_peak: f64,
 }
 
+/// The planning steps of [`PlanningBenchResult`] with planner version 5.
+#[derive(Debug, Clone, Serialize)]
+pub struct Version5Timings {
+    /// Random shooting N = 1000.
+    pub random_shooting: PlanTiming,
+    /// CEM 400 × 5.
+    pub cem: PlanTiming,
+}
+
 /// Planning figures (3-drone state 45, joint action 12, B = 5 members of 4 × 200 SiLU).
 #[derive(Debug, Clone, Serialize)]
 pub struct PlanningBenchResult {
@@ -42,6 +51,9 @@ pub struct PlanningBenchResult {
     pub random_shooting_ms: f64,
     /// CEM: median ms per planning step (= `cem.median_ms`).
     pub cem_ms: f64,
+    /// Random shooting and CEM as above with planner version 5 (`--planner-version 5`: the
+    /// SiLU with fused multiply-adds), timed right after the default version's.
+    pub version_5: Version5Timings,
     /// The kernel's forward on one thread, 4,000 rows per member, GFLOP/s, per path.
     pub forward_gflops_by_path: std::collections::BTreeMap<String, f64>,
     /// The forward on the path in use, one thread, GFLOP/s.
@@ -154,6 +166,14 @@ pub fn bench_planning(
     };
     let random_shooting = time_plans(rs.clone(), fma_peak_gflops)?;
     let cem_timing = time_plans(cem.clone(), fma_peak_gflops)?;
+    let v5 = |c: &PlannerConfig| PlannerConfig {
+        version: 5,
+        ..c.clone()
+    };
+    let version_5 = Version5Timings {
+        random_shooting: time_plans(v5(&rs), fma_peak_gflops)?,
+        cem: time_plans(v5(&cem), fma_peak_gflops)?,
+    };
     let bf16 = if crate::nn::amx::available() {
         use crate::pets::planner::Precision;
         let amx_peak_gflops = measure_amx_peak(threads, 0.3);
@@ -268,6 +288,7 @@ pub fn bench_planning(
         fma_peaks,
         random_shooting_ms: random_shooting.median_ms,
         cem_ms: cem.median_ms,
+        version_5,
         random_shooting,
         cem,
         forward_gflops_by_path,

@@ -54,6 +54,39 @@ pub fn silu(z: f32) -> f32 {
     z / (1.0 + exp(-z))
 }
 
+/// The last four of Cephes' expf coefficients: [`silu_fma`]'s shorter polynomial (SiLU within
+/// 3.3·10⁻⁶ of the exact value, relative, for |z| ≤ 20).
+pub(crate) const EXP_POLY_SHORT: [f32; 4] =
+    [8.333_452e-3, 4.166_579_6e-2, 1.666_666_5e-1, 5.000_000_1e-1];
+
+/// SiLU for planner version 5: `z / (1 + e^−z)` with e^−z from [`EXP_POLY_SHORT`] and fused
+/// multiply-adds (`mul_add`: the one rounding a vector FMA makes, so the same bits as
+/// `simd::silu8_fma`/`silu16_fma`). The range reduction works on z itself (no negation), and
+/// the division stays IEEE (it runs beside the FMA pipes; what costs is the polynomial and the
+/// reduction: 17 operations per vector instead of 28).
+#[inline(always)]
+pub fn silu_fma(z: f32) -> f32 {
+    // z clamped to [−88, 87] the way `max`/`min` instructions do it (a NaN becomes −88).
+    let zc = if z > -88.0 { z } else { -88.0 };
+    let zc = if zc < 87.0 { zc } else { 87.0 };
+    let y = zc.mul_add(-LOG2E, 0.5);
+    // floor(y), as in `exp` (y is finite and within ±128).
+    // SAFETY: y is finite and far inside i32's range.
+    let t: i32 = unsafe { y.to_int_unchecked() };
+    let n = t - i32::from((t as f32) > y);
+    let nf = n as f32;
+    let r = (-nf).mul_add(LN2_HI, -zc);
+    let r = (-nf).mul_add(LN2_LO, r);
+    let rr = r * r;
+    let mut p = EXP_POLY_SHORT[0];
+    for c in &EXP_POLY_SHORT[1..] {
+        p = p.mul_add(r, *c);
+    }
+    let q = p.mul_add(rr, r) + 1.0;
+    let e = q * f32::from_bits(((n + 127) as u32) << 23);
+    z / (1.0 + e)
+}
+
 /// ln x for finite normal x > 0.
 #[inline(always)]
 pub fn ln(x: f32) -> f32 {
@@ -271,6 +304,74 @@ mod tests {
                     a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
                     "low {low}, raw {raw}: {a} vs {b}"
                 );
+            }
+        }
+    }
+
+    /// Planner version 5's SiLU: within 4·10⁻⁶ of the exact value where it is not tiny, within
+    /// 10⁻⁹ absolute where it is, 0 at 0, z for large z, NaN for NaN, and the same bits as
+    /// the vector copies on every path this CPU runs.
+    #[test]
+    fn the_fma_silu_is_close_to_the_exact_one_on_every_path() {
+        let xs: Vec<f32> = grid(-100.0, 100.0, 400_001).collect();
+        for &x in &xs {
+            let (got, want) = (silu_fma(x), (x as f64 / (1.0 + (-(x as f64)).exp())) as f32);
+            let err = (got - want).abs();
+            assert!(
+                err <= 4e-6 * want.abs() || err <= 1e-9,
+                "silu_fma({x}) = {got}, exact {want}"
+            );
+        }
+        assert_eq!(silu_fma(0.0), 0.0);
+        assert_eq!(silu_fma(200.0), 200.0);
+        assert!(silu_fma(-200.0).abs() < 1e-30);
+        assert!(silu_fma(f32::NAN).is_nan());
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::*;
+            let specials = [
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                f32::MAX,
+                f32::MIN,
+                1e-40,
+                -1e-40,
+            ];
+            let all: Vec<f32> = xs.iter().copied().chain(specials).collect();
+            let scalar: Vec<u32> = all.iter().map(|x| silu_fma(*x).to_bits()).collect();
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                for (chunk, want) in all.chunks_exact(8).zip(scalar.chunks_exact(8)) {
+                    let mut out = [0.0f32; 8];
+                    // SAFETY: the CPU runs AVX2 and FMA (checked above).
+                    unsafe {
+                        let v = crate::nn::simd::silu8_fma(_mm256_loadu_ps(chunk.as_ptr()));
+                        _mm256_storeu_ps(out.as_mut_ptr(), v);
+                    }
+                    for ((x, o), w) in chunk.iter().zip(out).zip(want) {
+                        assert!(
+                            o.to_bits() == *w || (o.is_nan() && f32::from_bits(*w).is_nan()),
+                            "avx2 silu_fma({x})"
+                        );
+                    }
+                }
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                for (chunk, want) in all.chunks_exact(16).zip(scalar.chunks_exact(16)) {
+                    let mut out = [0.0f32; 16];
+                    // SAFETY: the CPU runs AVX-512F (checked above).
+                    unsafe {
+                        let v = crate::nn::simd::silu16_fma(_mm512_loadu_ps(chunk.as_ptr()));
+                        _mm512_storeu_ps(out.as_mut_ptr(), v);
+                    }
+                    for ((x, o), w) in chunk.iter().zip(out).zip(want) {
+                        assert!(
+                            o.to_bits() == *w || (o.is_nan() && f32::from_bits(*w).is_nan()),
+                            "avx-512 silu_fma({x})"
+                        );
+                    }
+                }
             }
         }
     }

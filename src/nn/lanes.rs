@@ -3,7 +3,7 @@
 //! chain as the row-major kernel's ([`super::kernel::forward`]), so the same bits. A planner
 //! tile's states are already in this layout, so it needs no transposition and no padding.
 
-use super::fastmath::silu;
+use super::fastmath::{silu, silu_fma};
 use super::kernel::{Aligned, Buffers, KernelPath, PackedLayer, PackedMember};
 
 #[cfg(target_arch = "x86_64")]
@@ -30,6 +30,8 @@ pub struct LanesLayer {
     panels: Aligned,
     bias: Vec<f32>,
     silu: bool,
+    /// SiLU by `fastmath::silu_fma` (planner version 5) instead of `fastmath::silu`.
+    fma_silu: bool,
 }
 
 impl LanesLayer {
@@ -50,6 +52,7 @@ impl LanesLayer {
             panels: Aligned::from_slice(&panels),
             bias: l.bias.as_slice()[..l.outputs].to_vec(),
             silu: l.silu,
+            fma_silu: false,
         }
     }
 
@@ -74,6 +77,15 @@ impl LanesMember {
         LanesMember {
             layers: member.layers.iter().map(LanesLayer::pack).collect(),
         }
+    }
+
+    /// The same member with its hidden layers' SiLU by `fastmath::silu_fma` (planner version
+    /// 5), or by `fastmath::silu` (before).
+    pub fn with_fma_silu(mut self, fma_silu: bool) -> LanesMember {
+        for l in &mut self.layers {
+            l.fma_silu = fma_silu;
+        }
+        self
     }
 
     /// The widest layer.
@@ -132,7 +144,11 @@ pub fn gemm_lanes(
                     for k in 0..l.inputs {
                         acc = x_t[k * stride + r].mul_add(l.weight(k, o), acc);
                     }
-                    y_t[o * stride + r] = if l.silu { silu(acc) } else { acc };
+                    y_t[o * stride + r] = match (l.silu, l.fma_silu) {
+                        (false, _) => acc,
+                        (true, false) => silu(acc),
+                        (true, true) => silu_fma(acc),
+                    };
                 }
             }
         }

@@ -268,7 +268,10 @@ impl MpcController {
                 Dynamics::Learned(m) => m
                     .members
                     .iter()
-                    .map(|member| LanesMember::pack(&PackedMember::pack(member)))
+                    .map(|member| {
+                        LanesMember::pack(&PackedMember::pack(member))
+                            .with_fma_silu(cfg.version >= 5)
+                    })
                     .collect(),
                 Dynamics::Simulator(_) => Vec::new(),
             }),

@@ -8,7 +8,7 @@ use std::arch::x86_64::*;
 /// outputs, starting at row `x`/`y` and column `col`.
 macro_rules! rows_block_fn {
     ($name:ident, $feature:literal, $w:literal, $zero:ident, $set1:ident, $load:ident,
-     $fmadd:ident, $store:ident, $silu:path) => {
+     $fmadd:ident, $store:ident, $silu:path, $_silu_fma:path) => {
         #[inline]
         #[target_feature(enable = $feature)]
         unsafe fn $name<const MR: usize, const NV: usize, const XT: bool>(

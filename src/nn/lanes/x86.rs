@@ -8,7 +8,7 @@ use std::arch::x86_64::*;
 /// partial sums in `y_t`, and SiLU is applied after the last pass.
 macro_rules! lanes_block {
     ($name:ident, $feature:literal, $w:literal, $zero:ident, $set1:ident, $load:ident,
-     $fmadd:ident, $store:ident, $silu:path) => {
+     $fmadd:ident, $store:ident, $silu:path, $silu_fma:path) => {
         #[inline]
         #[target_feature(enable = $feature)]
         unsafe fn $name<const RV: usize, const NO: usize, const FIRST: bool>(
@@ -52,7 +52,11 @@ macro_rules! lanes_block {
             let silu = l.silu && k1 == l.inputs;
             for (j, outs) in acc.iter().enumerate() {
                 for (i, v) in outs.iter().enumerate() {
-                    let v = if silu { $silu(*v) } else { *v };
+                    let v = match (silu, l.fma_silu) {
+                        (false, _) => *v,
+                        (true, false) => $silu(*v),
+                        (true, true) => $silu_fma(*v),
+                    };
                     $store(y_t.add((o0 + j) * stride + r0 + $w * i), v);
                 }
             }

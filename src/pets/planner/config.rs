@@ -248,8 +248,14 @@ pub struct ReferenceLimits {
 /// one exp. 4: settings version 3 did not have (iCEM, knots, the injected PID, the terminal
 /// cost, risk, mean rollouts, common random numbers), each off by default, so a version 3
 /// plan is still made (and replayed) bit for bit; a build of version 3 refuses version 4
-/// settings instead of ignoring what it does not know.
-pub const PLANNER_VERSION: u32 = 4;
+/// settings instead of ignoring what it does not know. 5: the f32 network's SiLU with a shorter
+/// exp polynomial and fused multiply-adds (`fastmath::silu_fma`; 17 % of a CEM plan on a Zen 1
+/// was the old SiLU), everything else as 4.
+pub const PLANNER_VERSION: u32 = 5;
+
+/// The version plans are made with unless asked for another: version 4 until the shipped models
+/// are re-learned with version 5 in their loop (their commands fly the default planner).
+pub const DEFAULT_PLANNER_VERSION: u32 = 4;
 
 /// The oldest planner version this build still plans with, bit for bit.
 pub const OLDEST_PLANNER_VERSION: u32 = 3;
@@ -289,7 +295,7 @@ impl Default for PlannerConfig {
             threads: 0,
             deadline_s: None,
             live_share: DEFAULT_LIVE_SHARE,
-            version: PLANNER_VERSION,
+            version: DEFAULT_PLANNER_VERSION,
             reference: None,
             precision: Precision::F32,
             integral: None,

@@ -317,6 +317,8 @@ fn plans_are_the_same_bits_on_every_thread_count_and_kernel_path() {
         (Optimizer::Random, Propagation::TsInf, 3),
         (Optimizer::Cem, Propagation::Ts1, 4),
         (Optimizer::Icem, Propagation::TsInf, 4),
+        (Optimizer::Cem, Propagation::TsInf, 5),
+        (Optimizer::Icem, Propagation::Ts1, 5),
     ] {
         let cfg = PlannerConfig {
             optimizer,
@@ -447,5 +449,5 @@ fn recorded_settings_without_a_version_read_as_version_1() {
     json.as_object_mut().unwrap().remove("version");
     let cfg: PlannerConfig = serde_json::from_value(json).unwrap();
     assert_eq!(cfg.version, 1);
-    assert_eq!(PlannerConfig::default().version, PLANNER_VERSION);
+    assert_eq!(PlannerConfig::default().version, DEFAULT_PLANNER_VERSION);
 }
