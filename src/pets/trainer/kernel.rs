@@ -265,7 +265,7 @@ mod tests {
     use super::super::{gradients_both_ways, initial_weights, MemberStep};
     use super::*;
     use crate::control::{modal::ModalController, Mode};
-    use crate::pets::dataset::{DatasetBuilder, Normalizer};
+    use crate::pets::dataset::{Dataset, DatasetBuilder, Normalizer};
     use crate::pets::model::{Loss, TrainConfig};
     use crate::scenario::Scenario;
     use rand::{Rng, SeedableRng};
@@ -281,11 +281,19 @@ mod tests {
         }
     }
 
-    /// A batch cut into slices of rows, and the weights' gradients into slices of theirs, gives
-    /// every gradient's bits as one piece does: what lets a step spread members over threads
-    /// piece by piece without changing a model.
-    #[test]
-    fn slices_of_rows_give_the_same_gradient_bits() {
+    /// What both gradient tests step on: flight data and its normalizers, a small member
+    /// (random weights and biases from `seed`), log-variance bounds tight enough that both soft
+    /// limits bend, and 37 of the rows (slices of 6-row groups then end inside a group).
+    struct Fixture {
+        data: Dataset,
+        norms: [Normalizer; 3],
+        member: Member,
+        max_lv: Vec<f32>,
+        min_lv: Vec<f32>,
+        rows: Vec<usize>,
+    }
+
+    fn fixture(seed: u64) -> Fixture {
         let mut s = Scenario::embedded_default();
         s.episode.duration_s = 2.0;
         let mut builder = DatasetBuilder::new(&s);
@@ -300,7 +308,7 @@ mod tests {
             Normalizer::fit(&data.actions, ad),
             Normalizer::fit(&data.deltas, sd),
         ];
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let member = Member {
             layers: initial_weights(&[sd + ad, 40, 24, 2 * sd], &mut rng)
                 .into_iter()
@@ -314,8 +322,30 @@ mod tests {
         };
         let max_lv: Vec<f32> = (0..sd).map(|j| 0.2 + 0.05 * (j % 7) as f32).collect();
         let min_lv: Vec<f32> = (0..sd).map(|j| -0.8 - 0.1 * (j % 5) as f32).collect();
-        // 37 rows: slices of 6-row groups that end inside a group.
         let rows: Vec<usize> = (0..data.len()).step_by(3).take(37).collect();
+        Fixture {
+            data,
+            norms,
+            member,
+            max_lv,
+            min_lv,
+            rows,
+        }
+    }
+
+    /// A batch cut into slices of rows, and the weights' gradients into slices of theirs, gives
+    /// every gradient's bits as one piece does: what lets a step spread members over threads
+    /// piece by piece without changing a model.
+    #[test]
+    fn slices_of_rows_give_the_same_gradient_bits() {
+        let Fixture {
+            data,
+            norms,
+            member,
+            max_lv,
+            min_lv,
+            rows,
+        } = fixture(5);
         let bits = |v: &[Vec<f32>]| -> Vec<Vec<u32>> {
             v.iter()
                 .map(|x| x.iter().map(|f| f.to_bits()).collect())
@@ -353,35 +383,14 @@ mod tests {
     /// with bounds tight enough that both soft limits bend the log-variance.
     #[test]
     fn gradients_agree_with_dfdx() {
-        let mut s = Scenario::embedded_default();
-        s.episode.duration_s = 2.0;
-        let mut builder = DatasetBuilder::new(&s);
-        let mut controller = ModalController::new(&s, Mode::Pid);
-        builder
-            .fly(&s, &mut controller, 7..8, &|_, _| Vec::new(), &mut || {})
-            .unwrap();
-        let data = builder.finish();
-        let (sd, ad) = (data.header.state_dim, data.header.action_dim);
-        let norms = [
-            Normalizer::fit(&data.states, sd),
-            Normalizer::fit(&data.actions, ad),
-            Normalizer::fit(&data.deltas, sd),
-        ];
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let member = Member {
-            layers: initial_weights(&[sd + ad, 40, 24, 2 * sd], &mut rng)
-                .into_iter()
-                .map(|(inputs, outputs, weights)| Layer {
-                    inputs,
-                    outputs,
-                    weights,
-                    bias: (0..outputs).map(|_| rng.random_range(-0.2..0.2)).collect(),
-                })
-                .collect(),
-        };
-        let max_lv: Vec<f32> = (0..sd).map(|j| 0.2 + 0.05 * (j % 7) as f32).collect();
-        let min_lv: Vec<f32> = (0..sd).map(|j| -0.8 - 0.1 * (j % 5) as f32).collect();
-        let rows: Vec<usize> = (0..data.len()).step_by(3).take(37).collect();
+        let Fixture {
+            data,
+            norms,
+            member,
+            max_lv,
+            min_lv,
+            rows,
+        } = fixture(3);
         for loss in [Loss::Nll, Loss::Mse] {
             let cfg = TrainConfig {
                 loss,
