@@ -139,7 +139,7 @@ impl KernelMembers {
             run_pieces(
                 gradient_pieces(net, batch, threads),
                 workspaces,
-                &|piece, _| gradient_piece(path, piece),
+                &|piece, ws| gradient_piece(path, piece, ws),
             );
             // Adam, layer by layer.
             let grads = batch.grad_w.iter().zip(&batch.grad_b);
@@ -241,7 +241,7 @@ fn gradients_in_slices(
     run_pieces(
         gradient_pieces(&net, &mut batch, slices),
         &mut ws,
-        &|p, _| gradient_piece(path, p),
+        &|p, ws| gradient_piece(path, p, ws),
     );
     Gradients {
         weights: net
@@ -293,6 +293,20 @@ mod tests {
         rows: Vec<usize>,
     }
 
+    impl Fixture {
+        /// Adam's first step on the fixture with `cfg`.
+        fn step<'a>(&'a self, cfg: &'a TrainConfig) -> MemberStep<'a> {
+            MemberStep {
+                data: &self.data,
+                norms: [&self.norms[0], &self.norms[1], &self.norms[2]],
+                max_lv: &self.max_lv,
+                min_lv: &self.min_lv,
+                cfg,
+                t: 1,
+            }
+        }
+    }
+
     fn fixture(seed: u64) -> Fixture {
         let mut s = Scenario::embedded_default();
         s.episode.duration_s = 2.0;
@@ -338,14 +352,8 @@ mod tests {
     /// piece by piece without changing a model.
     #[test]
     fn slices_of_rows_give_the_same_gradient_bits() {
-        let Fixture {
-            data,
-            norms,
-            member,
-            max_lv,
-            min_lv,
-            rows,
-        } = fixture(5);
+        let f = fixture(5);
+        let (member, rows) = (&f.member, &f.rows);
         let bits = |v: &[Vec<f32>]| -> Vec<Vec<u32>> {
             v.iter()
                 .map(|x| x.iter().map(|f| f.to_bits()).collect())
@@ -356,18 +364,11 @@ mod tests {
                 loss,
                 ..TrainConfig::default()
             };
-            let step = MemberStep {
-                data: &data,
-                norms: [&norms[0], &norms[1], &norms[2]],
-                max_lv: &max_lv,
-                min_lv: &min_lv,
-                cfg: &cfg,
-                t: 1,
-            };
+            let step = f.step(&cfg);
             for path in KernelPath::supported_paths() {
-                let one = gradients_in_slices(path, &step, &member, &rows, 1);
+                let one = gradients_in_slices(path, &step, member, rows, 1);
                 for slices in [2, 3, 7] {
-                    let cut = gradients_in_slices(path, &step, &member, &rows, slices);
+                    let cut = gradients_in_slices(path, &step, member, rows, slices);
                     let what = format!("{loss:?}, {}, {slices} slices", path.name());
                     assert_eq!(bits(&one.weights), bits(&cut.weights), "{what}: weights");
                     assert_eq!(bits(&one.biases), bits(&cut.biases), "{what}: biases");
@@ -383,28 +384,15 @@ mod tests {
     /// with bounds tight enough that both soft limits bend the log-variance.
     #[test]
     fn gradients_agree_with_dfdx() {
-        let Fixture {
-            data,
-            norms,
-            member,
-            max_lv,
-            min_lv,
-            rows,
-        } = fixture(3);
+        let f = fixture(3);
+        let (member, rows) = (&f.member, &f.rows);
         for loss in [Loss::Nll, Loss::Mse] {
             let cfg = TrainConfig {
                 loss,
                 ..TrainConfig::default()
             };
-            let step = MemberStep {
-                data: &data,
-                norms: [&norms[0], &norms[1], &norms[2]],
-                max_lv: &max_lv,
-                min_lv: &min_lv,
-                cfg: &cfg,
-                t: 1,
-            };
-            let (kernel, dfdx) = gradients_both_ways(&step, &member, &rows);
+            let step = f.step(&cfg);
+            let (kernel, dfdx) = gradients_both_ways(&step, member, rows);
             for (k, (a, b)) in kernel.weights.iter().zip(&dfdx.weights).enumerate() {
                 close(a, b, &format!("{loss:?} layer {k} weights"));
             }

@@ -47,6 +47,8 @@ pub(super) struct Batch {
 pub(super) struct Workspace {
     /// The gradient of a layer's input, for a slice of rows.
     pub(super) dh: Aligned,
+    /// Zeros, the starting sums of the backward products (at least a layer's padded width).
+    pub(super) zeros: Vec<f32>,
     pub(super) forward: kernel::Buffers,
 }
 
@@ -168,44 +170,46 @@ pub(super) fn bounds(n: usize, parts: usize, group: usize) -> Vec<(usize, usize)
         .collect()
 }
 
-/// Adam on the vector width of the kernel's path (plain IEEE arithmetic: the same bits on
-/// every width).
-pub(super) fn adam(
-    path: KernelPath,
-    values: &mut [f32],
-    grads: &[f32],
-    m: &mut [f32],
-    v: &mut [f32],
-    lr: f32,
-    t: i32,
-) {
-    match path {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: the training path is one this CPU runs (checked when it was chosen).
-        KernelPath::Avx512 => unsafe { adam_avx512(values, grads, m, v, lr, t) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above.
-        KernelPath::Avx2 => unsafe { adam_avx2(values, grads, m, v, lr, t) },
-        _ => adam_step(values, grads, m, v, lr, t),
-    }
+/// `pub(super) fn $name(path, args…)`: `$body(path, args…)` compiled for the vector width of
+/// the kernel's path (AVX-512, AVX2, or as built), so that its element-wise loops vectorize on
+/// the path the products run on: plain IEEE arithmetic (Rust never fuses a multiply and an add
+/// by itself), so the bits do not depend on the width.
+macro_rules! on_path_width {
+    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),*) => $body:ident) => {
+        $(#[$doc])*
+        pub(super) fn $name(path: KernelPath, $($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx512dq")]
+            unsafe fn avx512(path: KernelPath, $($arg: $ty),*) {
+                $body(path, $($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2(path: KernelPath, $($arg: $ty),*) {
+                $body(path, $($arg),*)
+            }
+            match path {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: the training path is one this CPU runs (checked when it was chosen).
+                KernelPath::Avx512 => unsafe { avx512(path, $($arg),*) },
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: as above.
+                KernelPath::Avx2 => unsafe { avx2(path, $($arg),*) },
+                _ => $body(path, $($arg),*),
+            }
+        }
+    };
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512dq")]
-unsafe fn adam_avx512(
-    values: &mut [f32],
-    grads: &[f32],
-    m: &mut [f32],
-    v: &mut [f32],
-    lr: f32,
-    t: i32,
-) {
-    adam_step(values, grads, m, v, lr, t)
+on_path_width! {
+    /// Adam on the vector width of the kernel's path.
+    fn adam(values: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32], lr: f32, t: i32)
+        => adam_body
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn adam_avx2(
+#[inline(always)]
+fn adam_body(
+    _: KernelPath,
     values: &mut [f32],
     grads: &[f32],
     m: &mut [f32],
@@ -345,46 +349,9 @@ pub(super) fn row_pieces<'a>(
     pieces
 }
 
-/// [`rows_piece_body`] compiled for the kernel's vector width (the element-wise work: SiLU,
-/// the loss): plain IEEE arithmetic (Rust never fuses a multiply and an add by itself), so the
-/// bits do not depend on the width.
-pub(super) fn rows_piece(
-    path: KernelPath,
-    step: &MemberStep,
-    piece: RowsPiece,
-    ws: &mut Workspace,
-) {
-    match path {
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: the training path is one this CPU runs (checked when it was chosen).
-        KernelPath::Avx512 => unsafe { rows_piece_avx512(path, step, piece, ws) },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above.
-        KernelPath::Avx2 => unsafe { rows_piece_avx2(path, step, piece, ws) },
-        _ => rows_piece_body(path, step, piece, ws),
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512dq")]
-unsafe fn rows_piece_avx512(
-    path: KernelPath,
-    step: &MemberStep,
-    piece: RowsPiece,
-    ws: &mut Workspace,
-) {
-    rows_piece_body(path, step, piece, ws)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn rows_piece_avx2(
-    path: KernelPath,
-    step: &MemberStep,
-    piece: RowsPiece,
-    ws: &mut Workspace,
-) {
-    rows_piece_body(path, step, piece, ws)
+on_path_width! {
+    /// [`rows_piece_body`] on the kernel's vector width (its element-wise work: SiLU, the loss).
+    fn rows_piece(step: &MemberStep, piece: RowsPiece, ws: &mut Workspace) => rows_piece_body
 }
 
 /// A slice of rows through the member: the forward keeping every layer's sums and
@@ -408,7 +375,9 @@ fn rows_piece_body(path: KernelPath, step: &MemberStep, piece: RowsPiece, ws: &m
     let s = step.data.header.state_dim;
     let layers = net.layers.len();
     let in0 = net.layers[0].inputs;
-    let zeros = vec![0.0f32; net.max_padded()];
+    if ws.zeros.len() < net.max_padded() {
+        ws.zeros.resize(net.max_padded(), 0.0);
+    }
 
     // Forward, keeping every layer's sums and activations.
     for k in 0..layers {
@@ -499,7 +468,7 @@ fn rows_piece_body(path: KernelPath, step: &MemberStep, piece: RowsPiece, ws: &m
                 inputs: outputs,
                 padded: below,
                 weights: &weights_t[k].as_slice()[..outputs * below],
-                bias: &zeros[..below],
+                bias: &ws.zeros[..below],
                 silu: false,
             },
             &*dz[k],
@@ -608,7 +577,7 @@ pub(super) fn gradient_pieces<'a>(
 }
 
 /// One [`GradientPiece`].
-pub(super) fn gradient_piece(path: KernelPath, piece: GradientPiece) {
+pub(super) fn gradient_piece(path: KernelPath, piece: GradientPiece, ws: &mut Workspace) {
     match piece {
         GradientPiece::Weights {
             input,
@@ -621,14 +590,16 @@ pub(super) fn gradient_piece(path: KernelPath, piece: GradientPiece) {
             out,
         } => {
             // ∂W = inputᵀ · ∂z (the input read transposed in place), rows first..end.
-            let zeros = vec![0.0f32; padded];
+            if ws.zeros.len() < padded {
+                ws.zeros.resize(padded, 0.0);
+            }
             kernel::gemm_t(
                 path,
                 &Gemm {
                     inputs: rows,
                     padded,
                     weights: dz,
-                    bias: &zeros,
+                    bias: &ws.zeros[..padded],
                     silu: false,
                 },
                 &input[first..],
