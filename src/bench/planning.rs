@@ -18,9 +18,12 @@ pub struct PlanTiming {
     pub percent_of_peak: f64,
 }
 
-/// The planning steps of [`PlanningBenchResult`] with planner version 5.
+/// The planning steps of [`PlanningBenchResult`] with the version before the default (the
+/// default's gain over it, measured in the same run).
 #[derive(Debug, Clone, Serialize)]
-pub struct Version5Timings {
+pub struct PreviousVersionTimings {
+    /// The planner version timed (the default's predecessor).
+    pub version: u32,
     /// Random shooting N = 1000.
     pub random_shooting: PlanTiming,
     /// CEM 400 × 5.
@@ -51,9 +54,10 @@ pub struct PlanningBenchResult {
     pub random_shooting_ms: f64,
     /// CEM: median ms per planning step (= `cem.median_ms`).
     pub cem_ms: f64,
-    /// Random shooting and CEM as above with planner version 5 (`--planner-version 5`: the
-    /// SiLU with fused multiply-adds), timed right after the default version's.
-    pub version_5: Version5Timings,
+    /// Random shooting and CEM as above with the version before the default
+    /// (`--planner-version 4`: the SiLU without fused multiply-adds), timed right after the
+    /// default version's.
+    pub previous_version: PreviousVersionTimings,
     /// The kernel's forward on one thread, 4,000 rows per member, GFLOP/s, per path.
     pub forward_gflops_by_path: std::collections::BTreeMap<String, f64>,
     /// The forward on the path in use, one thread, GFLOP/s.
@@ -166,13 +170,15 @@ pub fn bench_planning(
     };
     let random_shooting = time_plans(rs.clone(), fma_peak_gflops)?;
     let cem_timing = time_plans(cem.clone(), fma_peak_gflops)?;
-    let v5 = |c: &PlannerConfig| PlannerConfig {
-        version: 5,
+    let previous = crate::pets::planner::DEFAULT_PLANNER_VERSION - 1;
+    let in_previous = |c: &PlannerConfig| PlannerConfig {
+        version: previous,
         ..c.clone()
     };
-    let version_5 = Version5Timings {
-        random_shooting: time_plans(v5(&rs), fma_peak_gflops)?,
-        cem: time_plans(v5(&cem), fma_peak_gflops)?,
+    let previous_version = PreviousVersionTimings {
+        version: previous,
+        random_shooting: time_plans(in_previous(&rs), fma_peak_gflops)?,
+        cem: time_plans(in_previous(&cem), fma_peak_gflops)?,
     };
     let bf16 = if crate::nn::amx::available() {
         use crate::pets::planner::Precision;
@@ -288,7 +294,7 @@ pub fn bench_planning(
         fma_peaks,
         random_shooting_ms: random_shooting.median_ms,
         cem_ms: cem.median_ms,
-        version_5,
+        previous_version,
         random_shooting,
         cem,
         forward_gflops_by_path,

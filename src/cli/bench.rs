@@ -196,7 +196,7 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
     let planning = crate::bench::bench_planning(&base, threads, args.plans)?;
     if !args.json {
         println!(
-            "planning ({}, {} threads, {} kernel, FMA peak {:.0} GFLOP/s; 45-state, 12-action, 5 × 4×200 SiLU): random shooting N=1000 H=15 P=20 {:.0} ms ({:.0}% of peak); CEM 400×5 it, 40 elites, H=15 P=20 {:.0} ms ({:.0}% of peak); planner version 5: random shooting {:.0} ms ({:.0}%), CEM {:.0} ms ({:.0}%); forward {:.1} GFLOP/s on one thread vs {:.1} dfdx ({:.2}× faster); training {:.0} samples/s ({:.0} GFLOP/s; dfdx {:.0} samples/s)",
+            "planning ({}, {} threads, {} kernel, FMA peak {:.0} GFLOP/s; 45-state, 12-action, 5 × 4×200 SiLU): random shooting N=1000 H=15 P=20 {:.0} ms ({:.0}% of peak); CEM 400×5 it, 40 elites, H=15 P=20 {:.0} ms ({:.0}% of peak); planner version {}: random shooting {:.0} ms ({:.0}%), CEM {:.0} ms ({:.0}%); forward {:.1} GFLOP/s on one thread vs {:.1} dfdx ({:.2}× faster); training {:.0} samples/s ({:.0} GFLOP/s; dfdx {:.0} samples/s)",
             planning.cpu.model,
             planning.threads,
             planning.kernel,
@@ -205,10 +205,11 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
             planning.random_shooting.percent_of_peak,
             planning.cem_ms,
             planning.cem.percent_of_peak,
-            planning.version_5.random_shooting.median_ms,
-            planning.version_5.random_shooting.percent_of_peak,
-            planning.version_5.cem.median_ms,
-            planning.version_5.cem.percent_of_peak,
+            planning.previous_version.version,
+            planning.previous_version.random_shooting.median_ms,
+            planning.previous_version.random_shooting.percent_of_peak,
+            planning.previous_version.cem.median_ms,
+            planning.previous_version.cem.percent_of_peak,
             planning.forward_gflops,
             planning.dfdx_forward_gflops,
             planning.fused_speedup,

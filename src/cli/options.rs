@@ -152,9 +152,9 @@ pub struct PlannerArgs {
     /// With `--plan-reference`: the planned reference's top speed, m/s.
     #[arg(long, default_value_t = 3.0)]
     pub plan_reference_max_speed: f32,
-    /// Planner version: 3 (the plans of recordings made before version 4), 4 (the default),
-    /// 5 (the f32 network's SiLU with a shorter exp and fused multiply-adds: faster, other
-    /// bits; the shipped models were learned with 4).
+    /// Planner version: 3 (the plans of recordings made before version 4), 4 (the plans of
+    /// recordings made before version 5), 5 (the default: the f32 network's SiLU with a
+    /// shorter exp and fused multiply-adds; the shipped models were learned with it).
     #[arg(long, default_value_t = DEFAULT_PLANNER.version)]
     pub planner_version: u32,
 }

@@ -253,9 +253,9 @@ pub struct ReferenceLimits {
 /// was the old SiLU), everything else as 4.
 pub const PLANNER_VERSION: u32 = 5;
 
-/// The version plans are made with unless asked for another: version 4 until the shipped models
-/// are re-learned with version 5 in their loop (their commands fly the default planner).
-pub const DEFAULT_PLANNER_VERSION: u32 = 4;
+/// The version plans are made with unless asked for another (the shipped models were learned
+/// with it in their loop: their commands fly the default planner).
+pub const DEFAULT_PLANNER_VERSION: u32 = 5;
 
 /// The oldest planner version this build still plans with, bit for bit.
 pub const OLDEST_PLANNER_VERSION: u32 = 3;
