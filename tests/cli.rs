@@ -1,7 +1,7 @@
 //! The command line, run as a user would.
 
 mod common;
-use common::skyhaul;
+use common::{run, skyhaul, text};
 
 #[test]
 fn fly_json_prints_one_object_per_episode() {
@@ -239,7 +239,7 @@ fn learn_from_a_recording_without_pid_data() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("operator.mcap");
     let script = common::root().join("assets/operator_flight.toml");
-    let flown = common::run(&[
+    let flown = run(&[
         "fly",
         "--controller",
         "teleop",
@@ -253,19 +253,19 @@ fn learn_from_a_recording_without_pid_data() {
         "--record",
         rec.to_str().unwrap(),
     ]);
-    assert!(flown.status.success(), "{}", common::text(&flown));
+    assert!(flown.status.success(), "{}", text(&flown));
     // The recording gives the same transitions as flying the script into a dataset, the first
     // step of each episode included.
     let from_rec = dir.path().join("from-rec.safetensors");
     let flown_data = dir.path().join("flown.safetensors");
-    let a = common::run(&[
+    let a = run(&[
         "collect",
         "--from-recording",
         rec.to_str().unwrap(),
         "-o",
         from_rec.to_str().unwrap(),
     ]);
-    let b = common::run(&[
+    let b = run(&[
         "collect",
         "--controller",
         "teleop",
@@ -281,8 +281,8 @@ fn learn_from_a_recording_without_pid_data() {
     assert!(
         a.status.success() && b.status.success(),
         "{}{}",
-        common::text(&a),
-        common::text(&b)
+        text(&a),
+        text(&b)
     );
     assert_eq!(
         std::fs::read(&from_rec).unwrap(),
@@ -326,13 +326,13 @@ fn learn_from_a_recording_without_pid_data() {
     ];
     args.extend(tiny);
     args.extend(["-o", model.to_str().unwrap()]);
-    let learned = common::run(&args);
-    assert!(learned.status.success(), "{}", common::text(&learned));
+    let learned = run(&args);
+    assert!(learned.status.success(), "{}", text(&learned));
     let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&learned.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    assert_eq!(lines.len(), 2, "{}", common::text(&learned));
+    assert_eq!(lines.len(), 2, "{}", text(&learned));
     let sources = |i: usize| -> Vec<String> {
         lines[i]["trained_on"]
             .as_array()
@@ -347,12 +347,12 @@ fn learn_from_a_recording_without_pid_data() {
     assert_eq!(teleop_rows, 80, "4 s of teleop at 20 Hz");
     assert!(model.exists());
 
-    let nothing = common::run(&["learn", "--initial-s", "0", "-o", model.to_str().unwrap()]);
+    let nothing = run(&["learn", "--initial-s", "0", "-o", model.to_str().unwrap()]);
     assert!(!nothing.status.success());
     assert!(
-        common::text(&nothing).contains("no initial data"),
+        text(&nothing).contains("no initial data"),
         "{}",
-        common::text(&nothing)
+        text(&nothing)
     );
 }
 
@@ -409,5 +409,47 @@ fn listening_beyond_loopback_without_tls_is_refused() {
             && err.contains("without TLS")
             && err.contains("--insecure"),
         "{err}"
+    );
+}
+
+/// `model-error` measures the shipped model on a flight it was not trained on: one JSON line per
+/// step ahead, the payload's error growing with the horizon and, 1.5 s ahead, below a
+/// constant-velocity guess of the payload; without data it says what to give it.
+#[test]
+fn model_error_measures_the_shipped_model_ahead() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("pid.safetensors");
+    let collect = run(&[
+        "collect",
+        "--episodes",
+        "2",
+        "--seed",
+        "4242",
+        "-o",
+        data.to_str().unwrap(),
+    ]);
+    assert!(collect.status.success(), "{}", text(&collect));
+    let out = run(&["model-error", "--data", data.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let steps: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(steps.len(), 30, "{}", text(&out));
+    let at = |k: usize, field: &str| steps[k - 1][field].as_f64().unwrap();
+    assert!(at(1, "windows") > 100.0, "{}", text(&out));
+    assert!(at(1, "payload_position_rmse_m") < at(15, "payload_position_rmse_m"));
+    assert!(at(15, "payload_position_rmse_m") < at(30, "payload_position_rmse_m"));
+    assert!(
+        at(30, "payload_position_rmse_m") < at(30, "constant_velocity_rmse_m"),
+        "{}",
+        text(&out)
+    );
+    let none = run(&["model-error"]);
+    assert!(!none.status.success());
+    assert!(
+        text(&none).contains("give --data FILE or --from-recording FILE"),
+        "{}",
+        text(&none)
     );
 }

@@ -55,10 +55,14 @@ pub struct BenchArgs {
     /// Where `--soak` records (kept); default a temporary folder, removed after.
     #[arg(long, value_name = "DIR")]
     pub soak_dir: Option<PathBuf>,
+    /// Override a field of the default scenario the benches fly, `FIELD=VALUE` (repeatable):
+    /// `--mpc-only --set reward.pendulum_weight=5` times the planner with the costs it flies.
+    #[arg(long = "set", value_name = "FIELD=VALUE")]
+    pub set: Vec<String>,
 }
 
 pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
-    let base = Scenario::embedded_default();
+    let base = Scenario::embedded_default().with_overrides(&args.set)?;
     // The shipped model at the default planner settings: does live MPC keep up?
     let threads = args
         .planner

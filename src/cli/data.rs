@@ -58,6 +58,94 @@ pub struct TrainArgs {
     pub output: PathBuf,
 }
 
+/// Arguments of `skyhaul model-error`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ModelErrorArgs {
+    /// The model (default: the one shipped for the scenario).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Dataset files (`collect`) to measure on: flights the model was not trained on.
+    #[arg(long)]
+    pub data: Vec<PathBuf>,
+    /// Recordings to measure on (their flights, as `collect --from-recording` reads them).
+    #[arg(long = "from-recording")]
+    pub from_recording: Vec<PathBuf>,
+    /// Scenario the model and data belong to; default: the embedded default.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// Control steps predicted ahead.
+    #[arg(long, default_value_t = 30)]
+    pub horizon: usize,
+    /// A window starts at every this many rows.
+    #[arg(long, default_value_t = 5)]
+    pub stride: usize,
+    /// Print one JSON line per step instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub(super) fn model_error_cmd(args: ModelErrorArgs) -> anyhow::Result<ExitCode> {
+    let scenario = load_scenario(args.scenario.as_ref())?;
+    let (model, label) = load_model(args.model.as_ref(), &scenario)?;
+    let mut all: Option<crate::pets::dataset::Dataset> = None;
+    for f in &args.data {
+        let d = crate::pets::dataset::Dataset::load(f)?;
+        match all.as_mut() {
+            Some(a) => a.extend(&d)?,
+            None => all = Some(d),
+        }
+    }
+    for f in &args.from_recording {
+        let rec = read_recording(f)?;
+        let d = crate::record::dataset_from_recording(&rec, &f.display().to_string())?;
+        match all.as_mut() {
+            Some(a) => a.extend(&d)?,
+            None => all = Some(d),
+        }
+    }
+    let Some(data) = all else {
+        anyhow::bail!("nothing to measure on: give --data FILE or --from-recording FILE");
+    };
+    if data.header.scenario_hash != model.scenario_hash {
+        eprintln!(
+            "note: the data is of scenario `{}`, the model of `{}` (another hash): measuring how it carries over",
+            data.header.scenario, model.scenario
+        );
+    }
+    let dt = scenario.world.control_dt_s as f64;
+    let errors =
+        crate::pets::model_error::open_loop_error(&model, &data, args.horizon, args.stride, dt)?;
+    if args.json {
+        for e in &errors {
+            println!("{}", serde_json::to_string(e)?);
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "{label} on {} rows, {} windows of {} steps (every {} rows); members' mean rollouts under the flown actions:",
+        data.len(),
+        errors[0].windows,
+        args.horizon,
+        args.stride
+    );
+    println!("| ahead | payload position | payload velocity | pendulum angle | members' spread | constant velocity |");
+    println!("|---|---|---|---|---|---|");
+    for e in &errors {
+        if e.steps == 1 || e.steps % 5 == 0 || e.steps == errors.len() {
+            println!(
+                "| {:.2} s | {:.3} m | {:.3} m/s | {:.2}° | {:.3} m | {:.3} m |",
+                e.seconds,
+                e.payload_position_rmse_m,
+                e.payload_velocity_rmse_m_s,
+                e.pendulum_angle_rmse_deg,
+                e.member_spread_m,
+                e.constant_velocity_rmse_m
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
     let scenario = load_scenario_with_duration(&args.scenario, args.duration, "--duration")?;
     let data = if !args.from_recording.is_empty() {

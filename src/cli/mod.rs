@@ -109,6 +109,9 @@ pub enum Command {
     Train(TrainArgs),
     /// The PETS loop: initial PID data, then K iterations of train → fly MPC → add data.
     Learn(LearnArgs),
+    /// How far a model's open-loop predictions drift from flown data over a horizon (payload
+    /// position and velocity, pendulum angle), step by step.
+    ModelError(ModelErrorArgs),
     /// Measure simulation speed (steps per second, real-time factor) for 1, 3 and 8 drones.
     Bench(BenchArgs),
     /// Run a sweep (a grid of fly or learn jobs) on local workers or a Ray cluster; resumable.
@@ -172,6 +175,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Collect(args)) => collect_cmd(args),
         Some(Command::Train(args)) => train_cmd(args),
         Some(Command::Learn(args)) => learn_cmd(args),
+        Some(Command::ModelError(args)) => model_error_cmd(args),
         Some(Command::Sweep(args)) => sweep_cmd(args),
         Some(Command::Bench(args)) => bench_cmd(args),
         Some(Command::Check { files }) => check_cmd(&files),

@@ -33,6 +33,7 @@ pub mod dataset;
 pub mod imagined;
 pub mod learn;
 pub mod model;
+pub mod model_error;
 pub mod planner;
 pub mod streams;
 pub mod tensors;
