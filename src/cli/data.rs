@@ -84,26 +84,37 @@ pub struct ModelErrorArgs {
     pub json: bool,
 }
 
+/// Dataset files, then the datasets of recordings, joined in that order; `None` if there are
+/// none.
+fn joined_datasets(
+    files: &[PathBuf],
+    recordings: &[PathBuf],
+) -> anyhow::Result<Option<crate::pets::dataset::Dataset>> {
+    let mut all: Option<crate::pets::dataset::Dataset> = None;
+    let mut join = |d: crate::pets::dataset::Dataset| -> anyhow::Result<()> {
+        match all.as_mut() {
+            Some(a) => a.extend(&d)?,
+            None => all = Some(d),
+        }
+        Ok(())
+    };
+    for f in files {
+        join(crate::pets::dataset::Dataset::load(f)?)?;
+    }
+    for f in recordings {
+        let rec = read_recording(f)?;
+        join(crate::record::dataset_from_recording(
+            &rec,
+            &f.display().to_string(),
+        )?)?;
+    }
+    Ok(all)
+}
+
 pub(super) fn model_error_cmd(args: ModelErrorArgs) -> anyhow::Result<ExitCode> {
     let scenario = load_scenario(args.scenario.as_ref())?;
     let (model, label) = load_model(args.model.as_ref(), &scenario)?;
-    let mut all: Option<crate::pets::dataset::Dataset> = None;
-    for f in &args.data {
-        let d = crate::pets::dataset::Dataset::load(f)?;
-        match all.as_mut() {
-            Some(a) => a.extend(&d)?,
-            None => all = Some(d),
-        }
-    }
-    for f in &args.from_recording {
-        let rec = read_recording(f)?;
-        let d = crate::record::dataset_from_recording(&rec, &f.display().to_string())?;
-        match all.as_mut() {
-            Some(a) => a.extend(&d)?,
-            None => all = Some(d),
-        }
-    }
-    let Some(data) = all else {
+    let Some(data) = joined_datasets(&args.data, &args.from_recording)? else {
         anyhow::bail!("nothing to measure on: give --data FILE or --from-recording FILE");
     };
     if data.header.scenario_hash != model.scenario_hash {
@@ -148,17 +159,8 @@ pub(super) fn model_error_cmd(args: ModelErrorArgs) -> anyhow::Result<ExitCode> 
 
 pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
     let scenario = load_scenario_with_duration(&args.scenario, args.duration, "--duration")?;
-    let data = if !args.from_recording.is_empty() {
-        let mut all: Option<crate::pets::dataset::Dataset> = None;
-        for f in &args.from_recording {
-            let rec = read_recording(f)?;
-            let d = crate::record::dataset_from_recording(&rec, &f.display().to_string())?;
-            match all.as_mut() {
-                Some(a) => a.extend(&d)?,
-                None => all = Some(d),
-            }
-        }
-        all.expect("at least one recording")
+    let data = if let Some(data) = joined_datasets(&[], &args.from_recording)? {
+        data
     } else {
         let script = match &args.script {
             Some(p) => InputScript::from_file(p)?,
@@ -200,10 +202,7 @@ pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
 
 pub(super) fn train_cmd(args: TrainArgs) -> anyhow::Result<ExitCode> {
     let scenario = load_scenario(args.scenario.as_ref())?;
-    let mut data = crate::pets::dataset::Dataset::load(&args.data[0])?;
-    for f in &args.data[1..] {
-        data.extend(&crate::pets::dataset::Dataset::load(f)?)?;
-    }
+    let data = joined_datasets(&args.data, &[])?.expect("clap requires --data");
     let cfg = args.train.config(args.seed, args.threads.unwrap_or(0))?;
     let b = bar(cfg.epochs as u64, "train");
     let (model, report) = crate::pets::trainer::train(&data, &scenario, &cfg, &mut |p| {
