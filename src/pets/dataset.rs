@@ -38,6 +38,32 @@ pub fn model_features(
     relative_to_leader(out, drones, payload, leader);
 }
 
+/// Appends the model's normalized input for one `(state, action)` of a team shaped like `h` to
+/// `x`: the state's [`model_features`] through `norms[0]`, then the action through `norms[1]`
+/// (what the trainer fits and every open-loop rollout feeds; `features` is scratch).
+pub fn push_model_input(
+    h: &DatasetHeader,
+    state: &[f32],
+    action: &[f32],
+    norms: [&Normalizer; 2],
+    features: &mut Vec<f32>,
+    x: &mut Vec<f32>,
+) {
+    model_features(state, h.drones, h.payload, h.leader, features);
+    x.extend(
+        features
+            .iter()
+            .enumerate()
+            .map(|(i, v)| norms[0].apply(i, *v)),
+    );
+    x.extend(
+        action
+            .iter()
+            .enumerate()
+            .map(|(i, v)| norms[1].apply(i, *v)),
+    );
+}
+
 /// [`model_features`] in place: every body's position made relative to the leader's.
 #[inline(always)]
 pub fn relative_to_leader(state: &mut [f32], drones: usize, payload: bool, leader: usize) {

@@ -6,7 +6,7 @@
 //! step. One-step validation losses say nothing of the 1–2 s a swing planner looks ahead; this
 //! does, next to a constant-velocity guess of the payload as a yardstick.
 
-use super::dataset::{is_angle, relative_to_leader, Dataset};
+use super::dataset::{is_angle, push_model_input, Dataset};
 use super::model::Ensemble;
 use crate::control::pid::wrap_angle;
 use crate::nn::kernel::{self, Buffers, KernelPath, PackedMember};
@@ -125,27 +125,22 @@ pub fn open_loop_error(
             .collect();
         members.len()
     ];
-    let (mut x, mut buffers) = (Vec::with_capacity(n * (s + a)), Buffers::default());
+    // The flown payload where each window starts: the constant-velocity guess starts there.
+    let start_views: Vec<_> = starts
+        .iter()
+        .map(|&r| payload_view(&data.states[r * s..(r + 1) * s], drones))
+        .collect();
+    let norms = [&model.state_norm, &model.action_norm];
+    let (mut x, mut features) = (Vec::with_capacity(n * (s + a)), Vec::with_capacity(s));
+    let mut buffers = Buffers::default();
     let mut out = Vec::with_capacity(horizon);
     for k in 1..=horizon {
         for (member, imagined) in members.iter().zip(states.iter_mut()) {
             x.clear();
             for (w, &r) in starts.iter().enumerate() {
-                let mut features = imagined[w * s..(w + 1) * s].to_vec();
-                relative_to_leader(&mut features, drones, true, h.leader);
-                x.extend(
-                    features
-                        .iter()
-                        .enumerate()
-                        .map(|(i, v)| model.state_norm.apply(i, *v)),
-                );
+                let state = &imagined[w * s..(w + 1) * s];
                 let action = &data.actions[(r + k - 1) * a..(r + k) * a];
-                x.extend(
-                    action
-                        .iter()
-                        .enumerate()
-                        .map(|(i, v)| model.action_norm.apply(i, *v)),
-                );
+                push_model_input(h, state, action, norms, &mut features, &mut x);
             }
             let y = kernel::forward(path, member, &x, s + a, n, &mut buffers);
             let stride_out = member.output_stride();
@@ -163,7 +158,7 @@ pub fn open_loop_error(
         let (mut pos, mut vel, mut ang, mut spread, mut cv) = (0.0, 0.0, 0.0, 0.0, 0.0);
         for (w, &r) in starts.iter().enumerate() {
             let (true_p, true_v, true_a) = payload_view(&data.states[(r + k) * s..][..s], drones);
-            let (p0, v0, _) = payload_view(&data.states[r * s..][..s], drones);
+            let (p0, v0, _) = start_views[w];
             let guess = [0, 1, 2].map(|j| p0[j] + v0[j] * (k as f64 * dt_s) as f32);
             cv += dist2(guess, true_p);
             let views: Vec<_> = states

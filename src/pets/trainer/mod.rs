@@ -96,19 +96,13 @@ pub(super) fn rows_to_vecs(
     y.clear();
     let mut features = Vec::with_capacity(s);
     for &r in rows {
-        super::dataset::model_features(
+        super::dataset::push_model_input(
+            &data.header,
             &data.states[r * s..(r + 1) * s],
-            data.header.drones,
-            data.header.payload,
-            data.header.leader,
+            &data.actions[r * a..(r + 1) * a],
+            [sn, an],
             &mut features,
-        );
-        x.extend(features.iter().enumerate().map(|(i, v)| sn.apply(i, *v)));
-        x.extend(
-            data.actions[r * a..(r + 1) * a]
-                .iter()
-                .enumerate()
-                .map(|(i, v)| an.apply(i, *v)),
+            x,
         );
         y.extend(
             data.deltas[r * s..(r + 1) * s]
