@@ -453,3 +453,61 @@ fn model_error_measures_the_shipped_model_ahead() {
         text(&none)
     );
 }
+
+/// `collect --plan` flies its segments in order, each with its own seeds, overrides and noise:
+/// its dataset is the two matching `collect`s joined, row for row; a bad plan names its line.
+#[test]
+fn collect_plan_is_its_segments_joined() {
+    use skyhaul::pets::dataset::Dataset;
+    let dir = tempfile::tempdir().unwrap();
+    let path = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let plan = path("plan.toml");
+    std::fs::write(
+        &plan,
+        "action_noise = 0.2\n\n[[segment]]\nseed = 31\nepisodes = 1\n\n[[segment]]\nlabel = \"fast\"\nseed = 40\nepisodes = 1\nset = [\"pid.reference_speed_m_s=1.5\"]\naction_noise = 0.1\n",
+    )
+    .unwrap();
+    let collect = |extra: &[&str], out: &str| {
+        let mut a = vec!["collect", "--duration", "3", "-o", out];
+        a.extend_from_slice(extra);
+        let o = run(&a);
+        assert!(o.status.success(), "{}", text(&o));
+    };
+    collect(&["--plan", &plan], &path("plan.safetensors"));
+    collect(
+        &["--seed", "31", "--episodes", "1", "--action-noise", "0.2"],
+        &path("a.safetensors"),
+    );
+    collect(
+        &[
+            "--seed",
+            "40",
+            "--episodes",
+            "1",
+            "--action-noise",
+            "0.1",
+            "--set",
+            "pid.reference_speed_m_s=1.5",
+        ],
+        &path("b.safetensors"),
+    );
+    let load = |name: &str| Dataset::load(std::path::Path::new(&path(name))).unwrap();
+    let mut joined = load("a.safetensors");
+    let b = load("b.safetensors");
+    assert!(b.len() > 10);
+    joined.extend(&b).unwrap();
+    let planned = load("plan.safetensors");
+    assert_eq!(planned.len(), joined.len());
+    assert!(planned.states == joined.states, "states differ");
+    assert!(planned.actions == joined.actions, "actions differ");
+    assert!(planned.deltas == joined.deltas, "deltas differ");
+
+    std::fs::write(&plan, "[[segment]]\nseed = 1\nepisodes = 0\n").unwrap();
+    let bad = run(&["collect", "--plan", &plan, "-o", &path("x.safetensors")]);
+    assert!(!bad.status.success());
+    assert!(
+        text(&bad).contains("plan.toml:3: segment 1: field `episodes`: must be at least 1"),
+        "{}",
+        text(&bad)
+    );
+}

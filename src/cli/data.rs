@@ -29,6 +29,10 @@ pub struct CollectArgs {
     /// Build the dataset from recordings instead of flying.
     #[arg(long = "from-recording")]
     pub from_recording: Vec<PathBuf>,
+    /// Fly a data plan (TOML): segments of seeds, each with its own overrides and noise, joined
+    /// in order (`assets/data/default_model.toml`); `--set` and `--duration` apply to all.
+    #[arg(long, conflicts_with_all = ["from_recording", "episodes", "seed", "action_noise"])]
+    pub plan: Option<PathBuf>,
     /// The dataset file to write.
     #[arg(short, long)]
     pub output: PathBuf,
@@ -117,7 +121,7 @@ pub(super) fn model_error_cmd(args: ModelErrorArgs) -> anyhow::Result<ExitCode> 
     let Some(data) = joined_datasets(&args.data, &args.from_recording)? else {
         anyhow::bail!("nothing to measure on: give --data FILE or --from-recording FILE");
     };
-    if data.header.scenario_hash != model.scenario_hash {
+    if !crate::pets::dataset::same_world(data.header.scenario_hash, &scenario) {
         eprintln!(
             "note: the data is of scenario `{}`, the model of `{}` (another hash): measuring how it carries over",
             data.header.scenario, model.scenario
@@ -159,38 +163,66 @@ pub(super) fn model_error_cmd(args: ModelErrorArgs) -> anyhow::Result<ExitCode> 
 
 pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
     let scenario = load_scenario_with_duration(&args.scenario, args.duration, "--duration")?;
+    let script = match &args.script {
+        Some(p) => InputScript::from_file(p)?,
+        None => InputScript::default(),
+    };
+    anyhow::ensure!(
+        args.controller != Mode::Mpc || !args.from_recording.is_empty(),
+        "collect flies pid or teleop; MPC data comes from `learn` or recordings"
+    );
     let data = if let Some(data) = joined_datasets(&[], &args.from_recording)? {
         data
+    } else if let Some(path) = &args.plan {
+        let plan = crate::pets::data_plan::DataPlan::from_file(path)?;
+        let mut all: Option<crate::pets::dataset::Dataset> = None;
+        for (n, segment) in plan.segments.iter().enumerate() {
+            // The command's overrides first, then the segment's, as one `--set` list.
+            let sets: Vec<String> = args
+                .scenario
+                .set
+                .iter()
+                .chain(&segment.set)
+                .cloned()
+                .collect();
+            let segment_args = ScenarioArgs {
+                scenario: args.scenario.scenario.clone(),
+                set: sets,
+            };
+            let s = load_scenario_with_duration(&segment_args, args.duration, "--duration")
+                .map_err(|e| anyhow::anyhow!("{}: segment {}: {e}", path.display(), n + 1))?;
+            let d = fly_pid_dataset(
+                &s,
+                args.controller,
+                &script,
+                plan.noise_of(segment),
+                segment.seed,
+                segment.episodes,
+            )?;
+            eprintln!(
+                "segment {} {}: seeds {}..{}, {} rows",
+                n + 1,
+                segment.label,
+                segment.seed,
+                segment.seed + segment.episodes,
+                d.len()
+            );
+            match all.as_mut() {
+                Some(a) => a.extend(&d)?,
+                None => all = Some(d),
+            }
+        }
+        all.expect("a plan has at least one segment")
     } else {
-        let script = match &args.script {
-            Some(p) => InputScript::from_file(p)?,
-            None => InputScript::default(),
-        };
-        let mode = args.controller;
-        anyhow::ensure!(
-            mode != Mode::Mpc,
-            "collect flies pid or teleop; MPC data comes from `learn` or recordings"
-        );
-        let modal = ModalController::new(&scenario, mode);
         let base = args.seed.unwrap_or(scenario.seeds.base);
-        let mut controller =
-            crate::control::Explore::new(modal, scenario.team.leader, args.action_noise, base);
-        let mut builder = crate::pets::dataset::DatasetBuilder::new(&scenario);
-        let b = bar(
-            args.episodes * scenario.control_steps_per_episode(),
-            "collect",
-        );
-        fly_into_dataset(
+        fly_pid_dataset(
             &scenario,
-            &mut controller,
-            base..base + args.episodes,
+            args.controller,
             &script,
-            &mut builder,
-            &b,
-        )?;
-        b.finish_and_clear();
-        eprintln!("dropped {} rows by the filter", builder.dropped);
-        builder.finish()
+            args.action_noise,
+            base,
+            args.episodes,
+        )?
     };
     data.save(&args.output)?;
     println!(
@@ -198,6 +230,33 @@ pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
         serde_json::json!({ "output": args.output, "rows": data.len(), "sim_time_s": data.header.sim_time_s, "state_dim": data.header.state_dim, "action_dim": data.header.action_dim })
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Flies `episodes` episodes from seed `base` of `scenario` with the PID team (or the scripted
+/// operator), `noise` on the leader's stick, into a dataset.
+fn fly_pid_dataset(
+    scenario: &Scenario,
+    mode: Mode,
+    script: &InputScript,
+    noise: f32,
+    base: u64,
+    episodes: u64,
+) -> anyhow::Result<crate::pets::dataset::Dataset> {
+    let modal = ModalController::new(scenario, mode);
+    let mut controller = crate::control::Explore::new(modal, scenario.team.leader, noise, base);
+    let mut builder = crate::pets::dataset::DatasetBuilder::new(scenario);
+    let b = bar(episodes * scenario.control_steps_per_episode(), "collect");
+    fly_into_dataset(
+        scenario,
+        &mut controller,
+        base..base + episodes,
+        script,
+        &mut builder,
+        &b,
+    )?;
+    b.finish_and_clear();
+    eprintln!("dropped {} rows by the filter", builder.dropped);
+    Ok(builder.finish())
 }
 
 pub(super) fn train_cmd(args: TrainArgs) -> anyhow::Result<ExitCode> {

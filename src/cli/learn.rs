@@ -127,9 +127,8 @@ fn initial_data(
         let d = crate::record::dataset_from_recording(&rec, &f.display().to_string())?;
         out.push((format!("recording {}", f.display()), d));
     }
-    let hash = crate::pets::dataset::scenario_hash(scenario);
     for (source, d) in &out {
-        if d.header.scenario_hash != hash {
+        if !crate::pets::dataset::same_world(d.header.scenario_hash, scenario) {
             eprintln!(
                 "warning: {source} was flown in scenario `{}` (another hash than `{}`'s)",
                 d.header.scenario, scenario.name

@@ -111,24 +111,45 @@ pub fn state_delta(state: &[f32], next: &[f32], drones: usize) -> Vec<f32> {
         .collect()
 }
 
-/// A stable hash of the scenario's text (FNV-1a), stored with datasets and models. The episode
-/// length is left out: it changes nothing a model learns (`learn --episode-s` and
-/// `fly --duration` shorten episodes of the same world).
+/// A stable hash of the scenario's world (FNV-1a over its text), stored with datasets and
+/// models: what a model learns depends on it. Left out: the episode length (`learn
+/// --episode-s` and `fly --duration` shorten episodes of the same world), faults and the
+/// failover response, and the whole `[reward]` table: how plans are scored changes nothing a
+/// model learns, so a model learned with the planner's costs overridden (`learn --set
+/// reward.…`) belongs to the scenario it was flown in. Models and datasets made before
+/// 2026-12-18 hold [`legacy_scenario_hash`]; [`same_world`] accepts either.
 pub fn scenario_hash(s: &Scenario) -> u64 {
+    hash_scenario_text(s, &|section, _| section == "reward")
+}
+
+/// The hash models and datasets stored before the reward table was left out: it still holds
+/// the reward fields that existed before the transport terms were added.
+pub fn legacy_scenario_hash(s: &Scenario) -> u64 {
     /// Fields added after models were shipped that do not change the dynamics (how an episode
     /// is scored, reward terms): left out of the text, so the models learned before them still
     /// match.
-    const UNHASHED: [(&str, &str); 9] = [
-        ("episode", "settle_radius_m"),
-        ("reward", "pendulum_weight"),
-        ("reward", "pendulum_rate_weight"),
-        ("reward", "pendulum_excess_weight"),
-        ("reward", "pendulum_limit_deg"),
-        ("reward", "approach_weight"),
-        ("reward", "approach_speed_m_s"),
-        ("reward", "approach_gain_1_s"),
-        ("reward", "terminal_weight"),
+    const UNHASHED: [&str; 8] = [
+        "pendulum_weight",
+        "pendulum_rate_weight",
+        "pendulum_excess_weight",
+        "pendulum_limit_deg",
+        "approach_weight",
+        "approach_speed_m_s",
+        "approach_gain_1_s",
+        "terminal_weight",
     ];
+    hash_scenario_text(s, &|section, key| {
+        section == "reward" && UNHASHED.contains(&key)
+    })
+}
+
+/// Whether a stored hash (a model's or a dataset's) is of scenario `s`'s world, by either hash.
+pub fn same_world(stored: u64, s: &Scenario) -> bool {
+    stored == scenario_hash(s) || stored == legacy_scenario_hash(s)
+}
+
+/// FNV-1a over the canonical text of `s`, without the lines `skip(section, key)` names.
+fn hash_scenario_text(s: &Scenario, skip: &dyn Fn(&str, &str) -> bool) -> u64 {
     let mut canonical = s.clone();
     canonical.episode.duration_s = Scenario::default().episode.duration_s;
     // Failures and the response to them do not change the dynamics a model learns.
@@ -144,7 +165,10 @@ pub fn scenario_hash(s: &Scenario) -> u64 {
         {
             section = name;
         } else if let Some((key, _)) = line.split_once(" = ") {
-            if UNHASHED.contains(&(section, key.trim())) {
+            // How an episode is scored (added after models were shipped).
+            if (section == "episode" && key.trim() == "settle_radius_m")
+                || skip(section, key.trim())
+            {
                 continue;
             }
         }
@@ -564,6 +588,18 @@ mod tests {
         scored.reward.pendulum_weight = 3.0;
         scored.reward.terminal_weight = 1.0;
         assert_eq!(scenario_hash(&s), scenario_hash(&scored));
+        assert_eq!(legacy_scenario_hash(&s), legacy_scenario_hash(&scored));
+        // The planner's costs are out of the hash: a model learned with them overridden
+        // belongs to the scenario; the legacy hash still holds the older reward fields.
+        let mut costs = scored.clone();
+        costs.reward.precision_weight = 3.0;
+        costs.reward.precision_radius_m = 0.3;
+        assert_eq!(scenario_hash(&s), scenario_hash(&costs));
+        assert_ne!(legacy_scenario_hash(&s), legacy_scenario_hash(&costs));
+        assert!(!same_world(legacy_scenario_hash(&s), &costs));
+        assert!(same_world(scenario_hash(&s), &costs));
+        assert!(same_world(legacy_scenario_hash(&s), &s));
+        assert!(!same_world(scenario_hash(&heavier), &s));
     }
 
     #[test]

@@ -29,6 +29,7 @@ macro_rules! ensure {
 }
 pub(crate) use ensure;
 
+pub mod data_plan;
 pub mod dataset;
 pub mod imagined;
 pub mod learn;

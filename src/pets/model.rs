@@ -3,7 +3,7 @@
 //! the action (thesis §3.3.2, PETS): its shape, normalizers, weights, how it was trained
 //! ([`TrainConfig`]) and its file. Training itself is `pets::trainer`.
 
-use super::dataset::{scenario_hash, Normalizer};
+use super::dataset::Normalizer;
 use crate::nn::mlp::{Layer, Member};
 use crate::scenario::Scenario;
 use rand::{Rng, SeedableRng};
@@ -297,8 +297,9 @@ impl Ensemble {
         Ok(())
     }
 
-    /// Whether the model was trained on exactly this scenario text.
+    /// Whether the model was trained on this scenario's world (its text but the reward and
+    /// the episode length; [`super::dataset::same_world`]).
     pub fn same_scenario(&self, s: &Scenario) -> bool {
-        self.scenario_hash == scenario_hash(s)
+        super::dataset::same_world(self.scenario_hash, s)
     }
 }
