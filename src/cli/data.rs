@@ -94,25 +94,28 @@ fn joined_datasets(
     files: &[PathBuf],
     recordings: &[PathBuf],
 ) -> anyhow::Result<Option<crate::pets::dataset::Dataset>> {
-    let mut all: Option<crate::pets::dataset::Dataset> = None;
-    let mut join = |d: crate::pets::dataset::Dataset| -> anyhow::Result<()> {
-        match all.as_mut() {
-            Some(a) => a.extend(&d)?,
-            None => all = Some(d),
-        }
-        Ok(())
-    };
+    let mut all = None;
     for f in files {
-        join(crate::pets::dataset::Dataset::load(f)?)?;
+        join_into(&mut all, crate::pets::dataset::Dataset::load(f)?)?;
     }
     for f in recordings {
         let rec = read_recording(f)?;
-        join(crate::record::dataset_from_recording(
-            &rec,
-            &f.display().to_string(),
-        )?)?;
+        let d = crate::record::dataset_from_recording(&rec, &f.display().to_string())?;
+        join_into(&mut all, d)?;
     }
     Ok(all)
+}
+
+/// Appends `d` to the datasets joined so far (the first one starts them).
+fn join_into(
+    all: &mut Option<crate::pets::dataset::Dataset>,
+    d: crate::pets::dataset::Dataset,
+) -> anyhow::Result<()> {
+    match all.as_mut() {
+        Some(a) => a.extend(&d)?,
+        None => *all = Some(d),
+    }
+    Ok(())
 }
 
 pub(super) fn model_error_cmd(args: ModelErrorArgs) -> anyhow::Result<ExitCode> {
@@ -207,10 +210,7 @@ pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
                 segment.seed + segment.episodes,
                 d.len()
             );
-            match all.as_mut() {
-                Some(a) => a.extend(&d)?,
-                None => all = Some(d),
-            }
+            join_into(&mut all, d)?;
         }
         all.expect("a plan has at least one segment")
     } else {
