@@ -70,12 +70,28 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
     tiny_model(&p("d.safetensors"), &p("m.safetensors"));
     // The default plans corrections of the PID law (whose integrators and reference replay
     // must rebuild); the third flight also scores against a moving reference with integral
-    // action, the fourth plans the leader's stick itself.
-    let cases: [(&str, &[&str]); 4] = [
+    // action, the fourth plans the leader's stick itself, the fifth is the swing planner with
+    // the disturbance observer (whose estimate replay must rebuild step by step).
+    let cases: [(&str, &[&str]); 5] = [
         ("cem", &["--residual-tilt", "0.3"]),
         ("random", &[]),
         ("cem", &["--reference-speed", "1.0", "--payload-ki", "0.3"]),
         ("cem", &["--residual-tilt", "0"]),
+        (
+            "icem",
+            &[
+                "--plan-reference",
+                "0.5",
+                "--reference-speed",
+                "0",
+                "--inject-pid",
+                "--knot-steps",
+                "2",
+                "--mean-rollouts",
+                "--disturbance-gain",
+                "0.1",
+            ],
+        ),
     ];
     for (k, (optimizer, flags)) in cases.into_iter().enumerate() {
         let file = p(&format!("mpc-{k}.mcap"));

@@ -152,6 +152,15 @@ pub struct PlannerArgs {
     /// With `--plan-reference`: the planned reference's top speed, m/s.
     #[arg(long, default_value_t = 3.0)]
     pub plan_reference_max_speed: f32,
+    /// Offset-free MPC: estimate what the model misses (the gust of the moment) from each
+    /// step's prediction error, averaged with this weight per step, and add it to the imagined
+    /// velocities (0: off, the default; 0.05 averages about a second).
+    #[arg(long, default_value_t = 0.0)]
+    pub disturbance_gain: f32,
+    /// With `--disturbance-gain`: the estimate fades along the horizon with this time
+    /// constant, s (0: held constant).
+    #[arg(long, default_value_t = 2.0)]
+    pub disturbance_hold_s: f32,
     /// Planner version: 3 (the plans of recordings made before version 4), 4 (the plans of
     /// recordings made before version 5), 5 (the default: the f32 network's SiLU with a
     /// shorter exp and fused multiply-adds; the shipped models were learned with it).
@@ -227,6 +236,12 @@ impl PlannerArgs {
                     max_speed_m_s: self.plan_reference_max_speed,
                 }
             }),
+            disturbance: (self.disturbance_gain > 0.0).then_some(
+                crate::pets::planner::DisturbanceObserver {
+                    gain: self.disturbance_gain,
+                    hold_s: self.disturbance_hold_s,
+                },
+            ),
             residual: match self.residual_tilt {
                 _ if self.plan_reference > 0.0 => None,
                 Some(v) if v <= 0.0 => None,

@@ -152,6 +152,23 @@ pub struct Ensemble {
     pub train: TrainConfig,
 }
 
+#[cfg(test)]
+impl Ensemble {
+    /// A test model of two members whose mean prediction is `delta` whatever the input: the
+    /// last layer's weights and bias are zero, so every normalized output is 0, which the delta
+    /// normalizer turns into its mean.
+    pub(crate) fn constant(delta: &[f32]) -> Ensemble {
+        let mut model = Ensemble::random(delta.len(), 12, 3, true, &[8], 2, 7);
+        for member in &mut model.members {
+            let last = member.layers.last_mut().expect("a member has layers");
+            last.weights.iter_mut().for_each(|w| *w = 0.0);
+            last.bias.iter_mut().for_each(|b| *b = 0.0);
+        }
+        model.delta_norm.mean = delta.to_vec();
+        model
+    }
+}
+
 impl Ensemble {
     /// Input length (state and action).
     pub fn input_dim(&self) -> usize {

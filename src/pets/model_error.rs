@@ -245,20 +245,6 @@ mod tests {
         }
     }
 
-    /// A model of two members whose mean prediction is `delta` whatever the input: the last
-    /// layer's weights and bias are zero, so every normalized output is 0, which the delta
-    /// normalizer turns into its mean.
-    fn constant_model(delta: &[f32]) -> Ensemble {
-        let mut model = Ensemble::random(delta.len(), 12, 3, true, &[8], 2, 7);
-        for member in &mut model.members {
-            let last = member.layers.last_mut().unwrap();
-            last.weights.iter_mut().for_each(|w| *w = 0.0);
-            last.bias.iter_mut().for_each(|b| *b = 0.0);
-        }
-        model.delta_norm.mean = delta.to_vec();
-        model
-    }
-
     #[test]
     fn windows_never_cross_a_break_in_the_flight() {
         let data = gliding_team();
@@ -272,7 +258,7 @@ mod tests {
     fn a_model_that_knows_the_motion_has_no_error() {
         let data = gliding_team();
         let s = data.header.state_dim;
-        let model = constant_model(&data.deltas[..s]);
+        let model = Ensemble::constant(&data.deltas[..s]);
         for e in open_loop_error(&model, &data, 8, 1, DT).unwrap() {
             assert_eq!(e.windows, 24);
             assert!(e.payload_position_rmse_m < 1e-5, "{e:?}");
@@ -287,7 +273,7 @@ mod tests {
     fn a_frozen_model_falls_behind_at_the_flights_speed() {
         let data = gliding_team();
         let s = data.header.state_dim;
-        let model = constant_model(&vec![0.0; s]);
+        let model = Ensemble::constant(&vec![0.0; s]);
         let errors = open_loop_error(&model, &data, 8, 2, DT).unwrap();
         assert_eq!(errors.len(), 8);
         for e in &errors {
@@ -303,7 +289,7 @@ mod tests {
     #[test]
     fn data_without_a_long_enough_flight_is_refused() {
         let data = gliding_team();
-        let model = constant_model(&vec![0.0; data.header.state_dim]);
+        let model = Ensemble::constant(&vec![0.0; data.header.state_dim]);
         let err = open_loop_error(&model, &data, 25, 1, DT).unwrap_err();
         assert!(
             err.to_string().contains("no unbroken flight of 25 steps"),

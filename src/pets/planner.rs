@@ -34,6 +34,7 @@ use serde::{Deserialize, Serialize};
 
 mod attachment;
 mod config;
+mod disturbance;
 mod icem;
 mod rollout;
 #[cfg(test)]
@@ -110,6 +111,8 @@ pub struct MpcController {
     /// and that sequence's expected return.
     last_base_won: bool,
     last_base_return: Option<f32>,
+    /// Offset-free MPC's estimate of what the model misses (`cfg.disturbance`).
+    observer: Option<disturbance::Observer>,
     template: TeamState,
 }
 
@@ -203,6 +206,23 @@ impl MpcController {
                 r.accel_m_s2
             );
         }
+        let observer = match (cfg.disturbance, &dynamics) {
+            (None, _) => None,
+            (Some(d), Dynamics::Learned(m)) => {
+                super::ensure!(
+                    d.gain > 0.0 && d.gain <= 1.0 && d.hold_s >= 0.0 && d.hold_s.is_finite(),
+                    "the disturbance observer needs a gain in (0, 1] and a hold time ≥ 0 s"
+                );
+                Some(disturbance::Observer::new(d, std::sync::Arc::clone(m)))
+            }
+            (Some(_), Dynamics::Simulator(_)) => {
+                return Err(super::PetsError::Invalid(
+                    "the disturbance observer estimates what the learned model misses; the \
+                     oracle plans with the simulator itself"
+                        .into(),
+                ))
+            }
+        };
         let rewards = RewardModel::new(
             s,
             CableGeometry::nominal(s).map_err(super::PetsError::Invalid)?,
@@ -313,6 +333,7 @@ impl MpcController {
             last_sequences: 0,
             last_base_won: false,
             last_base_return: None,
+            observer,
             template,
         })
     }
@@ -710,11 +731,55 @@ impl Controller for MpcController {
         }
         self.base_step = None;
         self.last_elites.clear();
+        if let Some(o) = &mut self.observer {
+            o.reset();
+        }
         // A recorded iteration count is kept: a replayed switch into MPC resets the planner
         // after the count for that very step was given.
     }
 
     fn act(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
+        let observed = self.observer.is_some().then(|| state.to_vector());
+        if let (Some(o), Some(now)) = (&mut self.observer, &observed) {
+            o.observe(self.kernel, now);
+        }
+        self.act_planned(state, goal_m, actions);
+        if let (Some(o), Some(now)) = (&mut self.observer, observed) {
+            o.remember(now, actions);
+        }
+    }
+
+    fn diagnostics(&self) -> serde_json::Value {
+        let mut d = serde_json::json!({
+            "plans": self.plans,
+            "best_expected_return": self.last_best_return,
+            "iterations": self.last_iterations,
+            "sequences": self.last_sequences,
+            "base_won": self.last_base_won,
+            "base_return": self.last_base_return,
+            "payload_correction_m": self.correction_m.to_array(),
+        });
+        if let Some(push) = self
+            .observer
+            .as_ref()
+            .and_then(|o| o.payload_accel_m_s2(self.dt_s))
+        {
+            d["payload_disturbance_m_s2"] = serde_json::json!(push);
+        }
+        d
+    }
+
+    fn follow_recorded(&mut self, diagnostics: &serde_json::Value) {
+        self.recorded_iterations = diagnostics
+            .get("iterations")
+            .and_then(|v| v.as_u64())
+            .map(|v| v as usize);
+    }
+}
+
+impl MpcController {
+    /// One control step's plan and the team's actions from it.
+    fn act_planned(&mut self, state: &TeamState, goal_m: Vec3, actions: &mut [Stick]) {
         if let (Some(team), Some(plan)) = (&self.base, self.cfg.reference_plan) {
             // Plan the reference from the leader's present one (at the leader when none yet),
             // then fly the PID team tracking the plan's first step.
@@ -756,24 +821,5 @@ impl Controller for MpcController {
         let mut joint = Vec::new();
         self.joint_action(state, leader, &mut joint);
         actions.copy_from_slice(&joint);
-    }
-
-    fn diagnostics(&self) -> serde_json::Value {
-        serde_json::json!({
-            "plans": self.plans,
-            "best_expected_return": self.last_best_return,
-            "iterations": self.last_iterations,
-            "sequences": self.last_sequences,
-            "base_won": self.last_base_won,
-            "base_return": self.last_base_return,
-            "payload_correction_m": self.correction_m.to_array(),
-        })
-    }
-
-    fn follow_recorded(&mut self, diagnostics: &serde_json::Value) {
-        self.recorded_iterations = diagnostics
-            .get("iterations")
-            .and_then(|v| v.as_u64())
-            .map(|v| v as usize);
     }
 }

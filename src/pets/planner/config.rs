@@ -134,6 +134,35 @@ pub struct PlannerConfig {
     /// is the injected sequence (`inject_base`). `None`: the stick or its correction.
     #[serde(default)]
     pub reference_plan: Option<ReferencePlan>,
+    /// Offset-free MPC: estimate what the model misses (the gust of the moment, the model's
+    /// own bias where the team is) from the last step's prediction error and add it to every
+    /// imagined step's velocities. Learned model only. `None`: the model alone.
+    #[serde(default)]
+    pub disturbance: Option<DisturbanceObserver>,
+}
+
+/// The settings of [`PlannerConfig::disturbance`]: each body's velocity residual (observed
+/// change less the ensemble's mean prediction, per control step) is smoothed by an exponential
+/// average, and the imagined steps add it, fading along the horizon.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DisturbanceObserver {
+    /// The average's weight of each new residual, (0, 1]: 0.05 remembers about a second at
+    /// 20 Hz (the residual of one step is mostly sensor noise).
+    pub gain: f32,
+    /// The forecast's time constant, s: the estimate fades as exp(−t/hold_s) along the
+    /// horizon, as an Ornstein–Uhlenbeck gust's expectation does (0: held constant).
+    pub hold_s: f32,
+}
+
+impl DisturbanceObserver {
+    /// What survives of the estimate after `t` control steps of `dt_s`.
+    pub fn fade(&self, t: usize, dt_s: f32) -> f32 {
+        if self.hold_s <= 0.0 {
+            1.0
+        } else {
+            libm::expf(-(t as f32) * dt_s / self.hold_s)
+        }
+    }
 }
 
 /// The settings of [`PlannerConfig::reference_plan`].
@@ -308,6 +337,7 @@ impl Default for PlannerConfig {
             sample_noise: true,
             common_noise: false,
             reference_plan: None,
+            disturbance: None,
         }
     }
 }

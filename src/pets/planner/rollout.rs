@@ -338,6 +338,14 @@ impl Rollouts<'_> {
                     }
                 }
             }
+            // Offset-free MPC: what the model missed on the last flown step, fading.
+            if let Some(o) = &mpc.observer {
+                for (j, push) in o.push_at(t, mpc.dt_s) {
+                    for v in lanes[j].iter_mut() {
+                        *v += push;
+                    }
+                }
+            }
             mpc.imagined
                 .add_rewards(lanes, sticks, self.targets[t], &mut total[0]);
         }

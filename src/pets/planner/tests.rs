@@ -451,3 +451,120 @@ fn recorded_settings_without_a_version_read_as_version_1() {
     assert_eq!(cfg.version, 1);
     assert_eq!(PlannerConfig::default().version, DEFAULT_PLANNER_VERSION);
 }
+
+/// The observer's estimate is the smoothed part of each velocity change the model did not
+/// predict: a payload sped up by 0.01 m/s per step more than the model says converges to
+/// 0.01 there and 0 elsewhere (positions are never estimated); a reset forgets it; and the
+/// push reaches the rollouts (the same plan call scores differently with it).
+#[test]
+fn the_observer_estimates_the_unpredicted_push_and_the_rollouts_feel_it() {
+    let s = Scenario::embedded_default();
+    let dim = crate::sim::state::state_dim(3, true);
+    let mut delta = vec![0.0f32; dim];
+    let payload_vx = 3 * crate::sim::state::DRONE_STATE_DIM + 3;
+    delta[payload_vx] = 0.002; // what the model expects per step
+    let model = Ensemble::constant(&delta);
+    let cfg = PlannerConfig {
+        disturbance: Some(DisturbanceObserver {
+            gain: 0.2,
+            hold_s: 0.0,
+        }),
+        sequences: 8,
+        elites: 2,
+        particles: 2,
+        horizon: 5,
+        sample_noise: false,
+        ..PlannerConfig::for_scenario(&s, 7)
+    };
+    let mut mpc = MpcController::new(&s, model, cfg).unwrap();
+    let start = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+    let goal = Vec3::new(1.0, 0.0, 2.5);
+    let mut sticks = vec![Stick::from_array([0.0; 4]); 3];
+    let mut state = start.clone();
+    for _ in 0..60 {
+        mpc.act(&state, goal, &mut sticks);
+        // The world: the payload gains 0.012 m/s per step, the rest stands still.
+        state.payload.as_mut().unwrap().velocity_m_s.x += 0.012;
+    }
+    let o = mpc.observer.as_ref().unwrap();
+    let e = o.estimate();
+    assert!((e[payload_vx] - 0.01).abs() < 1e-4, "{}", e[payload_vx]);
+    for (j, v) in e.iter().enumerate() {
+        if j != payload_vx {
+            assert!(v.abs() < 1e-6, "value {j}: {v}");
+        }
+    }
+    let accel = o.payload_accel_m_s2(s.world.control_dt_s).unwrap();
+    assert!((accel[0] - 0.2).abs() < 2e-3, "{accel:?}");
+    // The same plan, with and without the push in the rollouts.
+    let plan = |mpc: &mut MpcController| {
+        mpc.plans = 0;
+        mpc.rng = ChaCha8Rng::seed_from_u64(1);
+        mpc.mean = vec![[0.0; 4]; 5];
+        mpc.plan(&start, goal);
+        mpc.last_best_return()
+    };
+    let pushed = plan(&mut mpc);
+    mpc.observer.as_mut().unwrap().reset();
+    assert!(mpc
+        .observer
+        .as_ref()
+        .unwrap()
+        .estimate()
+        .iter()
+        .all(|v| *v == 0.0));
+    let calm = plan(&mut mpc);
+    assert_ne!(pushed.to_bits(), calm.to_bits());
+}
+
+/// With the observer, a flight's sticks are the same bits on every kernel path and thread
+/// count (the one-step predictions it takes its residuals from included), and the oracle,
+/// which has no model to be wrong, refuses it.
+#[test]
+fn observed_flights_are_the_same_bits_on_every_kernel_path() {
+    let s = Scenario::embedded_default();
+    let model = Ensemble::random(45, 12, 3, true, &[24], 3, 5);
+    let cfg = PlannerConfig {
+        disturbance: Some(DisturbanceObserver {
+            gain: 0.1,
+            hold_s: 2.0,
+        }),
+        optimizer: Optimizer::Icem,
+        sequences: 9,
+        elites: 3,
+        particles: 3,
+        horizon: 4,
+        knot_steps: 2,
+        inject_base: true,
+        ..PlannerConfig::for_scenario(&s, 3)
+    };
+    let fly = |kernel: KernelPath, threads: usize| -> Vec<u32> {
+        let mut mpc = MpcController::new(&s, model.clone(), cfg.clone()).unwrap();
+        mpc.set_kernel(kernel).unwrap();
+        mpc.set_threads(threads);
+        let mut sim = crate::sim::Simulation::new(&s, 5).unwrap();
+        let mut sticks = vec![Stick::from_array([0.0; 4]); 3];
+        let mut bits = Vec::new();
+        for _ in 0..6 {
+            mpc.act(&sim.observe(), Vec3::new(2.0, 1.0, 2.5), &mut sticks);
+            bits.extend(sticks.iter().flat_map(|s| s.to_array().map(f32::to_bits)));
+            if sim.step_control(&sticks).unwrap().is_some() {
+                break;
+            }
+        }
+        bits
+    };
+    let reference = fly(KernelPath::Scalar, 1);
+    for kernel in KernelPath::supported_paths() {
+        for threads in [1, 2] {
+            assert_eq!(
+                fly(kernel, threads),
+                reference,
+                "{} ×{threads}",
+                kernel.name()
+            );
+        }
+    }
+    let refused = MpcController::with_simulator(&s, cfg.clone());
+    assert!(refused.is_err_and(|e| e.to_string().contains("oracle")));
+}
