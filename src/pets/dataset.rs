@@ -38,11 +38,24 @@ pub fn model_features(
     relative_to_leader(out, drones, payload, leader);
 }
 
+/// The shape of a team as a model sees it: how many drones, whether a payload, which leads
+/// (positions are taken relative to it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TeamLayout {
+    /// Drones.
+    pub drones: usize,
+    /// Whether there is a payload.
+    pub payload: bool,
+    /// The leader.
+    pub leader: usize,
+}
+
 /// Appends the model's normalized input for one `(state, action)` of a team shaped like `h` to
 /// `x`: the state's [`model_features`] through `norms[0]`, then the action through `norms[1]`
-/// (what the trainer fits and every open-loop rollout feeds; `features` is scratch).
+/// (what the trainer fits, every open-loop rollout and the planner's disturbance observer feed;
+/// `features` is scratch).
 pub fn push_model_input(
-    h: &DatasetHeader,
+    h: TeamLayout,
     state: &[f32],
     action: &[f32],
     norms: [&Normalizer; 2],
@@ -207,6 +220,17 @@ pub struct DatasetHeader {
     pub rows: usize,
     /// Simulated time the rows cover, s.
     pub sim_time_s: f64,
+}
+
+impl DatasetHeader {
+    /// The team's shape, as the model's input needs it.
+    pub fn layout(&self) -> TeamLayout {
+        TeamLayout {
+            drones: self.drones,
+            payload: self.payload,
+            leader: self.leader,
+        }
+    }
 }
 
 /// Transitions, row-major.

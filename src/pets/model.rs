@@ -175,6 +175,15 @@ impl Ensemble {
         self.state_dim + self.action_dim
     }
 
+    /// The team's shape, as the model's input needs it.
+    pub fn layout(&self) -> super::dataset::TeamLayout {
+        super::dataset::TeamLayout {
+            drones: self.drones,
+            payload: self.payload,
+            leader: self.leader,
+        }
+    }
+
     /// An untrained ensemble with uniform random weights (for benchmarks and tests).
     pub fn random(
         state_dim: usize,

@@ -140,7 +140,7 @@ pub fn open_loop_error(
             for (w, &r) in starts.iter().enumerate() {
                 let state = &imagined[w * s..(w + 1) * s];
                 let action = &data.actions[(r + k - 1) * a..(r + k) * a];
-                push_model_input(h, state, action, norms, &mut features, &mut x);
+                push_model_input(h.layout(), state, action, norms, &mut features, &mut x);
             }
             let y = kernel::forward(path, member, &x, s + a, n, &mut buffers);
             let stride_out = member.output_stride();

@@ -213,7 +213,12 @@ impl MpcController {
                     d.gain > 0.0 && d.gain <= 1.0 && d.hold_s >= 0.0 && d.hold_s.is_finite(),
                     "the disturbance observer needs a gain in (0, 1] and a hold time ≥ 0 s"
                 );
-                Some(disturbance::Observer::new(d, std::sync::Arc::clone(m)))
+                Some(disturbance::Observer::new(
+                    d,
+                    std::sync::Arc::clone(m),
+                    cfg.horizon,
+                    s.world.control_dt_s,
+                ))
             }
             (Some(_), Dynamics::Simulator(_)) => {
                 return Err(super::PetsError::Invalid(

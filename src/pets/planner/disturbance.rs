@@ -19,21 +19,35 @@ pub(super) struct Observer {
     last: Option<(Vec<f32>, Vec<f32>)>,
     /// Per state value: the smoothed residual, state units per control step.
     estimate: Vec<f32>,
+    /// What each imagined step adds to each of `velocities` (step after step): the estimate
+    /// faded, made once per control step for every rollout to read.
+    pushes: Vec<f32>,
+    /// exp(−t·dt/hold_s) of each imagined step.
+    fades: Vec<f32>,
     buffers: kernel::Buffers,
     x: Vec<f32>,
     features: Vec<f32>,
+    predicted: Vec<f32>,
 }
 
 impl Observer {
-    pub(super) fn new(cfg: DisturbanceObserver, model: std::sync::Arc<Ensemble>) -> Observer {
+    pub(super) fn new(
+        cfg: DisturbanceObserver,
+        model: std::sync::Arc<Ensemble>,
+        horizon: usize,
+        dt_s: f32,
+    ) -> Observer {
         let bodies = model.drones + usize::from(model.payload);
-        let velocities = (0..bodies)
+        let velocities: Vec<usize> = (0..bodies)
             .flat_map(|b| (3..6).map(move |k| DRONE_STATE_DIM * b + k))
             .filter(|&j| j < model.state_dim)
             .collect();
         Observer {
             cfg,
             members: model.members.iter().map(PackedMember::pack).collect(),
+            pushes: vec![0.0; horizon * velocities.len()],
+            fades: (0..horizon).map(|t| cfg.fade(t, dt_s)).collect(),
+            predicted: vec![0.0; velocities.len()],
             velocities,
             last: None,
             estimate: vec![0.0; model.state_dim],
@@ -48,6 +62,7 @@ impl Observer {
     pub(super) fn reset(&mut self) {
         self.last = None;
         self.estimate.iter_mut().for_each(|v| *v = 0.0);
+        self.pushes.iter_mut().for_each(|v| *v = 0.0);
     }
 
     /// Takes the residual of the step that led to `state`: the observed change of each
@@ -58,26 +73,17 @@ impl Observer {
         };
         let m = &*self.model;
         self.x.clear();
-        crate::pets::dataset::model_features(
+        crate::pets::dataset::push_model_input(
+            m.layout(),
             &last,
-            m.drones,
-            m.payload,
-            m.leader,
+            &action,
+            [&m.state_norm, &m.action_norm],
             &mut self.features,
+            &mut self.x,
         );
-        self.x.extend(
-            self.features
-                .iter()
-                .enumerate()
-                .map(|(i, v)| m.state_norm.apply(i, *v)),
-        );
-        self.x.extend(
-            action
-                .iter()
-                .enumerate()
-                .map(|(i, v)| m.action_norm.apply(i, *v)),
-        );
-        let mut predicted = vec![0.0f32; self.velocities.len()];
+        // The members' summed predictions of the velocities.
+        let predicted = &mut self.predicted;
+        predicted.iter_mut().for_each(|p| *p = 0.0);
         for member in &self.members {
             let y = kernel::forward(kernel, member, &self.x, m.input_dim(), 1, &mut self.buffers);
             for (p, &j) in predicted.iter_mut().zip(&self.velocities) {
@@ -92,6 +98,12 @@ impl Observer {
                 self.estimate[j] = (1.0 - g) * self.estimate[j] + g * residual;
             }
         }
+        let v = self.velocities.len();
+        for (t, fade) in self.fades.iter().enumerate() {
+            for (k, &j) in self.velocities.iter().enumerate() {
+                self.pushes[t * v + k] = self.estimate[j] * fade;
+            }
+        }
     }
 
     /// Keeps the state and the joint action flown from it for the next residual.
@@ -100,14 +112,14 @@ impl Observer {
         self.last = Some((state, a));
     }
 
-    /// The push to add to value `j` at imagined step `t` (0 outside the velocities).
+    /// The state values imagined step `t` pushes, and by how much.
     #[inline(always)]
-    pub(super) fn push_at(&self, t: usize, dt_s: f32) -> Vec<(usize, f32)> {
-        let fade = self.cfg.fade(t, dt_s);
+    pub(super) fn pushes_at(&self, t: usize) -> impl Iterator<Item = (usize, f32)> + '_ {
+        let v = self.velocities.len();
         self.velocities
             .iter()
-            .map(|&j| (j, self.estimate[j] * fade))
-            .collect()
+            .copied()
+            .zip(self.pushes[t * v..(t + 1) * v].iter().copied())
     }
 
     /// The estimate, per state value and control step.

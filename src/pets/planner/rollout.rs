@@ -340,7 +340,7 @@ impl Rollouts<'_> {
             }
             // Offset-free MPC: what the model missed on the last flown step, fading.
             if let Some(o) = &mpc.observer {
-                for (j, push) in o.push_at(t, mpc.dt_s) {
+                for (j, push) in o.pushes_at(t) {
                     for v in lanes[j].iter_mut() {
                         *v += push;
                     }

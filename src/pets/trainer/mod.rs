@@ -97,7 +97,7 @@ pub(super) fn rows_to_vecs(
     let mut features = Vec::with_capacity(s);
     for &r in rows {
         super::dataset::push_model_input(
-            &data.header,
+            data.header.layout(),
             &data.states[r * s..(r + 1) * s],
             &data.actions[r * a..(r + 1) * a],
             [sn, an],
