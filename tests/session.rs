@@ -160,13 +160,25 @@ fn a_dashboard_session_publishes_episodes_holds_the_mode_and_replays() {
     assert_eq!(recorded.files, std::slice::from_ref(&record));
     assert!(recorded.losses.is_empty(), "{:?}", recorded.losses);
 
-    let mut seen = Vec::new();
-    while let Ok(Some(sample)) = events.try_recv() {
-        let v: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
-        seen.push((
-            v["event"].as_str().unwrap_or("").to_string(),
-            v["episode"].as_u64(),
-        ));
+    // Events leave on the bus's own thread, so the last may still be on its way when the
+    // session has ended: read until the last episode's end arrives (or 10 s pass).
+    let mut seen: Vec<(String, Option<u64>)> = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let ended = seen.last().is_some_and(|e| e.0 == "end");
+        let wait = Duration::from_millis(if ended { 1 } else { 200 });
+        match events.recv_timeout(wait) {
+            Ok(Some(sample)) => {
+                let v: serde_json::Value =
+                    serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                seen.push((
+                    v["event"].as_str().unwrap_or("").to_string(),
+                    v["episode"].as_u64(),
+                ));
+            }
+            _ if ended || Instant::now() > deadline => break,
+            _ => {}
+        }
     }
     let _ = client.close().wait();
     assert_eq!(seen.first(), Some(&("start".into(), Some(0))), "{seen:?}");
