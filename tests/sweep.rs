@@ -334,3 +334,33 @@ particles = 1
     let v = run(&["sweep", "verify", a.to_str().unwrap()]);
     assert_eq!(v.status.code(), Some(1), "{}", text(&v));
 }
+
+/// Every spec shipped in `sweeps/` loads (its flags are its command's, checked field by
+/// field) and every file its cells read is in the repository.
+#[test]
+fn the_shipped_sweeps_load_and_read_files_that_exist() {
+    let mut specs = 0;
+    for entry in std::fs::read_dir("sweeps").unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension() != Some("toml".as_ref()) {
+            continue;
+        }
+        let loaded = skyhaul::sweep::LoadedSpec::from_file(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let s = &loaded.spec;
+        assert!(
+            !loaded.jobs(Path::new("unused"), 1).is_empty(),
+            "{}",
+            path.display()
+        );
+        for table in s.cells.iter().chain([&s.fixed]) {
+            for key in ["scenario", "model", "script", "data"] {
+                if let Some(file) = table.get(key).and_then(|v| v.as_str()) {
+                    assert!(Path::new(file).exists(), "{}: {key} {file}", path.display());
+                }
+            }
+        }
+        specs += 1;
+    }
+    assert!(specs >= 5, "{specs} specs");
+}

@@ -132,6 +132,10 @@ pub struct PlannerArgs {
     /// With corrections: their cost per unit of squared stick, summed over the horizon.
     #[arg(long, default_value_t = DEFAULT_PLANNER.correction_weight)]
     pub correction_weight: f32,
+    /// With a planned reference: the cost per (m/s²)² of its accelerations' squared distance
+    /// from the PID's own reference profile, summed over the horizon.
+    #[arg(long, default_value_t = DEFAULT_PLANNER.reference_weight)]
+    pub reference_weight: f32,
     /// Rollouts without the model's predicted spread: each particle follows its member's mean
     /// prediction (the particles differ only in their members).
     #[arg(long)]
@@ -223,6 +227,7 @@ impl PlannerArgs {
             inject_base: self.inject_pid,
             risk: self.risk,
             correction_weight: self.correction_weight,
+            reference_weight: self.reference_weight,
             sample_noise: !self.mean_rollouts,
             common_noise: self.common_noise,
             version: self.planner_version,

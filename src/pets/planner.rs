@@ -160,11 +160,17 @@ impl MpcController {
                     && cfg.optimizer != Optimizer::Icem
                     && cfg.risk == 0.0
                     && cfg.correction_weight == 0.0
+                    && cfg.reference_weight == 0.0
                     && cfg.sample_noise
                     && !cfg.common_noise
                     && cfg.reference_plan.is_none()),
             "iCEM, knots, the injected PID, risk, correction costs, mean rollouts, common \
              random numbers and planned references need planner version 4"
+        );
+        super::ensure!(
+            cfg.reference_weight == 0.0
+                || (cfg.reference_plan.is_some() && cfg.reference_weight.is_finite()),
+            "a reference weight needs a planned reference (--plan-reference)"
         );
         super::ensure!(
             !(cfg.residual.is_some() && cfg.reference_plan.is_some()),
@@ -206,28 +212,6 @@ impl MpcController {
                 r.accel_m_s2
             );
         }
-        let observer = match (cfg.disturbance, &dynamics) {
-            (None, _) => None,
-            (Some(d), Dynamics::Learned(m)) => {
-                super::ensure!(
-                    d.gain > 0.0 && d.gain <= 1.0 && d.hold_s >= 0.0 && d.hold_s.is_finite(),
-                    "the disturbance observer needs a gain in (0, 1] and a hold time ≥ 0 s"
-                );
-                Some(disturbance::Observer::new(
-                    d,
-                    std::sync::Arc::clone(m),
-                    cfg.horizon,
-                    s.world.control_dt_s,
-                ))
-            }
-            (Some(_), Dynamics::Simulator(_)) => {
-                return Err(super::PetsError::Invalid(
-                    "the disturbance observer estimates what the learned model misses; the \
-                     oracle plans with the simulator itself"
-                        .into(),
-                ))
-            }
-        };
         let rewards = RewardModel::new(
             s,
             CableGeometry::nominal(s).map_err(super::PetsError::Invalid)?,
@@ -238,6 +222,30 @@ impl MpcController {
             s.payload.enabled,
         )
         .ok_or_else(|| super::PetsError::Invalid("state layout".into()))?;
+        let observer = match cfg.disturbance {
+            None => None,
+            Some(d) => {
+                super::ensure!(
+                    d.gain > 0.0 && d.gain <= 1.0 && d.hold_s >= 0.0 && d.hold_s.is_finite(),
+                    "the disturbance observer needs a gain in (0, 1] and a hold time ≥ 0 s"
+                );
+                Some(match &dynamics {
+                    Dynamics::Learned(m) => disturbance::Observer::new(
+                        d,
+                        std::sync::Arc::clone(m),
+                        cfg.horizon,
+                        s.world.control_dt_s,
+                    ),
+                    Dynamics::Simulator(world) => disturbance::Observer::simulated(
+                        d,
+                        std::sync::Arc::clone(world),
+                        cfg.seed,
+                        template.clone(),
+                        cfg.horizon,
+                    ),
+                })
+            }
+        };
         let mapper = crate::control::team::stick_mappers(s)[s.team.leader];
         let level = crate::sim::state::DroneState {
             position_m: Vec3::ZERO,
@@ -414,6 +422,22 @@ impl MpcController {
                 *score -= w * size;
             }
         }
+        let w = self.cfg.reference_weight;
+        if w != 0.0 && self.cfg.reference_plan.is_some() {
+            let h = self.cfg.horizon;
+            let base = self.base_sequence();
+            for (c, score) in scores.iter_mut().enumerate() {
+                let distance: f32 = seqs[c * h..(c + 1) * h]
+                    .iter()
+                    .zip(&base)
+                    .map(|(a, b)| {
+                        let d = [a[0] - b[0], a[1] - b[1], a[3] - b[3]];
+                        d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+                    })
+                    .sum();
+                *score -= w * distance;
+            }
+        }
         scores
     }
 
@@ -493,7 +517,17 @@ impl MpcController {
                 }
                 match sim.step_control(sticks) {
                     Ok(None) => {
-                        let now = sim.true_state();
+                        let mut now = sim.true_state();
+                        // Offset-free MPC, as the learned rollouts do it: what the calm
+                        // world missed on the last flown step, added to the velocities.
+                        if let Some(o) = &self.observer {
+                            let mut v = now.to_vector();
+                            for (j, push) in o.pushes_at(t) {
+                                v[j] += push;
+                            }
+                            now.fill_from_vector(&v);
+                            sim.set_state(&now);
+                        }
                         let mut r = self.rewards.reward(&now, sticks, targets[t]);
                         if t + 1 == h {
                             r += self.rewards.terminal(&now, self.goal_m);

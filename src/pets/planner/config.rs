@@ -115,6 +115,13 @@ pub struct PlannerConfig {
     /// model promises more than that.
     #[serde(default)]
     pub correction_weight: f32,
+    /// With a planned reference: a sequence costs this × the sum over the horizon of its
+    /// accelerations' squared distance from the PID's own reference profile, per (m/s²)²:
+    /// where the model sees next to nothing to gain (the payload at the goal), the PID's calm
+    /// profile is flown rather than whichever random sequence the search found a hair better
+    /// (whose jitter shakes the payload).
+    #[serde(default)]
+    pub reference_weight: f32,
     /// Whether a particle's step adds a draw of the model's predicted spread (PETS, the
     /// default) or follows its member's mean prediction alone (deterministic rollouts: the
     /// particles differ only in their members, and a plan cannot be chosen for the luck of its
@@ -334,6 +341,7 @@ impl Default for PlannerConfig {
             inject_base: false,
             risk: 0.0,
             correction_weight: 0.0,
+            reference_weight: 0.0,
             sample_noise: true,
             common_noise: false,
             reference_plan: None,

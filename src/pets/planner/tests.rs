@@ -518,8 +518,8 @@ fn the_observer_estimates_the_unpredicted_push_and_the_rollouts_feel_it() {
 }
 
 /// With the observer, a flight's sticks are the same bits on every kernel path and thread
-/// count (the one-step predictions it takes its residuals from included), and the oracle,
-/// which has no model to be wrong, refuses it.
+/// count (the one-step predictions it takes its residuals from included); the oracle takes
+/// its residuals from the simulator.
 #[test]
 fn observed_flights_are_the_same_bits_on_every_kernel_path() {
     let s = Scenario::embedded_default();
@@ -538,10 +538,8 @@ fn observed_flights_are_the_same_bits_on_every_kernel_path() {
         inject_base: true,
         ..PlannerConfig::for_scenario(&s, 3)
     };
-    let fly = |kernel: KernelPath, threads: usize| -> Vec<u32> {
-        let mut mpc = MpcController::new(&s, model.clone(), cfg.clone()).unwrap();
-        mpc.set_kernel(kernel).unwrap();
-        mpc.set_threads(threads);
+    // Six steps of a gusty flight with noisy sensors; the sticks' bits.
+    let fly_six = |mpc: &mut MpcController| -> Vec<u32> {
         let mut sim = crate::sim::Simulation::new(&s, 5).unwrap();
         let mut sticks = vec![Stick::from_array([0.0; 4]); 3];
         let mut bits = Vec::new();
@@ -554,6 +552,12 @@ fn observed_flights_are_the_same_bits_on_every_kernel_path() {
         }
         bits
     };
+    let fly = |kernel: KernelPath, threads: usize| -> Vec<u32> {
+        let mut mpc = MpcController::new(&s, model.clone(), cfg.clone()).unwrap();
+        mpc.set_kernel(kernel).unwrap();
+        mpc.set_threads(threads);
+        fly_six(&mut mpc)
+    };
     let reference = fly(KernelPath::Scalar, 1);
     for kernel in KernelPath::supported_paths() {
         for threads in [1, 2] {
@@ -565,6 +569,84 @@ fn observed_flights_are_the_same_bits_on_every_kernel_path() {
             );
         }
     }
-    let refused = MpcController::with_simulator(&s, cfg.clone());
-    assert!(refused.is_err_and(|e| e.to_string().contains("oracle")));
+    // The oracle plans in the calm mean world and takes its residuals from the simulator's
+    // own one-step prediction: the gusts it was not told of make its plans lean.
+    let oracle_cfg = PlannerConfig {
+        particles: 1,
+        sample_noise: false,
+        ..cfg.clone()
+    };
+    let fly_oracle = |cfg: &PlannerConfig| -> (Vec<u32>, Option<serde_json::Value>) {
+        let mut mpc = MpcController::with_simulator(&s, cfg.clone()).unwrap();
+        let bits = fly_six(&mut mpc);
+        let push = mpc.diagnostics().get("payload_disturbance_m_s2").cloned();
+        (bits, push)
+    };
+    let (observed, push) = fly_oracle(&oracle_cfg);
+    assert_eq!(
+        fly_oracle(&oracle_cfg).0,
+        observed,
+        "the oracle's observer is deterministic"
+    );
+    let push: Vec<f32> =
+        serde_json::from_value(push.expect("the oracle reports its push")).unwrap();
+    assert!(push.iter().any(|v| *v != 0.0 && v.is_finite()), "{push:?}");
+    let calm = fly_oracle(&PlannerConfig {
+        disturbance: None,
+        ..oracle_cfg.clone()
+    });
+    assert_ne!(calm.0, observed, "the pushes change the oracle's plans");
+}
+
+/// A planned reference's weight on its distance from the PID's own profile: heavy enough, no
+/// sampled sequence is worth its cost and the PID's profile is flown (the injected sequence
+/// wins every plan); without it, the search's sequences win; without a planned reference the
+/// weight is refused.
+#[test]
+fn a_heavy_reference_weight_flies_the_pids_own_profile() {
+    let s = Scenario::embedded_default();
+    let model = Ensemble::random(45, 12, 3, true, &[24], 2, 9);
+    let cfg = |weight: f32| PlannerConfig {
+        optimizer: Optimizer::Icem,
+        reference_plan: Some(ReferencePlan {
+            spread_m_s2: 0.5,
+            vertical_spread_m_s2: 0.25,
+            max_accel_m_s2: 2.0,
+            max_speed_m_s: 2.0,
+        }),
+        reference_weight: weight,
+        residual: None,
+        inject_base: true,
+        sample_noise: false,
+        horizon: 8,
+        knot_steps: 2,
+        sequences: 12,
+        elites: 3,
+        particles: 2,
+        iterations: 2,
+        ..PlannerConfig::for_scenario(&s, 3)
+    };
+    let base_wins = |weight: f32| -> usize {
+        let mut mpc = MpcController::new(&s, model.clone(), cfg(weight)).unwrap();
+        let mut sim = crate::sim::Simulation::new(&s, 4).unwrap();
+        let mut sticks = vec![Stick::from_array([0.0; 4]); 3];
+        let mut won = 0;
+        for _ in 0..8 {
+            mpc.act(&sim.true_state(), Vec3::new(2.0, -1.0, 2.5), &mut sticks);
+            won += usize::from(mpc.diagnostics()["base_won"] == true);
+            sim.step_control(&sticks).unwrap();
+        }
+        won
+    };
+    assert_eq!(base_wins(1e6), 8);
+    assert!(base_wins(0.0) < 8, "the search's sequences never won");
+    let refused = MpcController::new(
+        &s,
+        model.clone(),
+        PlannerConfig {
+            reference_plan: None,
+            ..cfg(1.0)
+        },
+    );
+    assert!(refused.is_err_and(|e| e.to_string().contains("planned reference")));
 }
