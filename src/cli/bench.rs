@@ -109,10 +109,11 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
     }
     if args.mpc_only {
         let (model, _) = load_model(args.planner.model.as_ref(), &base)?;
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&measure_live_mpc(model)?)?
-        );
+        let mut doc = serde_json::to_value(measure_live_mpc(model)?)?;
+        // The machine it ran on, as every bench names it (the CPU changes between sessions).
+        doc["cpu"] = serde_json::to_value(crate::nn::cpu::CpuInfo::detect())?;
+        doc["fma_peak_gflops_1_thread"] = crate::bench::measure_fma_peak(1, 0.5).into();
+        println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(ExitCode::SUCCESS);
     }
     if args.planning_only {
