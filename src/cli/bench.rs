@@ -59,10 +59,14 @@ pub struct BenchArgs {
     /// `--mpc-only --set reward.pendulum_weight=5` times the planner with the costs it flies.
     #[arg(long = "set", value_name = "FIELD=VALUE")]
     pub set: Vec<String>,
+    /// The scenario the benches fly and plan (default: the embedded default); `--mpc-only`
+    /// flies its shipped model unless `--model` names one.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
 }
 
 pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
-    let base = Scenario::embedded_default().with_overrides(&args.set)?;
+    let base = load_scenario(args.scenario.as_ref())?.with_overrides(&args.set)?;
     // The shipped model at the default planner settings: does live MPC keep up?
     let threads = args
         .planner
