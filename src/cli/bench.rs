@@ -113,10 +113,9 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
     }
     if args.mpc_only {
         let (model, _) = load_model(args.planner.model.as_ref(), &base)?;
+        // Its fields at the top level, as before, beside the machine's.
         let mut doc = serde_json::to_value(measure_live_mpc(model)?)?;
-        // The machine it ran on, as every bench names it (the CPU changes between sessions).
-        doc["cpu"] = serde_json::to_value(crate::nn::cpu::CpuInfo::detect())?;
-        doc["fma_peak_gflops_1_thread"] = crate::bench::measure_fma_peak(1, 0.5).into();
+        add_cpu(&mut doc, 0.5);
         println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(ExitCode::SUCCESS);
     }
@@ -271,13 +270,18 @@ pub(super) fn bench_cmd(args: BenchArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Adds the CPU and its one-thread FMA peak (measured for `peak_s` seconds) to a bench's JSON
+/// object: the CPU changes between sessions, so every figure names it.
+fn add_cpu(doc: &mut serde_json::Value, peak_s: f64) {
+    doc["cpu"] = serde_json::json!(crate::nn::cpu::CpuInfo::detect());
+    doc["fma_peak_gflops_1_thread"] = crate::bench::measure_fma_peak(1, peak_s).into();
+}
+
 /// Prints one measurement as JSON under `key`, beside the CPU and its one-thread FMA peak
 /// (measured for `peak_s` seconds), and ends the command.
 fn print_with_cpu(key: &str, value: serde_json::Value, peak_s: f64) -> anyhow::Result<ExitCode> {
-    let mut doc = serde_json::json!({
-        "cpu": crate::nn::cpu::CpuInfo::detect(),
-        "fma_peak_gflops_1_thread": crate::bench::measure_fma_peak(1, peak_s),
-    });
+    let mut doc = serde_json::json!({});
+    add_cpu(&mut doc, peak_s);
     doc[key] = value;
     println!("{}", serde_json::to_string_pretty(&doc)?);
     Ok(ExitCode::SUCCESS)

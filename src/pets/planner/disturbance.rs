@@ -31,8 +31,6 @@ enum Predictor {
 pub(super) struct Observer {
     cfg: DisturbanceObserver,
     predictor: Predictor,
-    drones: usize,
-    payload: bool,
     /// The state values it estimates: every body's velocity (the others are the model's).
     velocities: Vec<usize>,
     /// The last observed state and the joint action flown from it.
@@ -101,8 +99,6 @@ impl Observer {
         Observer {
             cfg,
             predictor,
-            drones,
-            payload,
             pushes: vec![0.0; horizon * velocities.len()],
             fades: (0..horizon).map(|t| cfg.fade(t, dt_s)).collect(),
             predicted: vec![0.0; velocities.len()],
@@ -222,11 +218,14 @@ impl Observer {
         &self.estimate
     }
 
-    /// The payload's estimated push as an acceleration, m/s² (diagnostics).
+    /// The payload's estimated push as an acceleration, m/s² (diagnostics): its velocities are
+    /// the last three the observer estimates.
     pub(super) fn payload_accel_m_s2(&self, dt_s: f32) -> Option<[f32; 3]> {
-        self.payload.then(|| {
-            let b = DRONE_STATE_DIM * self.drones + 3;
-            [0, 1, 2].map(|k| self.estimate[b + k] / dt_s)
-        })
+        let payload = match &self.predictor {
+            Predictor::Learned { model, .. } => model.payload,
+            Predictor::Simulated { world, .. } => world.payload.enabled,
+        };
+        let v = &self.velocities;
+        payload.then(|| [0, 1, 2].map(|k| self.estimate[v[v.len() - 3 + k]] / dt_s))
     }
 }
