@@ -60,7 +60,7 @@ pub fn bench_live_mpc(
         episodes > 0,
         "live MPC is measured over at least one episode (--mpc-episodes)"
     );
-    let (mut iterations, mut sequences) = (0u64, 0u64);
+    let (mut iterations, mut row_steps) = (0u64, 0u64);
     let mut successes = 0;
     let mut held_at_end = 0;
     let started = Instant::now();
@@ -74,7 +74,9 @@ pub fn bench_live_mpc(
             steps_ms.push(t.elapsed().as_secs_f64() * 1e3);
             let d = mpc.diagnostics();
             iterations += d["iterations"].as_u64().unwrap_or(0);
-            sequences += d["sequences"].as_u64().unwrap_or(0);
+            // Near the goal the rollouts may run fewer steps than the horizon.
+            let steps = d["rollout_steps"].as_u64().unwrap_or(cfg.horizon as u64);
+            row_steps += d["sequences"].as_u64().unwrap_or(0) * cfg.particles as u64 * steps;
             if report.termination.is_some() {
                 let summary = runner.summary();
                 successes += u64::from(summary.success);
@@ -89,7 +91,6 @@ pub fn bench_live_mpc(
     let quantile =
         |q: f64| steps_ms[((steps_ms.len() as f64 * q) as usize).min(steps_ms.len() - 1)];
     let period_ms = s.world.control_dt_s as f64 * 1e3;
-    let row_steps_per_sequence = (cfg.particles * cfg.horizon) as f64;
     Ok(LiveMpcBenchResult {
         planner: cfg,
         network,
@@ -100,7 +101,7 @@ pub fn bench_live_mpc(
         step_ms_max: steps_ms[steps_ms.len() - 1],
         steps_over_period: steps_ms.iter().filter(|t| **t > period_ms).count(),
         mean_iterations: iterations as f64 / steps_ms.len() as f64,
-        mean_row_steps_per_plan: sequences as f64 / steps_ms.len() as f64 * row_steps_per_sequence,
+        mean_row_steps_per_plan: row_steps as f64 / steps_ms.len() as f64,
         steps: steps_ms.len(),
         realtime_factor: sim_s / wall,
         episodes,

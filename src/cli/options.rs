@@ -165,6 +165,14 @@ pub struct PlannerArgs {
     /// constant, s (0: held constant).
     #[arg(long, default_value_t = 2.0)]
     pub disturbance_hold_s: f32,
+    /// Within `--near-goal-radius` of the goal, roll out only this many steps of the horizon
+    /// (0: off, the default; the whole horizon always).
+    #[arg(long, default_value_t = 0)]
+    pub near_goal_horizon: usize,
+    /// With `--near-goal-horizon`: the carried point's distance from the goal within which it
+    /// applies, m.
+    #[arg(long, default_value_t = 1.0)]
+    pub near_goal_radius: f32,
     /// Planner version: 3 (the plans of recordings made before version 4), 4 (the plans of
     /// recordings made before version 5), 5 (the default: the f32 network's SiLU with a
     /// shorter exp and fused multiply-adds; the shipped models were learned with it).
@@ -245,6 +253,12 @@ impl PlannerArgs {
                 crate::pets::planner::DisturbanceObserver {
                     gain: self.disturbance_gain,
                     hold_s: self.disturbance_hold_s,
+                },
+            ),
+            near_goal: (self.near_goal_horizon > 0).then_some(
+                crate::pets::planner::NearGoalHorizon {
+                    radius_m: self.near_goal_radius,
+                    horizon: self.near_goal_horizon,
                 },
             ),
             residual: match self.residual_tilt {

@@ -98,6 +98,8 @@ pub struct MpcController {
     base: Option<TeamController>,
     base_step: Option<BaseStep>,
     plans: u64,
+    /// The steps the present plan's rollouts run: the horizon, or the near-goal horizon.
+    rollout_steps: usize,
     last_best_return: f32,
     /// CEM iterations the last plan ran.
     last_iterations: usize,
@@ -183,6 +185,13 @@ impl MpcController {
                     && r.spread_m_s2 >= 0.0
                     && r.vertical_spread_m_s2 >= 0.0,
                 "a planned reference needs a positive top acceleration and speed"
+            );
+        }
+        if let Some(n) = cfg.near_goal {
+            super::ensure!(
+                (1..=cfg.horizon).contains(&n.horizon) && n.radius_m > 0.0,
+                "a near-goal horizon needs 1 to {} steps (the horizon) and a positive radius",
+                cfg.horizon
             );
         }
         super::ensure!(
@@ -286,6 +295,7 @@ impl MpcController {
             Dynamics::Learned(m) => fastmath::LogVarBound::new(&m.min_logvar, &m.max_logvar),
             Dynamics::Simulator(_) => fastmath::LogVarBound::new(&[], &[]),
         };
+        let horizon = cfg.horizon;
         Ok(MpcController {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
             imagined,
@@ -339,6 +349,7 @@ impl MpcController {
             base: residual_base,
             base_step: None,
             plans: 0,
+            rollout_steps: horizon,
             last_best_return: 0.0,
             last_iterations: 0,
             recorded_iterations: None,
@@ -484,6 +495,7 @@ impl MpcController {
         n: usize,
     ) -> Vec<f32> {
         let (h, p) = (self.cfg.horizon, self.cfg.particles);
+        let steps = self.rollout_steps;
         let mut start = self.template.clone();
         start.fill_from_vector(state);
         let row = |c: usize, particle: usize, sticks: &mut Vec<Stick>| -> f32 {
@@ -498,7 +510,7 @@ impl MpcController {
                 .base_step
                 .as_ref()
                 .map(|b| (b.before.clone(), b.goal_m, b.start()));
-            for t in 0..h {
+            for t in 0..steps {
                 let now = sim.true_state();
                 let a = seqs[c * h + t];
                 match (&mut team, self.cfg.reference_plan) {
@@ -529,14 +541,14 @@ impl MpcController {
                             sim.set_state(&now);
                         }
                         let mut r = self.rewards.reward(&now, sticks, targets[t]);
-                        if t + 1 == h {
+                        if t + 1 == steps {
                             r += self.rewards.terminal(&now, self.goal_m);
                         }
                         total += if r.is_finite() { r } else { -1e6 };
                     }
                     // A crash costs as much as the worst imaginable rest of the horizon.
                     _ => {
-                        total -= 100.0 * (h - t) as f32;
+                        total -= 100.0 * (steps - t) as f32;
                         break;
                     }
                 }
@@ -652,6 +664,12 @@ impl MpcController {
         self.plans += 1;
         self.goal_m = goal;
         let h = self.cfg.horizon;
+        self.rollout_steps = match self.cfg.near_goal {
+            Some(n) if (goal - state.carried_position_m(self.leader)).length() < n.radius_m => {
+                n.horizon
+            }
+            _ => h,
+        };
         let current = state.to_vector();
         let targets = self.targets(state, goal);
         match self.cfg.optimizer {
@@ -804,6 +822,9 @@ impl Controller for MpcController {
             .and_then(|o| o.payload_accel_m_s2(self.dt_s))
         {
             d["payload_disturbance_m_s2"] = serde_json::json!(push);
+        }
+        if self.cfg.near_goal.is_some() {
+            d["rollout_steps"] = serde_json::json!(self.rollout_steps);
         }
         d
     }

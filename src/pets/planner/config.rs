@@ -146,6 +146,21 @@ pub struct PlannerConfig {
     /// imagined step's velocities. Learned model only. `None`: the model alone.
     #[serde(default)]
     pub disturbance: Option<DisturbanceObserver>,
+    /// A shorter horizon near the goal: while the carried point (as observed) is within
+    /// `radius_m` of the goal, the rollouts stop after `horizon` steps (the terminal cost at
+    /// that step). A long horizon sees the braking coming; at the goal its far steps are mostly
+    /// the model's error in the gusts, which shakes the hold. `None`: the whole horizon always.
+    #[serde(default)]
+    pub near_goal: Option<NearGoalHorizon>,
+}
+
+/// The settings of [`PlannerConfig::near_goal`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NearGoalHorizon {
+    /// Within this distance of the goal, m.
+    pub radius_m: f32,
+    /// The rollouts' steps there (1 ..= the horizon).
+    pub horizon: usize,
 }
 
 /// The settings of [`PlannerConfig::disturbance`]: each body's velocity residual (observed
@@ -346,6 +361,7 @@ impl Default for PlannerConfig {
             common_noise: false,
             reference_plan: None,
             disturbance: None,
+            near_goal: None,
         }
     }
 }

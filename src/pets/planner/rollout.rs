@@ -187,7 +187,7 @@ impl Rollouts<'_> {
         };
         let (sn, an) = (&model.state_norm, &model.action_norm);
         let (dm, ds) = (&model.delta_norm.mean, &model.delta_norm.std);
-        for t in 0..h {
+        for t in 0..mpc.rollout_steps {
             let step_key = streams::key(&[self.key, t as u64]);
             // Joint actions: the candidate's leader action, the formation law for followers.
             for (i, &r) in rows.iter().enumerate() {

@@ -650,3 +650,89 @@ fn a_heavy_reference_weight_flies_the_pids_own_profile() {
     );
     assert!(refused.is_err_and(|e| e.to_string().contains("planned reference")));
 }
+
+/// Near the goal the rollouts stop at the near-goal horizon: far from it, or with the whole
+/// horizon as the near one, the plans are the bits of a planner without it; within the radius
+/// they differ (learned model and oracle), the same bits on every path and thread count; a
+/// near horizon of 0 or past the horizon is refused.
+#[test]
+fn a_near_goal_horizon_shortens_the_rollouts_only_near_the_goal() {
+    let model = Ensemble::random(45, 12, 3, true, &[24], 3, 11);
+    let base = PlannerConfig {
+        optimizer: Optimizer::Icem,
+        horizon: 6,
+        knot_steps: 2,
+        sequences: 17,
+        particles: 3,
+        elites: 4,
+        iterations: 2,
+        ..PlannerConfig::default()
+    };
+    let near = |radius_m: f32, horizon: usize| PlannerConfig {
+        near_goal: Some(NearGoalHorizon { radius_m, horizon }),
+        ..base.clone()
+    };
+    // `plan_bits` plans from the payload at rest at (0, 0, 2) for a goal 3.7 m away, then
+    // for one 1.4 m away: four action values and the return each.
+    let without = plan_bits(&model, &base, KernelPath::Scalar, 1);
+    assert_eq!(
+        plan_bits(&model, &near(0.5, 3), KernelPath::Scalar, 1),
+        without
+    );
+    assert_eq!(
+        plan_bits(&model, &near(100.0, 6), KernelPath::Scalar, 1),
+        without
+    );
+    let mixed = plan_bits(&model, &near(2.0, 3), KernelPath::Scalar, 1);
+    assert_eq!(
+        mixed[..5],
+        without[..5],
+        "the far goal plans over the whole horizon"
+    );
+    assert_ne!(
+        mixed[5..],
+        without[5..],
+        "the near goal plans over three steps"
+    );
+    for kernel in KernelPath::supported_paths() {
+        for threads in [1, 2] {
+            assert_eq!(
+                plan_bits(&model, &near(2.0, 3), kernel, threads),
+                mixed,
+                "{} ×{threads}",
+                kernel.name()
+            );
+        }
+    }
+    let s = Scenario::embedded_default();
+    let oracle = |cfg: PlannerConfig| -> Vec<u32> {
+        let cfg = PlannerConfig {
+            particles: 1,
+            sequences: 6,
+            elites: 2,
+            sample_noise: false,
+            ..cfg
+        };
+        let mut mpc = MpcController::with_simulator(&s, cfg).unwrap();
+        let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+        let action = mpc.plan(&state, Vec3::new(-1.0, 1.0, 2.0));
+        action
+            .iter()
+            .chain([&mpc.last_best_return()])
+            .map(|v| v.to_bits())
+            .collect()
+    };
+    assert_ne!(
+        oracle(near(2.0, 3)),
+        oracle(base.clone()),
+        "the oracle's rollouts too"
+    );
+    assert_eq!(oracle(near(0.5, 3)), oracle(base.clone()));
+    for steps in [0, 7] {
+        let refused = MpcController::new(&s, model.clone(), near(1.0, steps));
+        assert!(
+            refused.is_err_and(|e| e.to_string().contains("near-goal horizon")),
+            "{steps} steps"
+        );
+    }
+}
