@@ -28,6 +28,9 @@ pub struct RewardModel {
     pub pendulum_length_m: f32,
     /// Gravitational acceleration, m/s².
     pub gravity_m_s2: f32,
+    /// Added to `pendulum_limit_deg`, rad: a planner's allowance for the payload's static lean
+    /// in a steady wind (`PlannerConfig::lean_limit`); 0 otherwise.
+    pub pendulum_limit_shift_rad: f32,
 }
 
 /// The payload's pendulum under the whole team: its angle from the vertical (from the drones'
@@ -82,6 +85,7 @@ impl RewardModel {
                 .filter(|l| *l > 1e-3)
                 .unwrap_or(1.0),
             gravity_m_s2: s.world.gravity_m_s2,
+            pendulum_limit_shift_rad: 0.0,
         }
     }
 
@@ -97,7 +101,8 @@ impl RewardModel {
             if let Some((angle, rel)) = pendulum_of(state) {
                 let rate_sq =
                     rel.length_squared() / (self.pendulum_length_m * self.pendulum_length_m);
-                let excess = (angle - c.pendulum_limit_deg.to_radians()).max(0.0);
+                let limit = c.pendulum_limit_deg.to_radians() + self.pendulum_limit_shift_rad;
+                let excess = (angle - limit).max(0.0);
                 cost += c.pendulum_weight * angle * angle
                     + c.pendulum_rate_weight * rate_sq
                     + c.pendulum_excess_weight * excess * excess;
@@ -315,5 +320,34 @@ mod tests {
         };
         let want = 20f32.to_radians().powi(2);
         assert!((cost(above, &plain) - want).abs() < 1e-3 * want);
+    }
+
+    #[test]
+    fn a_limit_shift_moves_where_the_excess_starts() {
+        let s = Scenario {
+            reward: RewardConfig {
+                pendulum_excess_weight: 100.0,
+                pendulum_limit_deg: 10.0,
+                ..RewardConfig::default()
+            },
+            ..Scenario::default()
+        };
+        let mut model = RewardModel::new(&s, CableGeometry::nominal(&s).unwrap());
+        let dim = state_dim(s.team.drones, s.payload.enabled);
+        let mut state = TeamState::from_vector(&vec![0.0; dim], s.team.drones, true).unwrap();
+        let at = |deg: f32| Vec3::new(2.0 * deg.to_radians().tan(), 0.0, -2.0);
+        state.payload.as_mut().unwrap().position_m = at(13.0);
+        let goal = state.payload.as_ref().unwrap().position_m;
+        assert!(model.motion_cost(&state, goal) > 0.0);
+        model.pendulum_limit_shift_rad = 5f32.to_radians();
+        assert_eq!(
+            model.motion_cost(&state, goal),
+            0.0,
+            "13° is under 10° + 5°"
+        );
+        state.payload.as_mut().unwrap().position_m = at(20.0);
+        let want = 100.0 * 5f32.to_radians().powi(2);
+        let got = model.motion_cost(&state, goal);
+        assert!((got - want).abs() < 1e-3 * want, "{got} vs {want}");
     }
 }

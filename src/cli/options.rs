@@ -173,6 +173,10 @@ pub struct PlannerArgs {
     /// applies, m.
     #[arg(long, default_value_t = 1.0)]
     pub near_goal_radius: f32,
+    /// Raise the soft pendulum limit by the payload's static lean in the wind, averaged with
+    /// this weight per step while it holds near the goal (0: off, the default).
+    #[arg(long, default_value_t = 0.0)]
+    pub lean_limit: f32,
     /// Planner version: 3 (the plans of recordings made before version 4), 4 (the plans of
     /// recordings made before version 5), 5 (the default: the f32 network's SiLU with a
     /// shorter exp and fused multiply-adds; the shipped models were learned with it).
@@ -261,6 +265,9 @@ impl PlannerArgs {
                     horizon: self.near_goal_horizon,
                 },
             ),
+            lean_limit: (self.lean_limit > 0.0).then_some(crate::pets::planner::LeanLimit {
+                gain: self.lean_limit,
+            }),
             residual: match self.residual_tilt {
                 _ if self.plan_reference > 0.0 => None,
                 Some(v) if v <= 0.0 => None,

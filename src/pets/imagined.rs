@@ -46,6 +46,11 @@ pub struct ImaginedTeam {
 }
 
 impl ImaginedTeam {
+    /// Raises the reward's soft pendulum limit by `rad` (`RewardModel::pendulum_limit_shift_rad`).
+    pub fn set_pendulum_limit_shift(&mut self, rad: f32) {
+        self.reward.pendulum_limit_shift_rad = rad;
+    }
+
     /// The team of a scenario's laws and reward.
     pub fn new(
         drones: usize,

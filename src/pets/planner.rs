@@ -35,6 +35,7 @@ use serde::{Deserialize, Serialize};
 mod attachment;
 mod config;
 mod disturbance;
+mod hold;
 mod icem;
 mod rollout;
 #[cfg(test)]
@@ -100,6 +101,9 @@ pub struct MpcController {
     plans: u64,
     /// The steps the present plan's rollouts run: the horizon, or the near-goal horizon.
     rollout_steps: usize,
+    /// `lean_limit`: the average horizontal direction from the drones' centroid to the
+    /// payload while it held (its length is the sine of the static lean).
+    lean_xy: Vec3,
     last_best_return: f32,
     /// CEM iterations the last plan ran.
     last_iterations: usize,
@@ -187,13 +191,7 @@ impl MpcController {
                 "a planned reference needs a positive top acceleration and speed"
             );
         }
-        if let Some(n) = cfg.near_goal {
-            super::ensure!(
-                (1..=cfg.horizon).contains(&n.horizon) && n.radius_m > 0.0,
-                "a near-goal horizon needs 1 to {} steps (the horizon) and a positive radius",
-                cfg.horizon
-            );
-        }
+        hold::check(&cfg)?;
         super::ensure!(
             cfg.icem.population_decay >= 1.0
                 && (0.0..=1.0).contains(&cfg.icem.keep_elites)
@@ -350,6 +348,7 @@ impl MpcController {
             base_step: None,
             plans: 0,
             rollout_steps: horizon,
+            lean_xy: Vec3::ZERO,
             last_best_return: 0.0,
             last_iterations: 0,
             recorded_iterations: None,
@@ -664,12 +663,7 @@ impl MpcController {
         self.plans += 1;
         self.goal_m = goal;
         let h = self.cfg.horizon;
-        self.rollout_steps = match self.cfg.near_goal {
-            Some(n) if (goal - state.carried_position_m(self.leader)).length() < n.radius_m => {
-                n.horizon
-            }
-            _ => h,
-        };
+        self.prepare_hold(state, goal);
         let current = state.to_vector();
         let targets = self.targets(state, goal);
         match self.cfg.optimizer {
@@ -783,6 +777,8 @@ impl Controller for MpcController {
         self.plans = 0;
         self.reference = None;
         self.correction_m = Vec3::ZERO;
+        self.lean_xy = Vec3::ZERO;
+        self.observe_lean_shift();
         if let Some(team) = &mut self.base {
             team.reset();
         }
@@ -825,6 +821,10 @@ impl Controller for MpcController {
         }
         if self.cfg.near_goal.is_some() {
             d["rollout_steps"] = serde_json::json!(self.rollout_steps);
+        }
+        if self.cfg.lean_limit.is_some() {
+            d["lean_limit_shift_deg"] =
+                serde_json::json!(self.rewards.pendulum_limit_shift_rad.to_degrees());
         }
         d
     }

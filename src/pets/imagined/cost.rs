@@ -166,7 +166,7 @@ impl ImaginedTeam {
             let mut angle = [0.0f32; LANES];
             let mut rate_sq = [0.0f32; LANES];
             self.pendulum_lanes(state, &mut angle, &mut rate_sq);
-            let limit = c.pendulum_limit_deg.to_radians();
+            let limit = c.pendulum_limit_deg.to_radians() + r.pendulum_limit_shift_rad;
             for i in 0..LANES {
                 let excess = (angle[i] - limit).max(0.0);
                 acc[i] -= c.pendulum_weight * angle[i] * angle[i]

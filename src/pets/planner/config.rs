@@ -152,6 +152,25 @@ pub struct PlannerConfig {
     /// the model's error in the gusts, which shakes the hold. `None`: the whole horizon always.
     #[serde(default)]
     pub near_goal: Option<NearGoalHorizon>,
+    /// The soft pendulum limit rises by the payload's static lean in the wind, as observed
+    /// while it holds (within [`LEAN_HOLD_RADIUS_M`] of the goal, slower than
+    /// [`LEAN_HOLD_SPEED_M_S`]): an exponential average of the direction from the drones'
+    /// centroid to the payload. A steady wind leans the hanging payload (≈ 2° at 3 m/s) and
+    /// that lean is no swing. `None`: the limit as configured.
+    #[serde(default)]
+    pub lean_limit: Option<LeanLimit>,
+}
+
+/// Where the payload's lean is averaged ([`PlannerConfig::lean_limit`]): this near the goal, m.
+pub const LEAN_HOLD_RADIUS_M: f32 = 1.0;
+/// And slower than this, m/s.
+pub const LEAN_HOLD_SPEED_M_S: f32 = 0.3;
+
+/// The settings of [`PlannerConfig::lean_limit`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LeanLimit {
+    /// The average's weight of each observed step, (0, 1]: 0.01 remembers about 5 s at 20 Hz.
+    pub gain: f32,
 }
 
 /// The settings of [`PlannerConfig::near_goal`].
@@ -362,6 +381,7 @@ impl Default for PlannerConfig {
             reference_plan: None,
             disturbance: None,
             near_goal: None,
+            lean_limit: None,
         }
     }
 }

@@ -658,16 +658,7 @@ fn a_heavy_reference_weight_flies_the_pids_own_profile() {
 #[test]
 fn a_near_goal_horizon_shortens_the_rollouts_only_near_the_goal() {
     let model = Ensemble::random(45, 12, 3, true, &[24], 3, 11);
-    let base = PlannerConfig {
-        optimizer: Optimizer::Icem,
-        horizon: 6,
-        knot_steps: 2,
-        sequences: 17,
-        particles: 3,
-        elites: 4,
-        iterations: 2,
-        ..PlannerConfig::default()
-    };
+    let base = small_icem();
     let near = |radius_m: f32, horizon: usize| PlannerConfig {
         near_goal: Some(NearGoalHorizon { radius_m, horizon }),
         ..base.clone()
@@ -706,14 +697,7 @@ fn a_near_goal_horizon_shortens_the_rollouts_only_near_the_goal() {
     }
     let s = Scenario::embedded_default();
     let oracle = |cfg: PlannerConfig| -> Vec<u32> {
-        let cfg = PlannerConfig {
-            particles: 1,
-            sequences: 6,
-            elites: 2,
-            sample_noise: false,
-            ..cfg
-        };
-        let mut mpc = MpcController::with_simulator(&s, cfg).unwrap();
+        let mut mpc = MpcController::with_simulator(&s, small_oracle(cfg)).unwrap();
         let state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
         let action = mpc.plan(&state, Vec3::new(-1.0, 1.0, 2.0));
         action
@@ -734,5 +718,119 @@ fn a_near_goal_horizon_shortens_the_rollouts_only_near_the_goal() {
             refused.is_err_and(|e| e.to_string().contains("near-goal horizon")),
             "{steps} steps"
         );
+    }
+}
+
+/// The lean limit: while the payload holds near the goal leaning (as in a steady wind) the
+/// soft pendulum limit rises by the lean's angle, averaged step by step; far from the goal or
+/// moving it learns nothing, and with nothing learned the plans are the bits of a planner
+/// without it; a raised limit changes the plans where the excess cost binds (learned model and
+/// oracle).
+#[test]
+fn the_lean_limit_rises_by_the_payloads_lean_while_it_holds() {
+    let mut s = Scenario::embedded_default();
+    s.reward.pendulum_excess_weight = 1000.0;
+    s.reward.pendulum_limit_deg = 2.0;
+    let model = Ensemble::random(45, 12, 3, true, &[24], 3, 11);
+    let base = small_icem();
+    let leaning = PlannerConfig {
+        lean_limit: Some(LeanLimit { gain: 0.5 }),
+        ..base.clone()
+    };
+    // The payload hanging 0.3 m aside of the drones' centroid, at rest: a lean of asin(x / len).
+    let mut state = crate::sim::Simulation::new(&s, 3).unwrap().true_state();
+    let n = state.drones.len() as f32;
+    let centroid = state.drones.iter().map(|d| d.position_m).sum::<Vec3>() / n;
+    let p = state.payload.as_mut().unwrap();
+    p.position_m = centroid + Vec3::new(0.3, 0.0, -2.1);
+    p.velocity_m_s = Vec3::ZERO;
+    let down = p.position_m - centroid;
+    let sin_lean = (down.x / down.length()) as f64;
+    let at_goal = p.position_m;
+    let shift = |mpc: &MpcController| mpc.diagnostics()["lean_limit_shift_deg"].as_f64().unwrap();
+    let mut mpc = MpcController::new(&s, model.clone(), leaning.clone()).unwrap();
+    mpc.plan(&state, at_goal + Vec3::new(5.0, 0.0, 0.0));
+    assert_eq!(shift(&mpc), 0.0, "far from the goal: nothing learned");
+    let mut moving = state.clone();
+    moving.payload.as_mut().unwrap().velocity_m_s = Vec3::new(1.0, 0.0, 0.0);
+    mpc.plan(&moving, at_goal);
+    assert_eq!(shift(&mpc), 0.0, "moving: nothing learned");
+    mpc.plan(&state, at_goal);
+    let want = (0.5 * sin_lean).asin().to_degrees();
+    assert!(
+        (shift(&mpc) - want).abs() < 1e-3,
+        "{} vs {want}",
+        shift(&mpc)
+    );
+    mpc.plan(&state, at_goal);
+    let want = (0.75 * sin_lean).asin().to_degrees();
+    assert!(
+        (shift(&mpc) - want).abs() < 1e-3,
+        "{} vs {want}",
+        shift(&mpc)
+    );
+    mpc.reset();
+    assert_eq!(shift(&mpc), 0.0, "a new episode starts level");
+    // Plans: the same bits as without while nothing is learned, others once the limit rose.
+    let plans = |cfg: &PlannerConfig, oracle: bool| -> Vec<u32> {
+        let mut mpc = if oracle {
+            MpcController::with_simulator(&s, small_oracle(cfg.clone())).unwrap()
+        } else {
+            MpcController::new(&s, model.clone(), cfg.clone()).unwrap()
+        };
+        let mut bits = Vec::new();
+        for goal in [at_goal + Vec3::new(4.0, 0.0, 0.0), at_goal, at_goal] {
+            let a = mpc.plan(&state, goal);
+            bits.extend(a.map(f32::to_bits));
+            bits.push(mpc.last_best_return().to_bits());
+        }
+        bits
+    };
+    for oracle in [false, true] {
+        let (with, without) = (plans(&leaning, oracle), plans(&base, oracle));
+        assert_eq!(
+            with[..5],
+            without[..5],
+            "oracle {oracle}: nothing learned yet"
+        );
+        assert_ne!(
+            with[5..],
+            without[5..],
+            "oracle {oracle}: the raised limit plans otherwise"
+        );
+    }
+    let refused = MpcController::new(
+        &s,
+        model.clone(),
+        PlannerConfig {
+            lean_limit: Some(LeanLimit { gain: 0.0 }),
+            ..base.clone()
+        },
+    );
+    assert!(refused.is_err_and(|e| e.to_string().contains("lean limit")));
+}
+
+/// A small iCEM planner for the hold tests: 17 sequences × 3 particles over 6 steps in knots of 2.
+fn small_icem() -> PlannerConfig {
+    PlannerConfig {
+        optimizer: Optimizer::Icem,
+        horizon: 6,
+        knot_steps: 2,
+        sequences: 17,
+        particles: 3,
+        elites: 4,
+        iterations: 2,
+        ..PlannerConfig::default()
+    }
+}
+
+/// `cfg` for the oracle: one calm particle, 6 sequences.
+fn small_oracle(cfg: PlannerConfig) -> PlannerConfig {
+    PlannerConfig {
+        particles: 1,
+        sequences: 6,
+        elites: 2,
+        sample_noise: false,
+        ..cfg
     }
 }
