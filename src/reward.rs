@@ -33,15 +33,23 @@ pub struct RewardModel {
     pub pendulum_limit_shift_rad: f32,
 }
 
+/// The line from the drones' centroid to the payload, m (the pendulum's string). None without
+/// a payload.
+pub fn pendulum_down(state: &TeamState) -> Option<Vec3> {
+    let p = state.payload.as_ref()?;
+    let n = state.drones.len() as f32;
+    let centroid = state.drones.iter().map(|d| d.position_m).sum::<Vec3>() / n;
+    Some(p.position_m - centroid)
+}
+
 /// The payload's pendulum under the whole team: its angle from the vertical (from the drones'
 /// centroid, rad) and its horizontal velocity relative to the centroid, m/s. None without a
 /// payload.
 pub fn pendulum_of(state: &TeamState) -> Option<(f32, Vec3)> {
     let p = state.payload.as_ref()?;
     let n = state.drones.len() as f32;
-    let centroid = state.drones.iter().map(|d| d.position_m).sum::<Vec3>() / n;
     let centroid_v = state.drones.iter().map(|d| d.velocity_m_s).sum::<Vec3>() / n;
-    let down = p.position_m - centroid;
+    let down = pendulum_down(state)?;
     let len = down.length();
     let angle = if len < 1e-6 {
         0.0

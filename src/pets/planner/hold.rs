@@ -40,17 +40,18 @@ impl MpcController {
     /// `lean_limit`: averages the payload's lean from `state` if it holds near `goal`, and
     /// raises the rollouts' pendulum limit by it.
     fn observe_lean(&mut self, state: &TeamState, goal: Vec3, gain: f32) {
-        if let Some(p) = &state.payload {
-            let holding = (goal - p.position_m).length() < LEAN_HOLD_RADIUS_M
-                && p.velocity_m_s.length() < LEAN_HOLD_SPEED_M_S;
-            let n = state.drones.len() as f32;
-            let centroid = state.drones.iter().map(|d| d.position_m).sum::<Vec3>() / n;
-            let down = p.position_m - centroid;
+        let holding = state.payload.as_ref().is_some_and(|p| {
+            (goal - p.position_m).length() < LEAN_HOLD_RADIUS_M
+                && p.velocity_m_s.length() < LEAN_HOLD_SPEED_M_S
+        });
+        // Only while holding: the centroid is not computed on every plan in transit.
+        let down = holding
+            .then(|| crate::reward::pendulum_down(state))
+            .flatten();
+        if let Some(down) = down.filter(|d| d.length() > 1e-6) {
             let len = down.length();
-            if holding && len > 1e-6 {
-                let direction = Vec3::new(down.x / len, down.y / len, 0.0);
-                self.lean_xy += (direction - self.lean_xy) * gain;
-            }
+            let direction = Vec3::new(down.x / len, down.y / len, 0.0);
+            self.lean_xy += (direction - self.lean_xy) * gain;
         }
         self.observe_lean_shift();
     }
