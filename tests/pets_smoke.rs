@@ -93,7 +93,9 @@ fn dataset_files_round_trip_and_filter_out_of_bounds_rows() {
 
 /// Members train on their own threads; the ensemble is the same bits for 1, 2 and 3 threads
 /// (3 members: one thread holds two of them when there are two), on both trainers, and on
-/// the kernel trainer for every kernel path this CPU runs.
+/// the kernel trainer for every kernel path this CPU runs and 1 to 4 threads (3 members on 2
+/// threads: two whole members side by side, the third cut into pieces for both; on 3: whole
+/// members only; on 4: every member cut into pieces).
 #[test]
 fn training_gives_the_same_bits_on_any_thread_count_and_kernel_path() {
     let mut s = Scenario::embedded_default();
@@ -120,7 +122,7 @@ fn training_gives_the_same_bits_on_any_thread_count_and_kernel_path() {
     let kernel = model(Trainer::Kernel, 1, Some(KernelPath::Scalar));
     assert_ne!(kernel, dfdx, "the two trainers round differently");
     for path in KernelPath::supported_paths() {
-        for threads in [1, 2, 3] {
+        for threads in [1, 2, 3, 4] {
             assert_eq!(
                 model(Trainer::Kernel, threads, Some(path)),
                 kernel,

@@ -15,11 +15,11 @@
 
 use super::pieces::{
     adam, bounded, bounds, gradient_piece, gradient_pieces, prepare, row_pieces, rows_piece,
-    run_pieces, Batch, Workspace,
+    run_pieces, Batch, Crew, Workspace,
 };
 #[cfg(test)]
 use super::Gradients;
-use super::{split_members, MemberOutcome, MemberStep, Validation};
+use super::{MemberOutcome, MemberStep, Validation};
 use crate::nn::fastmath;
 use crate::nn::kernel::{self, KernelPath, PackedMember};
 use crate::nn::mlp::{Layer, Member};
@@ -31,8 +31,11 @@ pub(super) struct KernelMembers {
     members: Vec<KernelMember>,
     /// One per training thread, reused from step to step.
     workspaces: Vec<Workspace>,
-    /// The batch of the member stepping (one at a time, so that its buffers stay in cache).
-    batch: Box<Batch>,
+    /// One batch per training thread: a whole member's, or (the first) that of a member cut
+    /// into pieces for all the threads.
+    batches: Vec<Batch>,
+    /// The training threads (made for the first step's thread count).
+    crew: Option<Crew>,
 }
 
 struct KernelMember {
@@ -74,7 +77,8 @@ impl KernelMembers {
             path,
             members,
             workspaces: Vec::new(),
-            batch: Box::default(),
+            batches: Vec::new(),
+            crew: None,
         }
     }
 
@@ -98,22 +102,23 @@ impl KernelMembers {
             .collect()
     }
 
-    /// Runs `work(member index, member, workspace)` for every member, the members split over
-    /// `threads` threads in fixed chunks; the results in member order.
-    fn each<R: Send>(
-        &mut self,
-        threads: usize,
-        work: &(dyn Fn(usize, &mut KernelMember, &mut Workspace) -> R + Sync),
-    ) -> Vec<R> {
-        self.workspaces.resize_with(
-            threads.clamp(1, self.members.len().max(1)),
-            Workspace::default,
-        );
-        split_members(&mut self.members, &mut self.workspaces, work)
+    /// Makes the crew for `threads` threads (if the last one had another count), and a
+    /// workspace and a batch for each thread.
+    fn ready(&mut self, threads: usize) {
+        let threads = threads.max(1);
+        if self.crew.as_ref().map(Crew::threads) != Some(threads) {
+            self.crew = Some(Crew::new(threads));
+        }
+        self.workspaces.resize_with(threads, Workspace::default);
+        self.batches.resize_with(threads, Batch::default);
     }
 
-    /// One Adam step of every member, member `k` on `rows_of(k)`: member after member, each
-    /// in the phases of [`Batch`] over all the threads.
+    /// One Adam step of every member, member `k` on `rows_of(k)`. Whole members go to the
+    /// crew's threads, one each, `threads` at a time (nothing to wait for inside a member's
+    /// step, and each thread's batch stays in its own core's cache); the members left over
+    /// (fewer than the threads: 5 members on 2 threads leave one) each step in the phases of
+    /// [`Batch`] over all the threads. A member's step is the same bits however it is cut
+    /// (every value is computed by one piece, in one order), so the split changes no model.
     pub(super) fn step<'r>(
         &mut self,
         step: &MemberStep,
@@ -121,49 +126,35 @@ impl KernelMembers {
         threads: usize,
     ) -> Vec<MemberOutcome> {
         let path = self.path;
-        let threads = threads.max(1);
-        self.workspaces.resize_with(threads, Workspace::default);
-        let workspaces = &mut self.workspaces[..threads];
-        let batch = &mut self.batch;
-        let (lr, t) = (step.cfg.learning_rate, step.t);
-        let mut outcomes = Vec::with_capacity(self.members.len());
-        for (k, member) in self.members.iter_mut().enumerate() {
-            let net = &member.net;
-            prepare(step, net, rows_of(k), batch);
-            // The rows, in slices (of whole row groups of the kernel).
-            let cuts = bounds(batch.rows, threads, 6);
-            run_pieces(row_pieces(net, batch, &cuts), workspaces, &|piece, ws| {
-                rows_piece(path, step, piece, ws)
+        self.ready(threads);
+        let crew = self.crew.as_ref().expect("made by ready()");
+        let threads = crew.threads();
+        let count = self.members.len();
+        let whole = count - count % threads;
+        let (whole_members, rest) = self.members.split_at_mut(whole);
+        let single = Crew::new(1);
+        let mut contexts: Vec<_> = self
+            .workspaces
+            .iter_mut()
+            .zip(self.batches.iter_mut())
+            .collect();
+        // With more threads than members there are no whole members: all are cut below.
+        let mut outcomes =
+            crew.split_members(whole_members, &mut contexts, &|k, member, (ws, batch)| {
+                let ws = std::slice::from_mut(&mut **ws);
+                step_member(path, step, member, rows_of(k), batch, ws, &single)
             });
-            // The weights' gradients in slices of their rows, the biases' and bounds' sums.
-            run_pieces(
-                gradient_pieces(net, batch, threads),
+        for (j, member) in rest.iter_mut().enumerate() {
+            let (batch, workspaces) = (&mut self.batches[0], &mut self.workspaces[..]);
+            outcomes.push(step_member(
+                path,
+                step,
+                member,
+                rows_of(whole + j),
+                batch,
                 workspaces,
-                &|piece, ws| gradient_piece(path, piece, ws),
-            );
-            // Adam, layer by layer.
-            let grads = batch.grad_w.iter().zip(&batch.grad_b);
-            let pieces: Vec<_> = member
-                .net
-                .layers
-                .iter_mut()
-                .zip(member.moments.iter_mut())
-                .zip(grads)
-                .collect();
-            run_pieces(
-                pieces,
-                workspaces,
-                &|((layer, [m_w, v_w, m_b, v_b]), (grad_w, grad_b)), _| {
-                    let n = layer.inputs * layer.padded;
-                    let weights = &mut layer.weights.as_mut_slice()[..n];
-                    adam(path, weights, &grad_w.as_slice()[..n], m_w, v_w, lr, t);
-                    adam(path, layer.bias.as_mut_slice(), grad_b, m_b, v_b, lr, t);
-                },
-            );
-            outcomes.push(MemberOutcome {
-                bound_grads: batch.bound_grads.take(),
-                rows: batch.rows,
-            });
+                crew,
+            ));
         }
         outcomes
     }
@@ -180,7 +171,9 @@ impl KernelMembers {
         let s = max_lv.len();
         let rows = validation.rows;
         let inputs = validation.x.len() / rows.max(1);
-        let per_member = self.each(threads, &|_, member, ws| {
+        self.ready(threads);
+        let crew = self.crew.as_ref().expect("made by ready()");
+        let one = |_: usize, member: &mut KernelMember, ws: &mut Workspace| {
             let out = kernel::forward(
                 path,
                 &member.net,
@@ -201,12 +194,69 @@ impl KernelMembers {
             }
             let n = (rows * s).max(1) as f32;
             (mse / n, nll / n)
-        });
+        };
+        let per_member = crew.split_members(&mut self.members, &mut self.workspaces, &one);
         let b = per_member.len().max(1) as f32;
         let (mse, nll) = per_member
             .iter()
             .fold((0.0, 0.0), |(a, c), (m, n)| (a + m, c + n));
         (mse / b, nll / b)
+    }
+}
+
+/// One Adam step of `member` on `rows`, in the phases of [`Batch`], each phase's pieces taken
+/// by the crew's threads, at most one per workspace (one workspace: all on this thread).
+fn step_member(
+    path: KernelPath,
+    step: &MemberStep,
+    member: &mut KernelMember,
+    rows: &[usize],
+    batch: &mut Batch,
+    workspaces: &mut [Workspace],
+    crew: &Crew,
+) -> MemberOutcome {
+    let threads = workspaces.len().min(crew.threads());
+    let (lr, t) = (step.cfg.learning_rate, step.t);
+    let net = &member.net;
+    prepare(step, net, rows, batch);
+    // The rows, in slices (of whole row groups of the kernel).
+    let cuts = bounds(batch.rows, threads, 6);
+    run_pieces(
+        row_pieces(net, batch, &cuts),
+        workspaces,
+        crew,
+        &|piece, ws| rows_piece(path, step, piece, ws),
+    );
+    // The weights' gradients in slices of their rows, the biases' and bounds' sums.
+    run_pieces(
+        gradient_pieces(net, batch, threads),
+        workspaces,
+        crew,
+        &|piece, ws| gradient_piece(path, piece, ws),
+    );
+    // Adam, layer by layer.
+    let grads = batch.grad_w.iter().zip(&batch.grad_b);
+    let pieces: Vec<_> = member
+        .net
+        .layers
+        .iter_mut()
+        .zip(member.moments.iter_mut())
+        .zip(grads)
+        .collect();
+    run_pieces(
+        pieces,
+        workspaces,
+        crew,
+        &|((layer, [m_w, v_w, m_b, v_b]), (grad_w, grad_b)), _| {
+            let n = layer.inputs * layer.padded;
+            let weights = &mut layer.weights.as_mut_slice()[..n];
+            adam(path, weights, &grad_w.as_slice()[..n], m_w, v_w, lr, t);
+            adam(path, layer.bias.as_mut_slice(), grad_b, m_b, v_b, lr, t);
+        },
+    );
+    MemberOutcome {
+        bound_grads: batch.bound_grads.take(),
+        rows: batch.rows,
     }
 }
 
@@ -235,12 +285,17 @@ fn gradients_in_slices(
     let mut ws = vec![Workspace::default()];
     prepare(step, &net, rows, &mut batch);
     let cuts = bounds(batch.rows, slices, 6);
-    run_pieces(row_pieces(&net, &mut batch, &cuts), &mut ws, &|p, ws| {
-        rows_piece(path, step, p, ws)
-    });
+    let crew = Crew::new(1);
+    run_pieces(
+        row_pieces(&net, &mut batch, &cuts),
+        &mut ws,
+        &crew,
+        &|p, ws| rows_piece(path, step, p, ws),
+    );
     run_pieces(
         gradient_pieces(&net, &mut batch, slices),
         &mut ws,
+        &crew,
         &|p, ws| gradient_piece(path, p, ws),
     );
     Gradients {
@@ -298,6 +353,7 @@ mod tests {
         fn step<'a>(&'a self, cfg: &'a TrainConfig) -> MemberStep<'a> {
             MemberStep {
                 data: &self.data,
+                normalized: None,
                 norms: [&self.norms[0], &self.norms[1], &self.norms[2]],
                 max_lv: &self.max_lv,
                 min_lv: &self.min_lv,

@@ -113,9 +113,47 @@ pub(super) fn rows_to_vecs(
     }
 }
 
+/// Every row of a dataset through [`rows_to_vecs`] once, so that a batch copies its rows
+/// instead of normalizing them again at every step (the same values: each row's are its own).
+pub(super) struct NormalizedRows {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    inputs: usize,
+    outputs: usize,
+}
+
+impl NormalizedRows {
+    pub(super) fn new(data: &Dataset, norms: [&Normalizer; 3]) -> NormalizedRows {
+        let all: Vec<usize> = (0..data.len()).collect();
+        let (mut x, mut y) = (Vec::new(), Vec::new());
+        rows_to_vecs(data, &all, norms, &mut x, &mut y);
+        let n = data.len().max(1);
+        NormalizedRows {
+            inputs: x.len() / n,
+            outputs: y.len() / n,
+            x,
+            y,
+        }
+    }
+
+    /// [`rows_to_vecs`] of `rows`, copied.
+    pub(super) fn gather(&self, rows: &[usize], x: &mut Vec<f32>, y: &mut Vec<f32>) {
+        let (i, o) = (self.inputs, self.outputs);
+        x.clear();
+        y.clear();
+        for &r in rows {
+            x.extend_from_slice(&self.x[r * i..(r + 1) * i]);
+            y.extend_from_slice(&self.y[r * o..(r + 1) * o]);
+        }
+    }
+}
+
 /// What one member's gradient step reads (shared by the training threads).
 pub(super) struct MemberStep<'a> {
     pub(super) data: &'a Dataset,
+    /// `data`'s rows normalized once (the kernel trainer's batches copy theirs), or none
+    /// (normalized batch by batch).
+    pub(super) normalized: Option<&'a NormalizedRows>,
     /// State, action and delta normalizers.
     pub(super) norms: [&'a Normalizer; 3],
     pub(super) max_lv: &'a [f32],
@@ -188,6 +226,8 @@ enum Members {
         /// contend (members on 2 threads: 38.6k samples/s with one worker each, 27.8k with a
         /// shared pool).
         pools: Vec<rayon::ThreadPool>,
+        /// The threads the members step on, one per pool.
+        crew: pieces::Crew,
         /// The held-out rows as tensors, made at the first evaluation.
         validation_tensors: Option<(T2, T2)>,
     },
@@ -205,10 +245,14 @@ impl Members {
     ) -> Vec<MemberOutcome> {
         match self {
             Members::Dfdx {
-                dev, params, pools, ..
+                dev,
+                params,
+                pools,
+                crew,
+                ..
             } => {
                 let dev = &*dev;
-                split_members(params, pools, &|k, p, pool| {
+                crew.split_members(params, pools, &|k, p, pool| {
                     pool.install(|| step.run_dfdx(dev, p, rows_of(k)))
                 })
             }
@@ -252,37 +296,6 @@ impl Members {
             Members::Kernel(members) => members.to_members(),
         }
     }
-}
-
-/// Runs `work(k, member k, its thread's context)` for every member, the members split over
-/// one thread per context in fixed chunks (⌈members / contexts⌉ each); the results in member
-/// order. Nothing crosses members, so the split does not change a bit.
-pub(super) fn split_members<M: Send, C: Send, R: Send>(
-    members: &mut [M],
-    contexts: &mut [C],
-    work: &(dyn Fn(usize, &mut M, &mut C) -> R + Sync),
-) -> Vec<R> {
-    let chunk = members.len().div_ceil(contexts.len().max(1)).max(1);
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = members
-            .chunks_mut(chunk)
-            .zip(contexts.iter_mut())
-            .enumerate()
-            .map(|(c, (group, context))| {
-                scope.spawn(move || {
-                    group
-                        .iter_mut()
-                        .enumerate()
-                        .map(|(j, m)| work(c * chunk + j, m, context))
-                        .collect::<Vec<R>>()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().expect("a training thread panicked"))
-            .collect()
-    })
 }
 
 /// The held-out rows, normalized: `rows × inputs` and `rows × state_dim`.
@@ -359,6 +372,7 @@ pub fn train(
             Members::Dfdx {
                 dev,
                 params,
+                crew: pieces::Crew::new(pools.len()),
                 pools,
                 validation_tensors: None,
             }
@@ -373,6 +387,8 @@ pub fn train(
             Members::Kernel(KernelMembers::new(path, initial))
         }
     };
+    let normalized =
+        matches!(members, Members::Kernel(_)).then(|| NormalizedRows::new(data, norms));
     let mut max_lv = vec![0.5f32; s];
     let mut min_lv = vec![-10.0f32; s];
     let (mut lv_m, mut lv_v) = (vec![vec![0.0f32; s]; 2], vec![vec![0.0f32; s]; 2]);
@@ -413,6 +429,7 @@ pub fn train(
             // thread count.
             let step = MemberStep {
                 data,
+                normalized: normalized.as_ref(),
                 norms,
                 max_lv: &max_lv,
                 min_lv: &min_lv,

@@ -79,9 +79,9 @@ pub(super) fn bounded(raw: f32, hi: f32, lo: f32) -> (f32, f32, f32) {
     (lo + softplus(b), sigmoid(a), sigmoid(b))
 }
 
-/// `to[c · to_stride + r] = from[r · from_stride + c]` for `rows × cols`, in 16 × 16 blocks
-/// (both sides then touch few cache lines at a time).
-#[inline(always)]
+/// `to[c · to_stride + r] = from[r · from_stride + c]` for `rows × cols`: 8 × 8 blocks in
+/// AVX2 registers where the CPU has it (a copy: the same values on every path), the edges
+/// and other CPUs one value at a time in 16 × 16 blocks.
 fn transpose(
     from: &[f32],
     from_stride: usize,
@@ -90,27 +90,166 @@ fn transpose(
     to: &mut [f32],
     to_stride: usize,
 ) {
-    const B: usize = 16;
-    for r0 in (0..rows).step_by(B) {
-        for c0 in (0..cols).step_by(B) {
-            for r in r0..(r0 + B).min(rows) {
-                for c in c0..(c0 + B).min(cols) {
-                    to[c * to_stride + r] = from[r * from_stride + c];
+    assert!(rows == 0 || cols == 0 || (rows - 1) * from_stride + cols <= from.len());
+    assert!(rows == 0 || cols == 0 || (cols - 1) * to_stride + rows <= to.len());
+    let (mut rows8, mut cols8) = (0, 0);
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        (rows8, cols8) = (rows - rows % 8, cols - cols % 8);
+        for r0 in (0..rows8).step_by(8) {
+            for c0 in (0..cols8).step_by(8) {
+                // SAFETY: AVX2 is detected; the block's rows r0..r0 + 8 and columns c0..c0 + 8
+                // are inside both slices (asserted above).
+                unsafe {
+                    transpose8_avx2(
+                        from.as_ptr().add(r0 * from_stride + c0),
+                        from_stride,
+                        to.as_mut_ptr().add(c0 * to_stride + r0),
+                        to_stride,
+                    )
                 }
             }
         }
     }
+    // What the blocks left: the columns past `cols8` of their rows, then the rows past `rows8`.
+    let scalar =
+        |r_range: std::ops::Range<usize>, c_range: std::ops::Range<usize>, to: &mut [f32]| {
+            const B: usize = 16;
+            for r0 in r_range.clone().step_by(B) {
+                for c0 in c_range.clone().step_by(B) {
+                    for r in r0..(r0 + B).min(r_range.end) {
+                        for c in c0..(c0 + B).min(c_range.end) {
+                            to[c * to_stride + r] = from[r * from_stride + c];
+                        }
+                    }
+                }
+            }
+        };
+    scalar(0..rows8, cols8..cols, to);
+    scalar(rows8..rows, 0..cols, to);
 }
 
-/// Runs `work` on every piece, the pieces taken in turn by `workspaces.len()` threads (this
-/// one among them), each thread with its own workspace. What a piece computes must not depend
-/// on which thread runs it or when.
+/// One 8 × 8 block of [`transpose`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn transpose8_avx2(from: *const f32, from_stride: usize, to: *mut f32, to_stride: usize) {
+    use std::arch::x86_64::*;
+    let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(from.add(i * from_stride)));
+    let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+    let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+    let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+    let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+    let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+    let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+    let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+    let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+    let s0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+    let s1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+    let s2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+    let s3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+    let s4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+    let s5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+    let s6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+    let s7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+    let out = [
+        _mm256_permute2f128_ps::<0x20>(s0, s4),
+        _mm256_permute2f128_ps::<0x20>(s1, s5),
+        _mm256_permute2f128_ps::<0x20>(s2, s6),
+        _mm256_permute2f128_ps::<0x20>(s3, s7),
+        _mm256_permute2f128_ps::<0x31>(s0, s4),
+        _mm256_permute2f128_ps::<0x31>(s1, s5),
+        _mm256_permute2f128_ps::<0x31>(s2, s6),
+        _mm256_permute2f128_ps::<0x31>(s3, s7),
+    ];
+    for (i, v) in out.iter().enumerate() {
+        _mm256_storeu_ps(to.add(i * to_stride), *v);
+    }
+}
+
+/// The training threads of one `train`: a pool made once (not threads spawned for every
+/// phase of every member: a thread spawned while this one computes was often not running yet
+/// when the phase's last piece was taken, so one thread did the whole phase).
+pub(super) struct Crew {
+    threads: usize,
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl Crew {
+    /// A crew of `threads` threads (one: no pool, everything on the calling thread).
+    pub(super) fn new(threads: usize) -> Crew {
+        let threads = threads.max(1);
+        let pool = (threads > 1).then(|| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("skyhaul-train-{i}"))
+                .build()
+                .expect("training threads")
+        });
+        Crew { threads, pool }
+    }
+
+    /// Threads in the crew.
+    pub(super) fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// `job(i)` on every thread `i` of the crew at once; the results in thread order.
+    pub(super) fn broadcast<R: Send>(&self, job: impl Fn(usize) -> R + Sync) -> Vec<R> {
+        match &self.pool {
+            None => vec![job(0)],
+            Some(pool) => pool.broadcast(|ctx| job(ctx.index())),
+        }
+    }
+
+    /// Runs `work(k, item k, its chunk's context)` for every item, the items cut into
+    /// fixed chunks of ⌈items / contexts⌉, one chunk per context and crew thread; the results in
+    /// item order. Nothing crosses items, so the cut does not change a bit.
+    pub(super) fn split_members<M: Send, C: Send, R: Send>(
+        &self,
+        items: &mut [M],
+        contexts: &mut [C],
+        work: &(dyn Fn(usize, &mut M, &mut C) -> R + Sync),
+    ) -> Vec<R> {
+        let chunk = items.len().div_ceil(contexts.len().max(1)).max(1);
+        let slots: Vec<_> = items
+            .chunks_mut(chunk)
+            .zip(contexts.iter_mut())
+            .map(std::sync::Mutex::new)
+            .collect();
+        let run = |i: usize| -> Vec<R> {
+            let Some(slot) = slots.get(i) else {
+                return Vec::new();
+            };
+            let mut slot = slot.lock().expect("one thread per chunk");
+            let (items, context) = &mut *slot;
+            let context = &mut **context;
+            items
+                .iter_mut()
+                .enumerate()
+                .map(|(j, item)| work(i * chunk + j, item, context))
+                .collect()
+        };
+        if slots.len() <= 1 {
+            return run(0);
+        }
+        assert!(slots.len() <= self.threads, "a crew thread per chunk");
+        self.broadcast(run).into_iter().flatten().collect()
+    }
+}
+
+/// Runs `work` on every piece, the pieces taken in turn by the crew's threads (at most one per
+/// workspace), each thread with its own workspace. What a piece computes must not depend on
+/// which thread runs it or when.
 pub(super) fn run_pieces<P: Send>(
     pieces: Vec<P>,
     workspaces: &mut [Workspace],
+    crew: &Crew,
     work: &(dyn Fn(P, &mut Workspace) + Sync),
 ) {
-    let threads = workspaces.len().clamp(1, pieces.len().max(1));
+    let threads = crew
+        .threads()
+        .min(workspaces.len())
+        .clamp(1, pieces.len().max(1));
     if threads == 1 {
         let ws = &mut workspaces[0];
         for piece in pieces {
@@ -125,20 +264,16 @@ pub(super) fn run_pieces<P: Send>(
             .expect("no piece panics while holding the queue")
             .next()
     };
-    std::thread::scope(|scope| {
-        let (first, others) = workspaces[..threads]
-            .split_first_mut()
-            .expect("a workspace");
-        for ws in others {
-            let take = &take;
-            scope.spawn(move || {
-                while let Some(piece) = take() {
-                    work(piece, ws);
-                }
-            });
-        }
-        while let Some(piece) = take() {
-            work(piece, first);
+    let slots: Vec<std::sync::Mutex<&mut Workspace>> = workspaces[..threads]
+        .iter_mut()
+        .map(std::sync::Mutex::new)
+        .collect();
+    crew.broadcast(|i| {
+        if let Some(slot) = slots.get(i) {
+            let mut ws = slot.lock().expect("one thread per workspace");
+            while let Some(piece) = take() {
+                work(piece, &mut ws);
+            }
         }
     });
 }
@@ -227,7 +362,10 @@ pub(super) fn prepare(step: &MemberStep, net: &PackedMember, rows: &[usize], bat
     let n = rows.len();
     batch.rows = n;
     batch.bound_grads = (step.cfg.loss == Loss::Nll).then(|| [Vec::new(), Vec::new()]);
-    rows_to_vecs(step.data, rows, step.norms, &mut batch.x, &mut batch.y);
+    match step.normalized {
+        Some(all) => all.gather(rows, &mut batch.x, &mut batch.y),
+        None => rows_to_vecs(step.data, rows, step.norms, &mut batch.x, &mut batch.y),
+    }
     let layers = net.layers.len();
     batch.z.resize_with(layers, Aligned::default);
     batch.dz.resize_with(layers, Aligned::default);
@@ -647,6 +785,42 @@ pub(super) fn gradient_piece(path: KernelPath, piece: GradientPiece, ws: &mut Wo
                 }
                 for g in g_lo.iter_mut() {
                     *g -= 0.01;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The blocked transpose (8 × 8 in AVX2 registers, the edges one by one) against the
+    /// definition, on sizes that end inside a block both ways and strides wider than the rows.
+    #[test]
+    fn the_transpose_moves_every_value_to_its_place() {
+        for (rows, cols) in [
+            (0, 5),
+            (1, 1),
+            (7, 9),
+            (8, 8),
+            (16, 24),
+            (57, 200),
+            (200, 90),
+            (13, 3),
+        ] {
+            let (from_stride, to_stride) = (cols + 3, rows + 5);
+            let from: Vec<f32> = (0..rows * from_stride).map(|i| i as f32 + 0.5).collect();
+            let mut to = vec![-1.0f32; cols * to_stride];
+            transpose(&from, from_stride, rows, cols, &mut to, to_stride);
+            for c in 0..cols {
+                for r in 0..to_stride {
+                    let want = if r < rows {
+                        from[r * from_stride + c]
+                    } else {
+                        -1.0
+                    };
+                    assert_eq!(to[c * to_stride + r], want, "{rows} × {cols}: ({r}, {c})");
                 }
             }
         }
