@@ -755,20 +755,16 @@ fn the_lean_limit_rises_by_the_payloads_lean_while_it_holds() {
     moving.payload.as_mut().unwrap().velocity_m_s = Vec3::new(1.0, 0.0, 0.0);
     mpc.plan(&moving, at_goal);
     assert_eq!(shift(&mpc), 0.0, "moving: nothing learned");
-    mpc.plan(&state, at_goal);
-    let want = (0.5 * sin_lean).asin().to_degrees();
-    assert!(
-        (shift(&mpc) - want).abs() < 1e-3,
-        "{} vs {want}",
-        shift(&mpc)
-    );
-    mpc.plan(&state, at_goal);
-    let want = (0.75 * sin_lean).asin().to_degrees();
-    assert!(
-        (shift(&mpc) - want).abs() < 1e-3,
-        "{} vs {want}",
-        shift(&mpc)
-    );
+    // After k holding plans the average is (1 − 0.5^k) of the lean's sine.
+    for average in [0.5, 0.75] {
+        mpc.plan(&state, at_goal);
+        let want = (average * sin_lean).asin().to_degrees();
+        assert!(
+            (shift(&mpc) - want).abs() < 1e-3,
+            "{} vs {want}",
+            shift(&mpc)
+        );
+    }
     mpc.reset();
     assert_eq!(shift(&mpc), 0.0, "a new episode starts level");
     // Plans: the same bits as without while nothing is learned, others once the limit rose.
