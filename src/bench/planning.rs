@@ -67,8 +67,10 @@ pub struct PlanningBenchResult {
     /// Kernel forward speed-up over dfdx.
     pub fused_speedup: f64,
     /// Training samples per second (B = 5, batch 256, Gaussian NLL + Adam), each member's row
-    /// counted once, on the kernel trainer (the default).
+    /// counted once, on the kernel trainer (the default): the median of three runs.
     pub training_samples_per_s: f64,
+    /// Each of the three runs.
+    pub training_runs_samples_per_s: Vec<f64>,
     /// The kernel trainer's arithmetic rate, GFLOP/s (the backward counted as twice the forward).
     pub training_gflops: f64,
     /// The same training on dfdx (`--trainer dfdx`, the reference), samples per second.
@@ -258,8 +260,11 @@ pub fn bench_planning(
     }
     let dfdx_forward_gflops = flops / t.elapsed().as_secs_f64() / 1e9;
 
+    // Two minutes of PID flight (≈ 2,160 training rows: 8 batches of 256 an epoch), three
+    // epochs, three times: the median. One 30 s flight's ten steps (before 2026-12-23) took
+    // 0.15 s and read 62–90k samples/s for the same binary minutes apart on a shared machine.
     let mut small = s.clone();
-    small.episode.duration_s = 30.0;
+    small.episode.duration_s = 120.0;
     let mut builder = crate::pets::dataset::DatasetBuilder::new(&small);
     let mut controller =
         crate::control::modal::ModalController::new(&small, crate::control::Mode::Pid);
@@ -274,13 +279,20 @@ pub fn bench_planning(
     let cfg = TrainConfig {
         hidden_layers: 4,
         hidden_units: 200,
-        // Five passes, so that the figure is not one epoch's start-up.
-        epochs: 5,
+        epochs: 3,
         threads,
         ..TrainConfig::default()
     };
-    let (_, report) = train(&data, &small, &cfg, &mut |_| {})?;
+    let mut training_runs = Vec::new();
+    for _ in 0..3 {
+        let (_, report) = train(&data, &small, &cfg, &mut |_| {})?;
+        training_runs.push(report.samples_per_s);
+    }
+    let mut sorted = training_runs.clone();
+    sorted.sort_by(f64::total_cmp);
+    let training_samples_per_s = sorted[sorted.len() / 2];
     let dfdx_cfg = TrainConfig {
+        epochs: 1,
         trainer: crate::pets::model::Trainer::Dfdx,
         ..cfg.clone()
     };
@@ -301,8 +313,9 @@ pub fn bench_planning(
         forward_gflops,
         dfdx_forward_gflops,
         fused_speedup: forward_gflops / dfdx_forward_gflops,
-        training_samples_per_s: report.samples_per_s,
-        training_gflops: report.samples_per_s * 3.0 * flops_per_row / 1e9,
+        training_samples_per_s,
+        training_runs_samples_per_s: training_runs,
+        training_gflops: training_samples_per_s * 3.0 * flops_per_row / 1e9,
         training_samples_per_s_dfdx: dfdx_report.samples_per_s,
         bf16,
     })
