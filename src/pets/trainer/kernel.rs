@@ -14,13 +14,12 @@
 //! it to float rounding (tested), and the shipped models were made with it.
 
 use super::pieces::{
-    adam, bounded, bounds, gradient_piece, gradient_pieces, prepare, row_pieces, rows_piece,
-    run_pieces, Batch, Crew, Workspace,
+    adam, bounds, gradient_piece, gradient_pieces, prepare, row_pieces, rows_piece, run_pieces,
+    validation_terms, Batch, Crew, Workspace,
 };
 #[cfg(test)]
 use super::Gradients;
 use super::{MemberOutcome, MemberStep, Validation};
-use crate::nn::fastmath;
 use crate::nn::kernel::{self, KernelPath, PackedMember};
 use crate::nn::mlp::{Layer, Member};
 
@@ -183,14 +182,12 @@ impl KernelMembers {
                 &mut ws.forward,
             );
             let stride = member.net.output_stride();
+            let y = &validation.y[..rows * s];
+            validation_terms(path, out, stride, y, max_lv, min_lv, &mut ws.terms);
             let (mut mse, mut nll) = (0.0f32, 0.0f32);
-            for r in 0..rows {
-                for j in 0..s {
-                    let d = out[r * stride + j] - validation.y[r * s + j];
-                    let (lv, _, _) = bounded(out[r * stride + s + j], max_lv[j], min_lv[j]);
-                    mse += d * d;
-                    nll += 0.5 * (d * d * fastmath::exp(-lv) + lv + std::f32::consts::TAU.ln());
-                }
+            for (q, t) in ws.terms[0].iter().zip(&ws.terms[1]) {
+                mse += q;
+                nll += t;
             }
             let n = (rows * s).max(1) as f32;
             (mse / n, nll / n)

@@ -50,6 +50,8 @@ pub(super) struct Workspace {
     /// Zeros, the starting sums of the backward products (at least a layer's padded width).
     pub(super) zeros: Vec<f32>,
     pub(super) forward: kernel::Buffers,
+    /// A validation's squared errors and NLL terms, value by value (`validation_terms`).
+    pub(super) terms: [Vec<f32>; 2],
 }
 
 /// At least `len` values (the contents are not kept when it grows).
@@ -340,6 +342,50 @@ on_path_width! {
     /// Adam on the vector width of the kernel's path.
     fn adam(values: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32], lr: f32, t: i32)
         => adam_body
+}
+
+on_path_width! {
+    /// [`validation_terms_body`] on the kernel's vector width.
+    fn validation_terms(out: &[f32], stride: usize, y: &[f32], max_lv: &[f32], min_lv: &[f32],
+        terms: &mut [Vec<f32>; 2]) => validation_terms_body
+}
+
+/// Each value's squared error and Gaussian NLL term of a member's predictions `out` (rows of
+/// `stride`: means, then raw log-variances) against `y`: `terms[0]` and `terms[1]`, row after
+/// row. Value by value across a row, so that the bounds' exps and lns vectorize; the caller
+/// sums them in that order (the sums' bits are those of one loop doing both).
+#[inline(always)]
+fn validation_terms_body(
+    _path: KernelPath,
+    out: &[f32],
+    stride: usize,
+    y: &[f32],
+    max_lv: &[f32],
+    min_lv: &[f32],
+    terms: &mut [Vec<f32>; 2],
+) {
+    let s = max_lv.len();
+    let rows = y.len() / s.max(1);
+    let [sq, nll] = terms;
+    for v in [&mut *sq, &mut *nll] {
+        v.clear();
+        v.resize(rows * s, 0.0);
+    }
+    let ln_tau = std::f32::consts::TAU.ln();
+    for r in 0..rows {
+        let (mean, raw) = out[r * stride..r * stride + 2 * s].split_at(s);
+        let values = mean.iter().zip(raw).zip(&y[r * s..(r + 1) * s]);
+        let bounds = max_lv.iter().zip(min_lv);
+        let outs = sq[r * s..(r + 1) * s]
+            .iter_mut()
+            .zip(&mut nll[r * s..(r + 1) * s]);
+        for (((q, t), ((m, raw), y)), (hi, lo)) in outs.zip(values).zip(bounds) {
+            let d = m - y;
+            let (lv, _, _) = bounded(*raw, *hi, *lo);
+            *q = d * d;
+            *t = 0.5 * (d * d * fastmath::exp(-lv) + lv + ln_tau);
+        }
+    }
 }
 
 #[inline(always)]
@@ -794,6 +840,42 @@ pub(super) fn gradient_piece(path: KernelPath, piece: GradientPiece, ws: &mut Wo
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The validation's terms, summed in order, are the bits of the one loop that computed
+    /// and summed them value by value (before the terms were vectorized), on every path this
+    /// CPU runs, with outputs beyond both bounds.
+    #[test]
+    fn the_validation_terms_sum_to_the_bits_of_the_plain_loop() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let (rows, s, stride) = (37, 45, 96);
+        let out: Vec<f32> = (0..rows * stride)
+            .map(|_| rng.random_range(-12.0..12.0))
+            .collect();
+        let y: Vec<f32> = (0..rows * s).map(|_| rng.random_range(-3.0..3.0)).collect();
+        let max_lv: Vec<f32> = (0..s).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let min_lv: Vec<f32> = (0..s).map(|_| rng.random_range(-9.0..-5.0)).collect();
+        let (mut mse, mut nll) = (0.0f32, 0.0f32);
+        for r in 0..rows {
+            for j in 0..s {
+                let d = out[r * stride + j] - y[r * s + j];
+                let (lv, _, _) = bounded(out[r * stride + s + j], max_lv[j], min_lv[j]);
+                mse += d * d;
+                nll += 0.5 * (d * d * fastmath::exp(-lv) + lv + std::f32::consts::TAU.ln());
+            }
+        }
+        for path in KernelPath::ALL.into_iter().filter(|p| p.supported()) {
+            let mut terms = [Vec::new(), Vec::new()];
+            validation_terms(path, &out, stride, &y, &max_lv, &min_lv, &mut terms);
+            let (mut m, mut n) = (0.0f32, 0.0f32);
+            for (q, t) in terms[0].iter().zip(&terms[1]) {
+                m += q;
+                n += t;
+            }
+            assert_eq!(m.to_bits(), mse.to_bits(), "{}: {m} vs {mse}", path.name());
+            assert_eq!(n.to_bits(), nll.to_bits(), "{}: {n} vs {nll}", path.name());
+        }
+    }
 
     /// The blocked transpose (8 × 8 in AVX2 registers, the edges one by one) against the
     /// definition, on sizes that end inside a block both ways and strides wider than the rows.
