@@ -462,4 +462,42 @@ mod tests {
             }
         }
     }
+
+    /// The validation's terms, summed in order, are the bits of the one loop that computed
+    /// and summed them value by value (before the terms were vectorized), on every path this
+    /// CPU runs, with outputs beyond both bounds.
+    #[test]
+    fn the_validation_terms_sum_to_the_bits_of_the_plain_loop() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let (rows, s, stride) = (37, 45, 96);
+        let out: Vec<f32> = (0..rows * stride)
+            .map(|_| rng.random_range(-12.0..12.0))
+            .collect();
+        let y: Vec<f32> = (0..rows * s).map(|_| rng.random_range(-3.0..3.0)).collect();
+        let max_lv: Vec<f32> = (0..s).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let min_lv: Vec<f32> = (0..s).map(|_| rng.random_range(-9.0..-5.0)).collect();
+        let (mut mse, mut nll) = (0.0f32, 0.0f32);
+        for r in 0..rows {
+            for j in 0..s {
+                let d = out[r * stride + j] - y[r * s + j];
+                let (lv, _, _) =
+                    super::super::pieces::bounded(out[r * stride + s + j], max_lv[j], min_lv[j]);
+                mse += d * d;
+                nll +=
+                    0.5 * (d * d * crate::nn::fastmath::exp(-lv) + lv + std::f32::consts::TAU.ln());
+            }
+        }
+        for path in KernelPath::ALL.into_iter().filter(|p| p.supported()) {
+            let mut terms = [Vec::new(), Vec::new()];
+            validation_terms(path, &out, stride, &y, &max_lv, &min_lv, &mut terms);
+            let (mut m, mut n) = (0.0f32, 0.0f32);
+            for (q, t) in terms[0].iter().zip(&terms[1]) {
+                m += q;
+                n += t;
+            }
+            assert_eq!(m.to_bits(), mse.to_bits(), "{}: {m} vs {mse}", path.name());
+            assert_eq!(n.to_bits(), nll.to_bits(), "{}: {n} vs {nll}", path.name());
+        }
+    }
 }
