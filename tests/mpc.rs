@@ -337,7 +337,10 @@ fn the_single_drone_models_are_shipped() {
 }
 
 /// `--oracle` plans with the simulator as the model (the check that separates planner and reward
-/// from learning): it flies, and its recording says it cannot be re-planned without a model.
+/// from learning): it flies, its recording attaches the planner's settings, and `--replan`
+/// re-makes its plans bit for bit from them and the recorded scenario (before 2026-12-24 it
+/// said the model was not attached). Planned on 2 threads, with the observer, whose residuals
+/// come from the simulator's own prediction.
 #[test]
 fn the_oracle_plans_with_the_simulator() {
     let dir = tempfile::tempdir().unwrap();
@@ -355,6 +358,10 @@ fn the_oracle_plans_with_the_simulator() {
         "6",
         "--horizon",
         "3",
+        "--disturbance-gain",
+        "0.1",
+        "--threads",
+        "2",
         "--duration",
         "1",
         "--json",
@@ -368,9 +375,9 @@ fn the_oracle_plans_with_the_simulator() {
     let verify = run(&["replay", file, "--verify"]);
     assert!(verify.status.success(), "{}", text(&verify));
     let replan = run(&["replay", file, "--replan"]);
-    assert!(!replan.status.success());
+    assert!(replan.status.success(), "{}", text(&replan));
     assert!(
-        text(&replan).contains("model is not attached"),
+        text(&replan).contains("20 steps replayed bit for bit (physics and controllers)"),
         "{}",
         text(&replan)
     );

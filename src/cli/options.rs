@@ -285,7 +285,7 @@ impl PlannerArgs {
 pub type PlannerWithAttachment = (Box<dyn Controller>, Option<Vec<u8>>);
 
 /// The MPC of `--controller mpc` and what a recording attaches so that replay can rebuild it
-/// (nothing for `--oracle`, which plans with the simulator). `live_speed`: paced flight at that
+/// (for `--oracle`, which plans with the simulator, the planner's settings alone). `live_speed`: paced flight at that
 /// many times real time, whose plans keep to the live deadline (see `PlannerConfig::deadline_s`).
 pub fn mpc_planner(
     args: &PlannerArgs,
@@ -296,8 +296,9 @@ pub fn mpc_planner(
     let mut cfg = args.config(scenario, seed);
     cfg.deadline_s = live_speed.map(|f| cfg.live_deadline_s(scenario.world.control_dt_s, f));
     if args.oracle {
+        let bytes = crate::pets::planner::ModelAttachment::simulator(&cfg).to_bytes();
         let mpc = crate::pets::planner::MpcController::with_simulator(scenario, cfg)?;
-        return Ok((Box::new(mpc), None));
+        return Ok((Box::new(mpc), Some(bytes)));
     }
     let (model, _) = load_model(args.model.as_ref(), scenario)?;
     let bytes = crate::pets::planner::ModelAttachment::new(&model, &cfg).to_bytes();

@@ -95,8 +95,11 @@ pub fn session_controller(
     {
         let a = crate::pets::planner::ModelAttachment::from_bytes(&attachment.data)
             .map_err(|e| format!("model attachment `{}`: {e}", attachment.name))?;
-        let mpc = crate::pets::planner::MpcController::new(scenario, a.model, a.planner)
-            .map_err(|e| e.to_string())?;
+        let mpc = match a.model {
+            Some(model) => crate::pets::planner::MpcController::new(scenario, model, a.planner),
+            None => crate::pets::planner::MpcController::with_simulator(scenario, a.planner),
+        }
+        .map_err(|e| e.to_string())?;
         planners.push((attachment.name.clone(), Box::new(mpc)));
     }
     let start = planners

@@ -10,8 +10,10 @@ use super::*;
 pub struct ModelAttachment {
     /// Planner settings.
     pub planner: PlannerConfig,
-    /// The learned model.
-    pub model: Ensemble,
+    /// The learned model; none where the plans were made with the simulator as the model
+    /// (`fly --oracle`: the recorded scenario is all `--replan` needs to re-make them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<Ensemble>,
     /// Where the plans were made (absent in recordings made before it was written).
     #[serde(default)]
     pub engine: Option<Engine>,
@@ -31,18 +33,31 @@ pub struct Engine {
 impl ModelAttachment {
     /// The attachment of an MPC flying `model` with `cfg` on this machine.
     pub fn new(model: &Ensemble, cfg: &PlannerConfig) -> ModelAttachment {
+        ModelAttachment {
+            model: Some(model.clone()),
+            ..Self::planned_with(cfg, None)
+        }
+    }
+
+    /// The attachment of an MPC planning with the simulator (`fly --oracle`) with `cfg`.
+    pub fn simulator(cfg: &PlannerConfig) -> ModelAttachment {
+        Self::planned_with(cfg, Some("simulator"))
+    }
+
+    /// No model; the engine's kernel `kernel`, or the network's path.
+    fn planned_with(cfg: &PlannerConfig, kernel: Option<&str>) -> ModelAttachment {
         let threads = if cfg.threads == 0 {
             default_threads()
         } else {
             cfg.threads
         };
-        let kernel = match cfg.precision {
+        let kernel = kernel.unwrap_or(match cfg.precision {
             Precision::F32 => KernelPath::from_env().unwrap_or(KernelPath::Scalar).name(),
             Precision::Bf16 => "amx_bf16",
-        };
+        });
         ModelAttachment {
             planner: cfg.clone(),
-            model: model.clone(),
+            model: None,
             engine: Some(Engine {
                 kernel: kernel.to_string(),
                 threads,

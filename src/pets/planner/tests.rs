@@ -13,9 +13,17 @@ fn the_model_attachment_reads_back_bit_for_bit() {
             .map(|x| x.to_bits())
             .collect()
     };
-    assert_eq!(bits(&back.model), bits(&model));
+    assert_eq!(bits(back.model.as_ref().unwrap()), bits(&model));
     assert_eq!(back.planner, a.planner);
     assert!(back.engine.is_some());
+    // The simulator's: no model written (the scenario is the model), the settings the same.
+    let oracle = ModelAttachment::simulator(&PlannerConfig::default());
+    let bytes = oracle.to_bytes();
+    assert!(!String::from_utf8_lossy(&bytes).contains("\"model\""));
+    let back = ModelAttachment::from_bytes(&bytes).unwrap();
+    assert!(back.model.is_none());
+    assert_eq!(back.planner, oracle.planner);
+    assert_eq!(back.engine.unwrap().kernel, "simulator");
 }
 use super::*;
 
