@@ -285,8 +285,9 @@ impl PlannerArgs {
 pub type PlannerWithAttachment = (Box<dyn Controller>, Option<Vec<u8>>);
 
 /// The MPC of `--controller mpc` and what a recording attaches so that replay can rebuild it
-/// (for `--oracle`, which plans with the simulator, the planner's settings alone). `live_speed`: paced flight at that
-/// many times real time, whose plans keep to the live deadline (see `PlannerConfig::deadline_s`).
+/// (for `--oracle`, which plans with the simulator, the planner's settings alone).
+/// `live_speed`: paced flight at that many times real time, whose plans keep to the live
+/// deadline (see `PlannerConfig::deadline_s`).
 pub fn mpc_planner(
     args: &PlannerArgs,
     scenario: &Scenario,

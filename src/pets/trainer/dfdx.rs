@@ -1,9 +1,9 @@
 //! dfdx's training of a member (`--trainer dfdx`, the reference the kernel trainer is tested
 //! against; the shipped models were made with it), and dfdx's forward for checking the kernels.
 
-use super::{adam_step, rows_to_vecs, Gradients, MemberOutcome, MemberStep};
+use super::{adam_step, Gradients, MemberOutcome, MemberStep, NormalizedRows};
 use crate::nn::mlp::{Layer, Member};
-use crate::pets::dataset::{Dataset, Normalizer};
+use crate::pets::dataset::Dataset;
 use crate::pets::model::{Ensemble, Loss};
 use ::dfdx::prelude::*;
 
@@ -136,16 +136,16 @@ pub(super) fn batch_loss(
     }
 }
 
-/// [`rows_to_vecs`] as dfdx tensors.
+/// The normalized `rows` as dfdx tensors.
 pub(super) fn rows_to_tensors(
     dev: &Cpu,
     data: &Dataset,
+    normalized: &NormalizedRows,
     rows: &[usize],
-    norms: [&Normalizer; 3],
 ) -> (T2, T2) {
     let (s, a) = (data.header.state_dim, data.header.action_dim);
     let (mut x, mut y) = (Vec::new(), Vec::new());
-    rows_to_vecs(data, rows, norms, &mut x, &mut y);
+    normalized.gather(rows, &mut x, &mut y);
     (
         dev.tensor_from_vec(x, (rows.len(), s + a)),
         dev.tensor_from_vec(y, (rows.len(), s)),
@@ -226,7 +226,7 @@ impl MemberStep<'_> {
     /// The loss's gradients for member `p` on `rows`, by dfdx's autograd.
     pub(super) fn dfdx_gradients(&self, dev: &Cpu, p: &MemberParams, rows: &[usize]) -> Gradients {
         let (cfg, s) = (self.cfg, self.data.header.state_dim);
-        let (x, y) = rows_to_tensors(dev, self.data, rows, self.norms);
+        let (x, y) = rows_to_tensors(dev, self.data, self.normalized, rows);
         let lvt = |v: &[f32]| -> T1 { dev.tensor_from_vec(v.to_vec(), (s,)) };
         let (hi, lo) = (lvt(self.max_lv), lvt(self.min_lv));
         let (mean, lv) = forward_traced(p, &x, &hi, &lo, s);

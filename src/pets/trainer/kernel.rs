@@ -4,8 +4,9 @@
 //! autograd. Every product — `z = b + x·W`, `∂W = xᵀ·∂z`, `∂x = ∂z·Wᵀ` — goes through
 //! [`kernel::gemm`](crate::nn::kernel::gemm), one fused multiply-add chain per output in a fixed
 //! order, so a model is the same bits on the scalar, AVX2 and AVX-512 paths and for any thread
-//! count (a member's step is cut into pieces for all the threads — slices of its rows, slices
-//! of its weights' gradients — each value computed by one piece in one order, see [`Batch`](super::pieces::Batch);
+//! count (whole members step side by side, one per thread; a member left over is cut into
+//! pieces for all the threads — slices of its rows, slices of its weights' gradients — each
+//! value computed by one piece in one order, see [`Batch`](super::pieces::Batch);
 //! nothing is summed across members but the log-variance bounds' gradients, in member order,
 //! by the caller). The element-wise maths uses
 //! `fastmath`'s exp and ln (plain IEEE operations), not the platform's libm.
@@ -183,12 +184,8 @@ impl KernelMembers {
             );
             let stride = member.net.output_stride();
             let y = &validation.y[..rows * s];
-            validation_terms(path, out, stride, y, max_lv, min_lv, &mut ws.terms);
-            let (mut mse, mut nll) = (0.0f32, 0.0f32);
-            for (q, t) in ws.terms[0].iter().zip(&ws.terms[1]) {
-                mse += q;
-                nll += t;
-            }
+            let bounds = [max_lv, min_lv];
+            let (mse, nll) = validation_sums(path, out, stride, y, bounds, &mut ws.terms);
             let n = (rows * s).max(1) as f32;
             (mse / n, nll / n)
         };
@@ -199,6 +196,26 @@ impl KernelMembers {
             .fold((0.0, 0.0), |(a, c), (m, n)| (a + m, c + n));
         (mse / b, nll / b)
     }
+}
+
+/// The sums of a validation's squared errors and Gaussian NLL terms
+/// ([`validation_terms`], on the kernel's vector width), value after value in row order:
+/// the bits of one loop computing and summing them.
+fn validation_sums(
+    path: KernelPath,
+    out: &[f32],
+    stride: usize,
+    y: &[f32],
+    bounds: [&[f32]; 2],
+    terms: &mut [Vec<f32>; 2],
+) -> (f32, f32) {
+    validation_terms(path, out, stride, y, bounds[0], bounds[1], terms);
+    let (mut mse, mut nll) = (0.0f32, 0.0f32);
+    for (q, t) in terms[0].iter().zip(&terms[1]) {
+        mse += q;
+        nll += t;
+    }
+    (mse, nll)
 }
 
 /// One Adam step of `member` on `rows`, in the phases of [`Batch`], each phase's pieces taken
@@ -215,7 +232,7 @@ fn step_member(
     let threads = workspaces.len().min(crew.threads());
     let (lr, t) = (step.cfg.learning_rate, step.t);
     let net = &member.net;
-    prepare(step, net, rows, batch);
+    prepare(path, step, net, rows, batch);
     // The rows, in slices (of whole row groups of the kernel).
     let cuts = bounds(batch.rows, threads, 6);
     run_pieces(
@@ -280,7 +297,7 @@ fn gradients_in_slices(
     let net = PackedMember::pack(member);
     let mut batch = Batch::default();
     let mut ws = vec![Workspace::default()];
-    prepare(step, &net, rows, &mut batch);
+    prepare(path, step, &net, rows, &mut batch);
     let cuts = bounds(batch.rows, slices, 6);
     let crew = Crew::new(1);
     run_pieces(
@@ -314,7 +331,7 @@ fn gradients_in_slices(
 
 #[cfg(test)]
 mod tests {
-    use super::super::{gradients_both_ways, initial_weights, MemberStep};
+    use super::super::{gradients_both_ways, initial_weights, MemberStep, NormalizedRows};
     use super::*;
     use crate::control::{modal::ModalController, Mode};
     use crate::pets::dataset::{Dataset, DatasetBuilder, Normalizer};
@@ -338,7 +355,7 @@ mod tests {
     /// limits bend, and 37 of the rows (slices of 6-row groups then end inside a group).
     struct Fixture {
         data: Dataset,
-        norms: [Normalizer; 3],
+        normalized: NormalizedRows,
         member: Member,
         max_lv: Vec<f32>,
         min_lv: Vec<f32>,
@@ -350,8 +367,7 @@ mod tests {
         fn step<'a>(&'a self, cfg: &'a TrainConfig) -> MemberStep<'a> {
             MemberStep {
                 data: &self.data,
-                normalized: None,
-                norms: [&self.norms[0], &self.norms[1], &self.norms[2]],
+                normalized: &self.normalized,
                 max_lv: &self.max_lv,
                 min_lv: &self.min_lv,
                 cfg,
@@ -391,8 +407,8 @@ mod tests {
         let min_lv: Vec<f32> = (0..sd).map(|j| -0.8 - 0.1 * (j % 5) as f32).collect();
         let rows: Vec<usize> = (0..data.len()).step_by(3).take(37).collect();
         Fixture {
+            normalized: NormalizedRows::new(&data, [&norms[0], &norms[1], &norms[2]]),
             data,
-            norms,
             member,
             max_lv,
             min_lv,
@@ -490,12 +506,8 @@ mod tests {
         }
         for path in KernelPath::ALL.into_iter().filter(|p| p.supported()) {
             let mut terms = [Vec::new(), Vec::new()];
-            validation_terms(path, &out, stride, &y, &max_lv, &min_lv, &mut terms);
-            let (mut m, mut n) = (0.0f32, 0.0f32);
-            for (q, t) in terms[0].iter().zip(&terms[1]) {
-                m += q;
-                n += t;
-            }
+            let bounds = [&max_lv[..], &min_lv[..]];
+            let (m, n) = validation_sums(path, &out, stride, &y, bounds, &mut terms);
             assert_eq!(m.to_bits(), mse.to_bits(), "{}: {m} vs {mse}", path.name());
             assert_eq!(n.to_bits(), nll.to_bits(), "{}: {n} vs {nll}", path.name());
         }

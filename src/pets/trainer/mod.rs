@@ -113,8 +113,9 @@ pub(super) fn rows_to_vecs(
     }
 }
 
-/// Every row of a dataset through [`rows_to_vecs`] once, so that a batch copies its rows
-/// instead of normalizing them again at every step (the same values: each row's are its own).
+/// Every row of a dataset through [`rows_to_vecs`] once, so that a batch (either trainer's)
+/// copies its rows instead of normalizing them again at every step (the same values: each
+/// row's are its own).
 pub(super) struct NormalizedRows {
     x: Vec<f32>,
     y: Vec<f32>,
@@ -151,11 +152,9 @@ impl NormalizedRows {
 /// What one member's gradient step reads (shared by the training threads).
 pub(super) struct MemberStep<'a> {
     pub(super) data: &'a Dataset,
-    /// `data`'s rows normalized once (the kernel trainer's batches copy theirs), or none
-    /// (normalized batch by batch).
-    pub(super) normalized: Option<&'a NormalizedRows>,
-    /// State, action and delta normalizers.
-    pub(super) norms: [&'a Normalizer; 3],
+    /// `data`'s rows normalized (by the state, action and delta normalizers), which the
+    /// batches copy theirs from.
+    pub(super) normalized: &'a NormalizedRows,
     pub(super) max_lv: &'a [f32],
     pub(super) min_lv: &'a [f32],
     pub(super) cfg: &'a TrainConfig,
@@ -387,8 +386,7 @@ pub fn train(
             Members::Kernel(KernelMembers::new(path, initial))
         }
     };
-    let normalized =
-        matches!(members, Members::Kernel(_)).then(|| NormalizedRows::new(data, norms));
+    let normalized = NormalizedRows::new(data, norms);
     let mut max_lv = vec![0.5f32; s];
     let mut min_lv = vec![-10.0f32; s];
     let (mut lv_m, mut lv_v) = (vec![vec![0.0f32; s]; 2], vec![vec![0.0f32; s]; 2]);
@@ -429,8 +427,7 @@ pub fn train(
             // thread count.
             let step = MemberStep {
                 data,
-                normalized: normalized.as_ref(),
-                norms,
+                normalized: &normalized,
                 max_lv: &max_lv,
                 min_lv: &min_lv,
                 cfg,

@@ -1,8 +1,9 @@
 //! The pieces of the kernel trainer's step ([`super::kernel::KernelMembers::step`]): a member's
-//! batch and what its rows and its weights' gradients are cut into, so that every thread works
-//! on every member, each value computed by one piece in one order.
+//! batch and what its rows and its weights' gradients are cut into, so that a member left over
+//! when whole members go to the threads is stepped by all of them, each value computed by one
+//! piece in one order; the crew of threads that runs them.
 
-use super::{adam_step, rows_to_vecs, MemberStep};
+use super::{adam_step, MemberStep};
 use crate::nn::fastmath;
 use crate::nn::kernel::{self, Aligned, Gemm, KernelPath, PackedMember};
 use crate::pets::model::Loss;
@@ -14,9 +15,8 @@ use crate::pets::model::Loss;
 /// slices of their rows; Adam, layer by layer. Every value is computed by one
 /// piece alone, in the same order whatever the slices and the threads (a row's forward and
 /// backward depend on that row only; a weight's gradient is one chain over all the batch's
-/// rows), so the bits are those of one member on one thread, and five members keep two cores
-/// busy where whole members on threads left one idle a sixth of the time (and any thread count
-/// is used, not at most one per member).
+/// rows), so the bits are those of one member on one thread. A whole member on one thread runs
+/// the same phases with one piece each.
 #[derive(Default)]
 pub(super) struct Batch {
     /// Rows in the batch.
@@ -82,9 +82,10 @@ pub(super) fn bounded(raw: f32, hi: f32, lo: f32) -> (f32, f32, f32) {
 }
 
 /// `to[c · to_stride + r] = from[r · from_stride + c]` for `rows × cols`: 8 × 8 blocks in
-/// AVX2 registers where the CPU has it (a copy: the same values on every path), the edges
-/// and other CPUs one value at a time in 16 × 16 blocks.
+/// AVX2 registers on the AVX2 and AVX-512 paths (a copy: the same values on every path), the
+/// edges and the scalar path one value at a time in 16 × 16 blocks.
 fn transpose(
+    path: KernelPath,
     from: &[f32],
     from_stride: usize,
     rows: usize,
@@ -96,11 +97,11 @@ fn transpose(
     assert!(rows == 0 || cols == 0 || (cols - 1) * to_stride + rows <= to.len());
     let (mut rows8, mut cols8) = (0, 0);
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if matches!(path, KernelPath::Avx2 | KernelPath::Avx512) {
         (rows8, cols8) = (rows - rows % 8, cols - cols % 8);
         for r0 in (0..rows8).step_by(8) {
             for c0 in (0..cols8).step_by(8) {
-                // SAFETY: AVX2 is detected; the block's rows r0..r0 + 8 and columns c0..c0 + 8
+                // SAFETY: the path is one this CPU runs (both have AVX2); the block's rows r0..r0 + 8 and columns c0..c0 + 8
                 // are inside both slices (asserted above).
                 unsafe {
                     transpose8_avx2(
@@ -352,8 +353,7 @@ on_path_width! {
 
 /// Each value's squared error and Gaussian NLL term of a member's predictions `out` (rows of
 /// `stride`: means, then raw log-variances) against `y`: `terms[0]` and `terms[1]`, row after
-/// row. Value by value across a row, so that the bounds' exps and lns vectorize; the caller
-/// sums them in that order (the sums' bits are those of one loop doing both).
+/// row. Value by value across a row, so that the bounds' exps and lns vectorize.
 #[inline(always)]
 fn validation_terms_body(
     _path: KernelPath,
@@ -403,15 +403,18 @@ fn adam_body(
 
 /// The batch of `rows`: normalized inputs and targets, every buffer sized, each layer above
 /// the first transposed for the backward products.
-pub(super) fn prepare(step: &MemberStep, net: &PackedMember, rows: &[usize], batch: &mut Batch) {
+pub(super) fn prepare(
+    path: KernelPath,
+    step: &MemberStep,
+    net: &PackedMember,
+    rows: &[usize],
+    batch: &mut Batch,
+) {
     let s = step.data.header.state_dim;
     let n = rows.len();
     batch.rows = n;
     batch.bound_grads = (step.cfg.loss == Loss::Nll).then(|| [Vec::new(), Vec::new()]);
-    match step.normalized {
-        Some(all) => all.gather(rows, &mut batch.x, &mut batch.y),
-        None => rows_to_vecs(step.data, rows, step.norms, &mut batch.x, &mut batch.y),
-    }
+    step.normalized.gather(rows, &mut batch.x, &mut batch.y);
     let layers = net.layers.len();
     batch.z.resize_with(layers, Aligned::default);
     batch.dz.resize_with(layers, Aligned::default);
@@ -433,6 +436,7 @@ pub(super) fn prepare(step: &MemberStep, net: &PackedMember, rows: &[usize], bat
             room(&mut batch.weights_t[k], l.outputs * below);
             let wt = batch.weights_t[k].as_mut_slice();
             transpose(
+                path,
                 l.weights.as_slice(),
                 l.padded,
                 l.inputs,
@@ -842,7 +846,8 @@ mod tests {
     use super::*;
 
     /// The blocked transpose (8 × 8 in AVX2 registers, the edges one by one) against the
-    /// definition, on sizes that end inside a block both ways and strides wider than the rows.
+    /// definition on every path this CPU runs, on sizes that end inside a block both ways and
+    /// strides wider than the rows.
     #[test]
     fn the_transpose_moves_every_value_to_its_place() {
         for (rows, cols) in [
@@ -857,16 +862,19 @@ mod tests {
         ] {
             let (from_stride, to_stride) = (cols + 3, rows + 5);
             let from: Vec<f32> = (0..rows * from_stride).map(|i| i as f32 + 0.5).collect();
-            let mut to = vec![-1.0f32; cols * to_stride];
-            transpose(&from, from_stride, rows, cols, &mut to, to_stride);
-            for c in 0..cols {
-                for r in 0..to_stride {
-                    let want = if r < rows {
-                        from[r * from_stride + c]
-                    } else {
-                        -1.0
-                    };
-                    assert_eq!(to[c * to_stride + r], want, "{rows} × {cols}: ({r}, {c})");
+            for path in KernelPath::ALL.into_iter().filter(|p| p.supported()) {
+                let mut to = vec![-1.0f32; cols * to_stride];
+                transpose(path, &from, from_stride, rows, cols, &mut to, to_stride);
+                for c in 0..cols {
+                    for r in 0..to_stride {
+                        let want = if r < rows {
+                            from[r * from_stride + c]
+                        } else {
+                            -1.0
+                        };
+                        let at = format!("{}: {rows} × {cols}: ({r}, {c})", path.name());
+                        assert_eq!(to[c * to_stride + r], want, "{at}");
+                    }
                 }
             }
         }
