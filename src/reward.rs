@@ -261,6 +261,22 @@ mod tests {
         model.reward(&state, &sticks, goal)
     }
 
+    /// The default weights with the transport terms (the swing planner's) off: the terms
+    /// these tests look at alone.
+    fn plain() -> RewardConfig {
+        RewardConfig {
+            precision_weight: 1.0,
+            precision_radius_m: 1.0,
+            pendulum_weight: 0.0,
+            pendulum_rate_weight: 0.0,
+            pendulum_excess_weight: 0.0,
+            pendulum_limit_deg: 90.0,
+            approach_weight: 0.0,
+            terminal_weight: 0.0,
+            ..RewardConfig::default()
+        }
+    }
+
     fn navigation(distance: f32, precision: f32) -> RewardConfig {
         RewardConfig {
             kind: RewardKind::Navigation,
@@ -270,7 +286,7 @@ mod tests {
             precision_weight: precision,
             precision_radius_m: 1.0,
             position_scale_m: 10.0,
-            ..RewardConfig::default()
+            ..plain()
         }
     }
 
@@ -310,7 +326,7 @@ mod tests {
         let limited = RewardConfig {
             pendulum_excess_weight: 100.0,
             pendulum_limit_deg: 10.0,
-            ..RewardConfig::default()
+            ..plain()
         };
         let below = 2.0 * 9f32.to_radians().tan();
         assert_eq!(cost(below, &limited), 0.0);
@@ -324,7 +340,7 @@ mod tests {
         // The plain angle term, for comparison: θ² everywhere.
         let plain = RewardConfig {
             pendulum_weight: 1.0,
-            ..RewardConfig::default()
+            ..plain()
         };
         let want = 20f32.to_radians().powi(2);
         assert!((cost(above, &plain) - want).abs() < 1e-3 * want);
@@ -336,7 +352,7 @@ mod tests {
             reward: RewardConfig {
                 pendulum_excess_weight: 100.0,
                 pendulum_limit_deg: 10.0,
-                ..RewardConfig::default()
+                ..plain()
             },
             ..Scenario::default()
         };

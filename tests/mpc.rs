@@ -68,18 +68,32 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
     let dir = tempfile::tempdir().unwrap();
     let p = |f: &str| dir.path().join(f).to_str().unwrap().to_string();
     tiny_model(&p("d.safetensors"), &p("m.safetensors"));
-    // The default plans corrections of the PID law (whose integrators and reference replay
-    // must rebuild); the third flight also scores against a moving reference with integral
-    // action, the fourth plans the leader's stick itself, the fifth is the swing planner with
-    // the disturbance observer (whose estimate replay must rebuild step by step).
-    let cases: [(&str, &[&str]); 5] = [
-        ("cem", &["--residual-tilt", "0.3"]),
-        ("random", &[]),
-        ("cem", &["--reference-speed", "1.0", "--payload-ki", "0.3"]),
-        ("cem", &["--residual-tilt", "0"]),
+    // The residual preset plans corrections of the PID law (whose integrators and reference
+    // replay must rebuild); the third flight also scores against a moving reference with
+    // integral action, the fourth plans the leader's stick itself, the fifth is the swing
+    // planner spelled out in flags over the residual preset, the sixth the default (the swing
+    // preset, with the disturbance observer whose estimate replay must rebuild step by step and
+    // the lean limit), the last the thesis's random shooting on the stick.
+    let cases: [(&str, &[&str]); 7] = [
+        ("cem", &["--planner", "residual", "--residual-tilt", "0.3"]),
+        ("random", &["--planner", "residual"]),
+        (
+            "cem",
+            &[
+                "--planner",
+                "residual",
+                "--reference-speed",
+                "1.0",
+                "--payload-ki",
+                "0.3",
+            ],
+        ),
+        ("cem", &["--planner", "residual", "--residual-tilt", "0"]),
         (
             "icem",
             &[
+                "--planner",
+                "residual",
                 "--plan-reference",
                 "0.5",
                 "--reference-speed",
@@ -92,6 +106,8 @@ fn mpc_flight_records_its_model_and_replans_bit_for_bit() {
                 "0.1",
             ],
         ),
+        ("icem", &["--near-goal-horizon", "3"]),
+        ("random", &["--planner", "thesis"]),
     ];
     for (k, (optimizer, flags)) in cases.into_iter().enumerate() {
         let file = p(&format!("mpc-{k}.mcap"));

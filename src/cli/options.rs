@@ -35,7 +35,8 @@ impl SplitArgs {
 /// The dashboard's recording splits every simulated hour unless told otherwise.
 pub const DASHBOARD_SPLIT_S: f64 = 3600.0;
 
-/// Planner options of `--controller mpc`.
+/// Planner options of `--controller mpc`: the model, and the planner's fields (`--planner` and
+/// the rest, each laid over the scenario's `[planner]` section, itself laid over its preset).
 #[derive(Debug, Clone, clap::Args)]
 pub struct PlannerArgs {
     /// The learned model (default: the scenario's shipped model: built in, `models/` beside the
@@ -46,31 +47,6 @@ pub struct PlannerArgs {
     /// planner and the reward that leaves learning out (slow: one world per rollout).
     #[arg(long, conflicts_with = "model")]
     pub oracle: bool,
-    /// Optimizer.
-    #[arg(long, value_enum, default_value_t = DEFAULT_PLANNER.optimizer)]
-    pub optimizer: crate::pets::planner::Optimizer,
-    /// Horizon H, control steps.
-    #[arg(long, default_value_t = DEFAULT_PLANNER.horizon)]
-    pub horizon: usize,
-    /// Sequences N (random shooting) or population (CEM).
-    #[arg(long, default_value_t = DEFAULT_PLANNER.sequences)]
-    pub sequences: usize,
-    /// Particles P.
-    #[arg(long, default_value_t = DEFAULT_PLANNER.particles)]
-    pub particles: usize,
-    /// Trajectory sampling.
-    #[arg(long, value_enum, default_value_t = DEFAULT_PLANNER.propagation)]
-    pub propagation: crate::pets::planner::Propagation,
-    /// CEM elites.
-    #[arg(id = "cem_elites", long = "cem-elites", default_value_t = DEFAULT_PLANNER.elites)]
-    pub elites: usize,
-    /// CEM iterations.
-    #[arg(id = "cem_iterations", long = "cem-iterations", default_value_t = DEFAULT_PLANNER.iterations)]
-    pub iterations: usize,
-    /// CEM smoothing α: each iteration's new mean and spread are α × the old plus (1 − α) ×
-    /// the elites'.
-    #[arg(id = "cem_alpha", long = "cem-alpha", default_value_t = DEFAULT_PLANNER.alpha)]
-    pub alpha: f32,
     /// Threads the planner's rollouts are split over (default: every core). The plans are the
     /// same bits for any count.
     #[arg(long)]
@@ -79,204 +55,27 @@ pub struct PlannerArgs {
     /// CEM stops refining when one more iteration would end past it.
     #[arg(long, default_value_t = crate::pets::planner::DEFAULT_LIVE_SHARE)]
     pub live_share: f32,
-    /// Score plans against a reference that moves from the payload toward the goal at this
-    /// speed, m/s, as the PID leader follows one (default: the scenario's
-    /// `pid.reference_speed_m_s`); 0 scores against the goal itself.
-    #[arg(long)]
-    pub reference_speed: Option<f32>,
-    /// The reference's acceleration limit, m/s² (default: the scenario's
-    /// `pid.reference_accel_m_s2`).
-    #[arg(long)]
-    pub reference_accel: Option<f32>,
-    /// Integral action on the payload's error near the goal, 1/s, like the PID team's (clipped
-    /// at the scenario's `pid.payload_correction_limit_m`); default none (measured: 0.15 took
-    /// the mean final error from 0.213 to 0.195 m, 0.4 made the team unstable).
-    #[arg(long)]
-    pub payload_ki: Option<f32>,
-    /// The network's arithmetic in the rollouts: f32 (the same bits on every x86-64 CPU) or
-    /// bf16 on AMX (faster; needs a CPU with AMX to make or re-make the plans).
-    #[arg(long, value_enum, default_value_t = DEFAULT_PLANNER.precision)]
-    pub precision: crate::pets::planner::Precision,
-    /// Plan corrections on top of the PID team's leader law (its integrators held, its
-    /// reference continued), starting with this spread of roll and pitch, stick units
-    /// (default: the library's, 0.01); 0 plans the leader's stick itself.
-    #[arg(long)]
-    pub residual_tilt: Option<f32>,
-    /// The starting spread of the throttle correction (default: the library's, 0.01).
-    #[arg(long)]
-    pub residual_throttle: Option<f32>,
-    /// CEM/iCEM: draw the perturbations every this many control steps and interpolate between
-    /// (1: every step).
-    #[arg(long, default_value_t = DEFAULT_PLANNER.knot_steps)]
-    pub knot_steps: usize,
-    /// iCEM: exponent β of the noise's spectrum along the horizon (0 white, 2 smooth).
-    #[arg(long, default_value_t = DEFAULT_PLANNER.icem.noise_beta)]
-    pub icem_beta: f32,
-    /// iCEM: share of an iteration's elites kept into the next.
-    #[arg(long, default_value_t = DEFAULT_PLANNER.icem.keep_elites)]
-    pub icem_keep: f32,
-    /// iCEM: share of the last plan's elites shifted into the next plan.
-    #[arg(long, default_value_t = DEFAULT_PLANNER.icem.shift_elites)]
-    pub icem_shift: f32,
-    /// iCEM: the population shrinks by this factor per iteration.
-    #[arg(long, default_value_t = DEFAULT_PLANNER.icem.population_decay)]
-    pub icem_decay: f32,
-    /// With corrections: put the PID team's own closed loop (no correction) into every
-    /// population, so the plan is never worse than the PID under the model.
-    #[arg(long, num_args = 0..=1, default_missing_value = "true", default_value_t = DEFAULT_PLANNER.inject_base)]
-    pub inject_pid: bool,
-    /// Score a sequence by its particles' mean return less this many standard deviations of
-    /// them (0: the mean).
-    #[arg(long, default_value_t = DEFAULT_PLANNER.risk)]
-    pub risk: f32,
-    /// With corrections: their cost per unit of squared stick, summed over the horizon.
-    #[arg(long, default_value_t = DEFAULT_PLANNER.correction_weight)]
-    pub correction_weight: f32,
-    /// With a planned reference: the cost per (m/s²)² of its accelerations' squared distance
-    /// from the PID's own reference profile, summed over the horizon.
-    #[arg(long, default_value_t = DEFAULT_PLANNER.reference_weight)]
-    pub reference_weight: f32,
-    /// Rollouts without the model's predicted spread: each particle follows its member's mean
-    /// prediction (the particles differ only in their members).
-    #[arg(long)]
-    pub mean_rollouts: bool,
-    /// Common random numbers: every sequence of a plan meets the same draws per particle.
-    #[arg(long)]
-    pub common_noise: bool,
-    /// Plan the leader's reference (its acceleration, within this spread of m/s² to start
-    /// with) instead of its stick; the PID team's law tracks it (0: off, the default).
-    #[arg(long, default_value_t = 0.0)]
-    pub plan_reference: f32,
-    /// With `--plan-reference`: the vertical spread, m/s² (default: half the horizontal).
-    #[arg(long)]
-    pub plan_reference_vertical: Option<f32>,
-    /// With `--plan-reference`: planned accelerations are clipped to ± this, m/s².
-    #[arg(long, default_value_t = 2.0)]
-    pub plan_reference_max_accel: f32,
-    /// With `--plan-reference`: the planned reference's top speed, m/s.
-    #[arg(long, default_value_t = 3.0)]
-    pub plan_reference_max_speed: f32,
-    /// Offset-free MPC: estimate what the model misses (the gust of the moment) from each
-    /// step's prediction error, averaged with this weight per step, and add it to the imagined
-    /// velocities (0: off, the default; 0.05 averages about a second).
-    #[arg(long, default_value_t = 0.0)]
-    pub disturbance_gain: f32,
-    /// With `--disturbance-gain`: the estimate fades along the horizon with this time
-    /// constant, s (0: held constant).
-    #[arg(long, default_value_t = 2.0)]
-    pub disturbance_hold_s: f32,
-    /// Within `--near-goal-radius` of the goal, roll out only this many steps of the horizon
-    /// (0: off, the default; the whole horizon always).
-    #[arg(long, default_value_t = 0)]
-    pub near_goal_horizon: usize,
-    /// With `--near-goal-horizon`: the carried point's distance from the goal within which it
-    /// applies, m.
-    #[arg(long, default_value_t = 1.0)]
-    pub near_goal_radius: f32,
-    /// Raise the soft pendulum limit by the payload's static lean in the wind, averaged with
-    /// this weight per step while it holds near the goal (0: off, the default).
-    #[arg(long, default_value_t = 0.0)]
-    pub lean_limit: f32,
-    /// Planner version: 3 (the plans of recordings made before version 4), 4 (the plans of
-    /// recordings made before version 5), 5 (the default: the f32 network's SiLU with a
-    /// shorter exp and fused multiply-adds; the shipped models were learned with it).
-    #[arg(long, default_value_t = DEFAULT_PLANNER.version)]
-    pub planner_version: u32,
+    /// The planner's settings: a preset and the fields that differ from it (as the scenario's
+    /// `[planner]` section writes them, `--set planner.FIELD=VALUE`).
+    #[command(flatten)]
+    pub settings: crate::scenario::PlannerSection,
 }
 
-/// The library's planner defaults, which the flags' defaults are.
-static DEFAULT_PLANNER: std::sync::LazyLock<PlannerConfig> =
-    std::sync::LazyLock::new(PlannerConfig::default);
-
 impl Default for PlannerArgs {
-    /// The flags' defaults (the library's [`PlannerConfig`] defaults).
+    /// The flags' defaults (no planner field given: the scenario's planner).
     fn default() -> Self {
         flag_defaults()
     }
 }
 
 impl PlannerArgs {
-    /// The planner configuration for `scenario`: the library's default for it
-    /// ([`PlannerConfig::for_scenario`]) with the flags applied.
+    /// The planner configuration for `scenario`: its `[planner]` (a preset and its fields,
+    /// [`PlannerConfig::resolve`]) with the flags laid over it.
     pub fn config(&self, scenario: &Scenario, seed: u64) -> PlannerConfig {
-        let base = PlannerConfig::for_scenario(scenario, seed);
         PlannerConfig {
-            optimizer: self.optimizer,
-            horizon: self.horizon,
-            sequences: self.sequences,
-            particles: self.particles,
-            propagation: self.propagation,
-            elites: self.elites,
-            iterations: self.iterations,
-            alpha: self.alpha,
             threads: self.threads.unwrap_or(0),
             live_share: self.live_share,
-            reference: match (self.reference_speed, base.reference) {
-                (Some(v), _) if v <= 0.0 => None,
-                (speed, Some(r)) => Some(crate::pets::planner::ReferenceLimits {
-                    speed_m_s: speed.unwrap_or(r.speed_m_s),
-                    accel_m_s2: self.reference_accel.unwrap_or(r.accel_m_s2),
-                }),
-                (_, None) => None,
-            },
-            integral: match self.payload_ki.unwrap_or(0.0) {
-                ki if ki > 0.0 && scenario.pid.payload_correction_limit_m > 0.0 => {
-                    Some(crate::pets::planner::IntegralGain {
-                        ki,
-                        limit_m: scenario.pid.payload_correction_limit_m,
-                    })
-                }
-                _ => None,
-            },
-            precision: self.precision,
-            knot_steps: self.knot_steps,
-            icem: crate::pets::planner::IcemConfig {
-                noise_beta: self.icem_beta,
-                keep_elites: self.icem_keep,
-                shift_elites: self.icem_shift,
-                population_decay: self.icem_decay,
-            },
-            inject_base: self.inject_pid,
-            risk: self.risk,
-            correction_weight: self.correction_weight,
-            reference_weight: self.reference_weight,
-            sample_noise: !self.mean_rollouts,
-            common_noise: self.common_noise,
-            version: self.planner_version,
-            reference_plan: (self.plan_reference > 0.0).then(|| {
-                crate::pets::planner::ReferencePlan {
-                    spread_m_s2: self.plan_reference,
-                    vertical_spread_m_s2: self
-                        .plan_reference_vertical
-                        .unwrap_or(0.5 * self.plan_reference),
-                    max_accel_m_s2: self.plan_reference_max_accel,
-                    max_speed_m_s: self.plan_reference_max_speed,
-                }
-            }),
-            disturbance: (self.disturbance_gain > 0.0).then_some(
-                crate::pets::planner::DisturbanceObserver {
-                    gain: self.disturbance_gain,
-                    hold_s: self.disturbance_hold_s,
-                },
-            ),
-            near_goal: (self.near_goal_horizon > 0).then_some(
-                crate::pets::planner::NearGoalHorizon {
-                    radius_m: self.near_goal_radius,
-                    horizon: self.near_goal_horizon,
-                },
-            ),
-            lean_limit: (self.lean_limit > 0.0).then_some(crate::pets::planner::LeanLimit {
-                gain: self.lean_limit,
-            }),
-            residual: match self.residual_tilt {
-                _ if self.plan_reference > 0.0 => None,
-                Some(v) if v <= 0.0 => None,
-                tilt => base.residual.map(|r| crate::pets::planner::ResidualSpread {
-                    tilt: tilt.unwrap_or(r.tilt),
-                    throttle: self.residual_throttle.unwrap_or(r.throttle),
-                }),
-            },
-            ..base
+            ..PlannerConfig::resolve(scenario, &self.settings, seed)
         }
     }
 }

@@ -168,6 +168,8 @@ fn hash_scenario_text(s: &Scenario, skip: &dyn Fn(&str, &str) -> bool) -> u64 {
     // Failures and the response to them do not change the dynamics a model learns.
     canonical.faults.clear();
     canonical.failover = Scenario::default().failover;
+    // Nor does the planner that flies it.
+    canonical.planner = Default::default();
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     let mut section = "";
     for line in canonical.to_toml_string().split_inclusive('\n') {
@@ -616,14 +618,20 @@ mod tests {
         // The planner's costs are out of the hash: a model learned with them overridden
         // belongs to the scenario; the legacy hash still holds the older reward fields.
         let mut costs = scored.clone();
-        costs.reward.precision_weight = 3.0;
-        costs.reward.precision_radius_m = 0.3;
+        costs.reward.precision_weight = 4.0;
+        costs.reward.precision_radius_m = 0.5;
         assert_eq!(scenario_hash(&s), scenario_hash(&costs));
         assert_ne!(legacy_scenario_hash(&s), legacy_scenario_hash(&costs));
         assert!(!same_world(legacy_scenario_hash(&s), &costs));
         assert!(same_world(scenario_hash(&s), &costs));
         assert!(same_world(legacy_scenario_hash(&s), &s));
         assert!(!same_world(scenario_hash(&heavier), &s));
+        // Nor is the planner that flies the world.
+        let residual = s
+            .with_overrides(&["planner.preset=residual".into(), "planner.horizon=9".into()])
+            .unwrap();
+        assert_eq!(scenario_hash(&s), scenario_hash(&residual));
+        assert_eq!(legacy_scenario_hash(&s), legacy_scenario_hash(&residual));
     }
 
     #[test]

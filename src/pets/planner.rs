@@ -37,6 +37,7 @@ mod config;
 mod disturbance;
 mod hold;
 mod icem;
+mod presets;
 mod rollout;
 #[cfg(test)]
 mod tests;
@@ -45,6 +46,7 @@ use crate::nn::cpu::default_threads;
 pub use attachment::{Engine, ModelAttachment};
 pub use config::*;
 pub use icem::colored_noise;
+pub use presets::SWING_REFERENCE_PLAN;
 use rollout::{Rollouts, TileScratch, TILE_ROWS};
 
 /// What the planner imagines the future with.

@@ -6,10 +6,12 @@
 //! out-of-range value is an error that names the file, the field and the line.
 
 pub mod layout;
+mod planner;
 mod sections;
 mod text;
 mod validate;
 
+pub use planner::*;
 pub use sections::*;
 pub(crate) use text::{find_field_line, find_path_line, line_column};
 
@@ -111,6 +113,11 @@ pub struct Scenario {
     /// default, so that scenarios and their hashes from before it stay as they were.)
     #[serde(default, skip_serializing_if = "FailoverConfig::is_default")]
     pub failover: FailoverConfig,
+    /// The planner the MPC flies here (`[planner]`: a preset and the fields that differ from
+    /// it; left out: the swing planner). Left out of the stored text when empty, as recordings
+    /// made before it stored none.
+    #[serde(default, skip_serializing_if = "PlannerSection::is_empty")]
+    pub planner: PlannerSection,
 }
 
 /// The embedded default scenario, parsed once: the one source of every default.

@@ -29,6 +29,7 @@ impl Scenario {
             }
         };
 
+        self.planner.validate()?;
         if self.name.trim().is_empty() {
             return err("name", "must not be empty".into());
         }

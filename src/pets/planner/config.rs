@@ -7,29 +7,7 @@ use crate::scenario::Scenario;
 use rapier3d::glamx::Vec3;
 use serde::{Deserialize, Serialize};
 
-/// How sequences are searched.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum Optimizer {
-    /// N uniform random sequences, keep the best (the thesis).
-    Random,
-    /// Cross-entropy method: a Gaussian refined towards its elites (the PETS paper).
-    Cem,
-    /// Improved CEM (Pinneri et al. 2020): colored noise along the horizon, elites kept across
-    /// iterations and shifted into the next plan, a shrinking population, the mean tried in the
-    /// last iteration, and the best sequence seen flown (see [`IcemConfig`]).
-    Icem,
-}
-
-/// How particles move through the ensemble.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum Propagation {
-    /// A member drawn at random per particle and step.
-    Ts1,
-    /// A member fixed per particle for the whole horizon.
-    TsInf,
-}
+pub use crate::scenario::{Optimizer, PlannerPreset, PlannerSection, Precision, Propagation};
 
 /// Planner settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -288,18 +266,6 @@ pub struct IntegralGain {
     pub ki: f32,
     /// The correction is clipped to this length, m.
     pub limit_m: f32,
-}
-
-/// The arithmetic of the network in the rollouts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum Precision {
-    /// f32 on the fixed-order kernel: the same bits on every x86-64 path.
-    #[default]
-    F32,
-    /// bf16 weights and activations, f32 sums, on AMX (`pets::amx`): re-made bit for bit only
-    /// on a CPU with AMX.
-    Bf16,
 }
 
 /// Speed and acceleration limits of [`PlannerConfig::reference`].

@@ -530,7 +530,20 @@ fn the_observer_estimates_the_unpredicted_push_and_the_rollouts_feel_it() {
 /// its residuals from the simulator.
 #[test]
 fn observed_flights_are_the_same_bits_on_every_kernel_path() {
-    let s = Scenario::embedded_default();
+    // The reward as it was before the swing planner's terms (with them the injected PID wins
+    // all six calm and pushed plans alike, and the pushes cannot show).
+    let s = Scenario::embedded_default()
+        .with_overrides(&[
+            "reward.precision_weight=1.0".into(),
+            "reward.precision_radius_m=1.0".into(),
+            "reward.pendulum_weight=0.0".into(),
+            "reward.pendulum_rate_weight=0.0".into(),
+            "reward.pendulum_excess_weight=0.0".into(),
+            "reward.pendulum_limit_deg=90.0".into(),
+            "reward.approach_weight=0.0".into(),
+            "reward.terminal_weight=0.0".into(),
+        ])
+        .unwrap();
     let model = Ensemble::random(45, 12, 3, true, &[24], 3, 5);
     let cfg = PlannerConfig {
         disturbance: Some(DisturbanceObserver {
