@@ -178,41 +178,8 @@ pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
         data
     } else if let Some(path) = &args.plan {
         let plan = crate::pets::data_plan::DataPlan::from_file(path)?;
-        let mut all: Option<crate::pets::dataset::Dataset> = None;
-        for (n, segment) in plan.segments.iter().enumerate() {
-            // The command's overrides first, then the segment's, as one `--set` list.
-            let sets: Vec<String> = args
-                .scenario
-                .set
-                .iter()
-                .chain(&segment.set)
-                .cloned()
-                .collect();
-            let segment_args = ScenarioArgs {
-                scenario: args.scenario.scenario.clone(),
-                set: sets,
-            };
-            let s = load_scenario_with_duration(&segment_args, args.duration, "--duration")
-                .map_err(|e| anyhow::anyhow!("{}: segment {}: {e}", path.display(), n + 1))?;
-            let d = fly_pid_dataset(
-                &s,
-                args.controller,
-                &script,
-                plan.noise_of(segment),
-                segment.seed,
-                segment.episodes,
-            )?;
-            eprintln!(
-                "segment {} {}: seeds {}..{}, {} rows",
-                n + 1,
-                segment.label,
-                segment.seed,
-                segment.seed + segment.episodes,
-                d.len()
-            );
-            join_into(&mut all, d)?;
-        }
-        all.expect("a plan has at least one segment")
+        fly_plan(&plan, &scenario, args.controller, &script)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?
     } else {
         let base = args.seed.unwrap_or(scenario.seeds.base);
         fly_pid_dataset(
@@ -230,6 +197,37 @@ pub(super) fn collect_cmd(args: CollectArgs) -> anyhow::Result<ExitCode> {
         serde_json::json!({ "output": args.output, "rows": data.len(), "sim_time_s": data.header.sim_time_s, "state_dim": data.header.state_dim, "action_dim": data.header.action_dim })
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Flies a data plan over `scenario` (the command's overrides, then each segment's) with a
+/// progress bar, printing each segment's rows.
+pub(super) fn fly_plan(
+    plan: &crate::pets::data_plan::DataPlan,
+    scenario: &Scenario,
+    mode: Mode,
+    script: &InputScript,
+) -> anyhow::Result<crate::pets::dataset::Dataset> {
+    let b = bar(plan.steps(scenario), "collect");
+    let data = plan.fly(
+        scenario,
+        mode,
+        &|e, k| script.at(e, k),
+        &mut |n, segment, d| {
+            b.suspend(|| {
+                eprintln!(
+                    "segment {} {}: seeds {}..{}, {} rows",
+                    n + 1,
+                    segment.label,
+                    segment.seed,
+                    segment.seed + segment.episodes,
+                    d.len()
+                )
+            })
+        },
+        &mut || b.inc(1),
+    )?;
+    b.finish_and_clear();
+    Ok(data)
 }
 
 /// Flies `episodes` episodes from seed `base` of `scenario` with the PID team (or the scripted

@@ -17,18 +17,23 @@ pub struct LearnArgs {
     /// Initial data from a recording (a teleop session, say); repeatable.
     #[arg(long = "from-recording")]
     pub from_recording: Vec<PathBuf>,
-    /// Simulated seconds of initial PID data, on top of `--data`/`--from-recording`
-    /// (0: none).
-    #[arg(long, default_value_t = 120.0)]
-    pub initial_s: f64,
+    /// Initial data from a data plan (TOML, as `collect --plan` flies it). Given no data at
+    /// all, `learn` flies the swing planner's recipe for the scenario
+    /// (`DataPlan::recipe`: its PID, faster references, other winds, heavier payloads).
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// Simulated seconds of initial PID data (with `--action-noise`), on top of the data
+    /// given; given instead of the recipe when there is none (0: none).
+    #[arg(long)]
+    pub initial_s: Option<f64>,
     /// Exploration noise on the leader's stick while collecting the initial PID data.
     #[arg(long, default_value_t = 0.1)]
     pub action_noise: f32,
     /// Aggregation iterations K.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 1)]
     pub iterations: usize,
     /// Simulated seconds of MPC flight per iteration.
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 600.0)]
     pub iteration_s: f64,
     /// Length of each episode, s (default: the scenario's).
     #[arg(long)]
@@ -48,19 +53,42 @@ pub(super) fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
     use crate::pets::learn::{learn, LearnPlan, LearnProgress};
     let scenario = load_scenario_with_duration(&args.scenario, args.episode_s, "--episode-s")?;
     let per_episode = scenario.episode.duration_s as f64;
+    let initial_s = args.initial_s.unwrap_or(0.0);
     anyhow::ensure!(
-        args.initial_s >= 0.0 && args.initial_s.is_finite(),
-        "--initial-s: {} is not a duration",
-        args.initial_s
+        initial_s >= 0.0 && initial_s.is_finite(),
+        "--initial-s: {initial_s} is not a duration"
     );
-    let initial_data = initial_data(&args, &scenario)?;
+    // Wall time per phase, on stderr (stdout's iteration lines stay the same run to run).
+    let started = std::time::Instant::now();
+    let mut initial_data = initial_data(&args, &scenario)?;
+    let recipe = (initial_data.is_empty() && args.initial_s.is_none())
+        .then(|| crate::pets::data_plan::DataPlan::recipe(&scenario));
+    if let Some((label, plan)) = match (&args.plan, recipe) {
+        (Some(path), _) => Some((
+            format!("plan {}", path.display()),
+            crate::pets::data_plan::DataPlan::from_file(path)?,
+        )),
+        (None, Some(recipe)) => Some(("recipe".to_string(), recipe)),
+        (None, None) => None,
+    } {
+        let phase_started = std::time::Instant::now();
+        eprintln!("{label}: {}", plan.description);
+        let d = fly_plan(&plan, &scenario, Mode::Pid, &InputScript::default())?;
+        eprintln!(
+            "{label}: {} rows, {:.0} s of flight: {:.1} s",
+            d.len(),
+            d.header.sim_time_s,
+            phase_started.elapsed().as_secs_f64()
+        );
+        initial_data.push((label, d));
+    }
     let plan = LearnPlan {
         seed: args.seed,
         initial_data,
-        initial_episodes: if args.initial_s == 0.0 {
+        initial_episodes: if initial_s == 0.0 {
             0
         } else {
-            (args.initial_s / per_episode).floor().max(1.0) as u64
+            (initial_s / per_episode).floor().max(1.0) as u64
         },
         action_noise: args.action_noise,
         iterations: args.iterations,
@@ -71,8 +99,6 @@ pub(super) fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
             .config(args.seed, args.planner.threads.unwrap_or(0))?,
         planner: args.planner.config(&scenario, args.seed),
     };
-    // Wall time per phase, on stderr (stdout's iteration lines stay the same run to run).
-    let started = std::time::Instant::now();
     let mut phase_started = std::time::Instant::now();
     let mut progress_bar: Option<indicatif::ProgressBar> = None;
     let mut printed: anyhow::Result<()> = Ok(());

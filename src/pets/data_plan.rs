@@ -3,6 +3,10 @@
 //! model's data was made (`collect --plan assets/data/default_model.toml`), so the data is
 //! re-made by one command instead of a list of `collect`s and a join.
 
+use super::dataset::{Dataset, DatasetBuilder};
+use crate::control::modal::ModalController;
+use crate::control::{Explore, Mode, OperatorInput};
+use crate::scenario::Scenario;
 use serde::Deserialize;
 use std::path::Path;
 
@@ -137,6 +141,125 @@ impl DataPlan {
     pub fn noise_of(&self, s: &PlanSegment) -> f32 {
         s.action_noise.unwrap_or(self.action_noise)
     }
+
+    /// The data a swing-planner model of any team starts from (what `learn` flies when it is
+    /// given no data): `assets/data/default_model.toml`'s recipe, scaled to the scenario. The
+    /// team's own PID with noise 0.2 on the leader's stick (96 episodes), then four PID
+    /// references faster than its own (the swing planner plans the reference: the model must
+    /// have seen the team answer one), two other winds and two heavier payloads with masses and
+    /// cables randomized (24 episodes each). For `default.toml` it is that file's plan.
+    pub fn recipe(s: &Scenario) -> DataPlan {
+        // Reference speed and acceleration multiples of the scenario's own (default: 1 m/s,
+        // 0.4 m/s² → 1.5/1.2, 2.0/0.8, 2.5/1.5, 1.5/0.6), within what the swing planner plans.
+        const REFERENCES: [(f32, f32); 4] = [(1.5, 3.0), (2.0, 2.0), (2.5, 3.75), (1.5, 1.5)];
+        let plan_limits = super::planner::SWING_REFERENCE_PLAN;
+        // Two winds: the mean moved by these, m/s, with the gusts × this.
+        const WINDS: [([f32; 2], f32); 2] = [([1.5, -1.5], 1.5), ([-2.5, 1.5], 1.25)];
+        // Two payloads: × 13/9 and × 35/18 (default: 1.3 and 1.75 kg), to 10 g.
+        const PAYLOADS: [f32; 2] = [13.0 / 9.0, 35.0 / 18.0];
+        let round = |x: f32, step: f32| (x / step).round() * step;
+        let mut segments = vec![PlanSegment {
+            label: "the scenario's PID".into(),
+            seed: 1000,
+            episodes: 96,
+            set: Vec::new(),
+            action_noise: None,
+        }];
+        let (v0, a0) = (s.pid.reference_speed_m_s, s.pid.reference_accel_m_s2);
+        for (k, (fv, fa)) in REFERENCES.into_iter().enumerate() {
+            let v = round((fv * v0).min(plan_limits.max_speed_m_s), 0.1);
+            let a = round((fa * a0).min(plan_limits.max_accel_m_s2), 0.1);
+            segments.push(PlanSegment {
+                label: format!("reference {v} m/s, {a} m/s²"),
+                seed: 2000 + 100 * k as u64,
+                episodes: 24,
+                set: vec![
+                    format!("pid.reference_speed_m_s={v}"),
+                    format!("pid.reference_accel_m_s2={a}"),
+                ],
+                action_noise: None,
+            });
+        }
+        let w = &s.wind;
+        for (k, (shift, gusts)) in WINDS.into_iter().enumerate() {
+            let mean = [
+                round(w.mean_m_s[0] + shift[0], 0.1),
+                round(w.mean_m_s[1] + shift[1], 0.1),
+                w.mean_m_s[2],
+            ];
+            let std = round(w.gust_std_m_s * gusts, 0.1);
+            segments.push(PlanSegment {
+                label: format!("wind {mean:?} m/s, gusts {std}"),
+                seed: 2400 + 100 * k as u64,
+                episodes: 24,
+                set: vec![
+                    "wind.enabled=true".into(),
+                    format!("wind.mean_m_s=[{:?},{:?},{:?}]", mean[0], mean[1], mean[2]),
+                    format!("wind.gust_std_m_s={std}"),
+                ],
+                action_noise: None,
+            });
+        }
+        if s.payload.enabled {
+            for (k, factor) in PAYLOADS.into_iter().enumerate() {
+                let m = round(s.payload.mass_kg * factor, 0.01);
+                segments.push(PlanSegment {
+                    label: format!("payload {m} kg, masses and cables randomized"),
+                    seed: 2600 + 100 * k as u64,
+                    episodes: 24,
+                    set: vec![
+                        format!("payload.mass_kg={m}"),
+                        "randomization.enabled=true".into(),
+                    ],
+                    action_noise: None,
+                });
+            }
+        }
+        DataPlan {
+            description: format!("the swing planner's data recipe for scenario `{}`", s.name),
+            action_noise: 0.2,
+            segments,
+        }
+    }
+
+    /// Flies the plan into one dataset: each segment is `base` with the segment's overrides,
+    /// flown by `mode` (pid, or teleop with `inputs`) with the segment's noise on the leader's
+    /// stick, from its seeds; the segments are joined in order. `on_segment` hears of each one
+    /// flown (its index and the dataset's rows), `on_step` of every control step.
+    pub fn fly(
+        &self,
+        base: &Scenario,
+        mode: Mode,
+        inputs: &dyn Fn(u64, u64) -> Vec<OperatorInput>,
+        on_segment: &mut dyn FnMut(usize, &PlanSegment, &Dataset),
+        on_step: &mut dyn FnMut(),
+    ) -> super::Result<Dataset> {
+        let mut all: Option<Dataset> = None;
+        for (n, segment) in self.segments.iter().enumerate() {
+            let s = base.with_overrides(&segment.set).map_err(|e| {
+                super::PetsError::Invalid(format!("segment {} ({}): {e}", n + 1, segment.label))
+            })?;
+            let modal = ModalController::new(&s, mode);
+            let noise = self.noise_of(segment);
+            let mut controller = Explore::new(modal, s.team.leader, noise, segment.seed);
+            let mut builder = DatasetBuilder::new(&s);
+            let seeds = segment.seed..segment.seed + segment.episodes;
+            builder.fly(&s, &mut controller, seeds, inputs, on_step)?;
+            let d = builder.finish();
+            on_segment(n, segment, &d);
+            match all.as_mut() {
+                Some(a) => a.extend(&d)?,
+                None => all = Some(d),
+            }
+        }
+        all.ok_or_else(|| super::PetsError::Invalid("a data plan without segments".into()))
+    }
+
+    /// Control steps the plan flies in scenario `base` (for a progress bar).
+    pub fn steps(&self, base: &Scenario) -> u64 {
+        let per_episode = base.control_steps_per_episode();
+        self.segments.iter().map(|s| s.episodes * per_episode).sum()
+    }
 }
 
 #[cfg(test)]
@@ -166,6 +289,42 @@ set = ["pid.reference_speed_m_s=1.5"]
         assert_eq!(p.noise_of(&p.segments[0]), 0.2);
         assert_eq!(p.noise_of(&p.segments[1]), 0.0);
         assert_eq!(p.segments[1].set, vec!["pid.reference_speed_m_s=1.5"]);
+    }
+
+    #[test]
+    fn the_recipe_for_the_default_scenario_is_the_shipped_models_plan() {
+        let shipped = DataPlan::from_str(
+            include_str!("../../assets/data/default_model.toml"),
+            "default_model.toml",
+        )
+        .unwrap();
+        let recipe = DataPlan::recipe(&Scenario::default());
+        assert_eq!(recipe.action_noise, shipped.action_noise);
+        assert_eq!(recipe.segments.len(), shipped.segments.len());
+        for (r, s) in recipe.segments.iter().zip(&shipped.segments) {
+            assert_eq!(
+                (r.seed, r.episodes, r.action_noise),
+                (s.seed, s.episodes, s.action_noise)
+            );
+            // The same scenario, whether the winds are written with their `enabled` or not.
+            let base = Scenario::default();
+            assert_eq!(
+                base.with_overrides(&r.set).unwrap(),
+                base.with_overrides(&s.set).unwrap(),
+                "{}",
+                r.label
+            );
+        }
+        // A team without a payload has no payload segments; every recipe's scenario loads.
+        let single =
+            Scenario::from_toml_str(include_str!("../../scenarios/single.toml"), "single.toml")
+                .unwrap();
+        let recipe = DataPlan::recipe(&single);
+        assert_eq!(recipe.segments.len(), 7);
+        for seg in &recipe.segments {
+            let s = single.with_overrides(&seg.set).unwrap();
+            assert!(s.pid.reference_speed_m_s <= 3.0, "{}", seg.label);
+        }
     }
 
     #[test]
