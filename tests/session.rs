@@ -340,7 +340,7 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
         dashboard.lock().unwrap().learning.contains("model-1 flies")
     });
     let learned = dashboard.lock().unwrap().learning.clone();
-    assert!(learned.contains("validation"), "{learned}");
+    assert!(learned.contains("val mse"), "{learned}");
     match dashboard.lock().unwrap().learned.clone() {
         Some(Ok((name, rows))) => assert!(name == "model-1" && rows > 0, "{name} {rows}"),
         other => panic!("the dashboard does not say what was learned: {other:?}"),
@@ -365,6 +365,21 @@ fn the_dashboard_learns_from_what_it_flew_and_flies_the_new_model() {
         "an episode of the second model",
         Duration::from_secs(120),
         || dashboard.lock().unwrap().episode > episode,
+    );
+    // The settle log counts whole episodes per mode and model: the teleop ones before `l`,
+    // and model-1's after the one `m` switched in the middle of.
+    let settles = dashboard.lock().unwrap().settles.clone();
+    assert!(
+        settles.get("TELEOP").is_some_and(|m| m.episodes >= 2),
+        "{settles:?}"
+    );
+    assert!(
+        settles.get("MPC model-1").is_some_and(|m| m.episodes >= 1),
+        "{settles:?}"
+    );
+    assert_eq!(
+        dashboard.lock().unwrap().mpc_label.as_deref(),
+        Some("MPC model-2")
     );
     tx.send(SimCommand::Quit).unwrap();
     sim.join().unwrap().unwrap();

@@ -47,7 +47,18 @@ fn render(d: &Dashboard, keys: &str, width: u16, height: u16) -> String {
 
 #[test]
 fn flying_pid_at_80x24() {
-    let d = flown(120, Mode::Pid, &[]);
+    let mut d = flown(120, Mode::Pid, &[]);
+    // This session's whole episodes per mode, at their longest: every field fits 80 columns.
+    for (label, settle_s) in [
+        ("TELEOP", 14.2),
+        ("PID", 9.0),
+        ("PID", 9.1),
+        ("MPC model-12", 5.0),
+        ("MPC model-12", 4.8),
+    ] {
+        d.settles.record(label, settle_s);
+    }
+    d.mpc_label = Some("MPC model-12".into());
     insta::assert_snapshot!(render(&d, LIVE_KEYS, 80, 24));
 }
 

@@ -107,6 +107,11 @@ fn leader_position(screen: &str) -> [f32; 3] {
 /// Starts the dashboard (`skyhaul` with `args`) in a detached 100×30 tmux session in `dir`, on
 /// a tmux server of its own (`label` keeps the tests of this process apart).
 fn start_dashboard(label: &str, dir: &Path, args: &[&str]) -> Tmux {
+    start_dashboard_sized(label, dir, args, (100, 30))
+}
+
+/// [`start_dashboard`] in a terminal of `(columns, rows)`.
+fn start_dashboard_sized(label: &str, dir: &Path, args: &[&str], size: (u16, u16)) -> Tmux {
     let tmux = Tmux {
         socket: format!("skyhaul-{label}-{}", std::process::id()),
         session: "ui".into(),
@@ -119,9 +124,9 @@ fn start_dashboard(label: &str, dir: &Path, args: &[&str]) -> Tmux {
             "-s",
             &tmux.session,
             "-x",
-            "100",
+            &size.0.to_string(),
             "-y",
-            "30",
+            &size.1.to_string(),
             "-c",
         ])
         .arg(dir)
@@ -287,9 +292,11 @@ fn attach_tui_shows_a_remote_session_read_only() {
     let _ = fly.wait();
 }
 
-/// Learning from the keyboard, end to end: the dashboard flies teleop from the scripted
-/// operator, `l` learns a (tiny) model from what it flew, `m` flies it, `q` quits; the model is
-/// saved beside the recording, and the recording replays with `--replan`, the switch included.
+/// Learning from the keyboard, end to end, at 80×24: the dashboard flies teleop from the
+/// scripted operator, `l` learns a (tiny) model from what it flew, `m` flies it (the swing
+/// planner, at tiny sizes), the status shows the settle time of each mode's whole episodes,
+/// `q` quits; the model is saved beside the recording, and the recording replays with
+/// `--replan`, the switch included.
 #[test]
 fn the_dashboard_learns_from_a_scripted_teleop_flight_and_flies_it_in_tmux() {
     if !tmux_available() {
@@ -297,7 +304,7 @@ fn the_dashboard_learns_from_a_scripted_teleop_flight_and_flies_it_in_tmux() {
     }
     let dir = tempfile::tempdir().unwrap();
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/operator_flight.toml");
-    let tmux = start_dashboard(
+    let tmux = start_dashboard_sized(
         "learn",
         dir.path(),
         &[
@@ -305,6 +312,8 @@ fn the_dashboard_learns_from_a_scripted_teleop_flight_and_flies_it_in_tmux() {
             "teleop",
             "--script",
             script,
+            "--set",
+            "episode.duration_s=7",
             "--no-zenoh",
             "--epochs",
             "3",
@@ -325,6 +334,7 @@ fn the_dashboard_learns_from_a_scripted_teleop_flight_and_flies_it_in_tmux() {
             "--cem-elites",
             "2",
         ],
+        (80, 24),
     );
     tmux.wait_for("mode TELEOP", Duration::from_secs(20));
     // 100 transitions are needed: 5 s at real time. Until then `l` says so.
@@ -346,9 +356,13 @@ fn the_dashboard_learns_from_a_scripted_teleop_flight_and_flies_it_in_tmux() {
     }
     let screen = tmux.wait_for("model-1 flies MPC", Duration::from_secs(60));
     assert!(screen.contains("saved to recordings/"), "{screen}");
+    // The first 7 s episode was teleop from start to end: its settle time is on screen.
+    tmux.wait_for("settle TELEOP", Duration::from_secs(20));
     tmux.send("m");
     tmux.wait_for("mode MPC", Duration::from_secs(5));
-    std::thread::sleep(Duration::from_millis(1500));
+    // The episode `m` came in the middle of counts for neither; the next is model-1's.
+    let screen = tmux.wait_for("MPC model-1", Duration::from_secs(60));
+    assert!(screen.contains("settle TELEOP"), "{screen}");
     tmux.send("q");
     tmux.wait_gone("skyhaul");
     // The dashboard splits its recording (piece `NAME-000.mcap`); the model is named after the

@@ -26,6 +26,99 @@ pub struct Sample {
     pub reward: f64,
 }
 
+/// Episodes of each mode whose settle times the log keeps for the "recent" mean.
+pub const RECENT_EPISODES: usize = 5;
+
+/// The settle times of one mode's (for MPC: one model's) whole episodes this session.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModeSettles {
+    /// `TELEOP`, `PID` or `MPC <model>`.
+    pub label: String,
+    /// Episodes counted.
+    pub episodes: u64,
+    /// Their settle times summed, s.
+    pub total_s: f64,
+    /// The latest [`RECENT_EPISODES`] settle times, s.
+    pub recent_s: VecDeque<f64>,
+}
+
+impl ModeSettles {
+    /// The mean settle time of every episode counted, s.
+    pub fn mean_s(&self) -> f64 {
+        self.total_s / self.episodes.max(1) as f64
+    }
+
+    /// The mean of the latest episodes' settle times, s.
+    pub fn recent_mean_s(&self) -> f64 {
+        self.recent_s.iter().sum::<f64>() / self.recent_s.len().max(1) as f64
+    }
+}
+
+/// This session's settle times per mode, so that a person sees MPC against PID live. An
+/// episode counts when one mode (and one model) flew it from its first step to its end, with
+/// no new waypoint on the way and not cut short by `n`: its settle time means that mode's.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SettleLog {
+    /// In the order the modes first finished an episode.
+    pub modes: Vec<ModeSettles>,
+}
+
+impl SettleLog {
+    /// Counts an episode of `label` that settled after `settle_s` (its length if never).
+    pub fn record(&mut self, label: &str, settle_s: f64) {
+        let entry = match self.modes.iter().position(|m| m.label == label) {
+            Some(i) => &mut self.modes[i],
+            None => {
+                self.modes.push(ModeSettles {
+                    label: label.to_string(),
+                    episodes: 0,
+                    total_s: 0.0,
+                    recent_s: VecDeque::new(),
+                });
+                self.modes.last_mut().expect("just pushed")
+            }
+        };
+        entry.episodes += 1;
+        entry.total_s += settle_s;
+        entry.recent_s.push_back(settle_s);
+        while entry.recent_s.len() > RECENT_EPISODES {
+            entry.recent_s.pop_front();
+        }
+    }
+
+    /// The entry of `label`, if it finished an episode.
+    pub fn get(&self, label: &str) -> Option<&ModeSettles> {
+        self.modes.iter().find(|m| m.label == label)
+    }
+
+    /// One line: each mode's mean settle time and episodes (MPC's latest model only, with the
+    /// mean of its latest [`RECENT_EPISODES`] against the PID's mean).
+    pub fn line(&self, latest_mpc: Option<&str>) -> String {
+        if self.modes.is_empty() {
+            return "settle per mode: no whole episode flown yet".into();
+        }
+        let pid = self.get("PID");
+        let mut parts = Vec::new();
+        for m in &self.modes {
+            if m.label.starts_with("MPC") && latest_mpc.is_some_and(|l| l != m.label) {
+                continue;
+            }
+            let mut part = format!("{} {:.1} s ×{}", m.label, m.mean_s(), m.episodes);
+            if let (true, Some(p)) = (m.label.starts_with("MPC"), pid) {
+                part = format!(
+                    "{} {:.1} s ×{}, {:.2}× PID",
+                    m.label,
+                    m.mean_s(),
+                    m.episodes,
+                    m.recent_mean_s() / p.mean_s().max(1e-9)
+                );
+            }
+            parts.push(part);
+        }
+        format!("settle {}", parts.join(" · "))
+    }
+}
+
 /// What the dashboard shows.
 #[derive(Debug, Clone)]
 pub struct Dashboard {
@@ -86,6 +179,12 @@ pub struct Dashboard {
     pub metrics: Option<StepMetrics>,
     /// Since when the carried point has stayed within the settle radius, s (None: outside).
     pub settled_since_s: Option<f64>,
+    /// The payload's largest pendulum angle this episode, degrees.
+    pub pendulum_max_deg: f64,
+    /// This session's settle times per mode.
+    pub settles: SettleLog,
+    /// The MPC's model now (`MPC <model>`, the settle log's label for it), if there is one.
+    pub mpc_label: Option<String>,
     /// Return so far.
     pub return_: f64,
     /// A message for the operator (mode refused, episode ended, ...).
@@ -130,6 +229,9 @@ impl Dashboard {
             teleop_axes: [0.0; 4],
             metrics: None,
             settled_since_s: None,
+            pendulum_max_deg: 0.0,
+            settles: SettleLog::default(),
+            mpc_label: None,
             return_: 0.0,
             message: String::new(),
             bounds_m: (
@@ -161,6 +263,7 @@ impl Dashboard {
         self.history.clear();
         self.metrics = None;
         self.settled_since_s = None;
+        self.pendulum_max_deg = 0.0;
         self.goal_m = goal_m;
         self.cables = cable_segments(&state, cables);
         self.state = state;
@@ -188,17 +291,19 @@ impl Dashboard {
         while self.trail.len() > TRAIL_POINTS {
             self.trail.pop_front();
         }
+        let pendulum_deg = if metrics.pendulum_deg.is_finite() {
+            metrics.pendulum_deg as f64
+        } else {
+            // A recording made before the metric existed: from the state.
+            let holding = vec![true; state.drones.len()];
+            crate::metrics::pendulum_angle_rad(&state, &holding)
+                .map_or(0.0, |a| a.to_degrees() as f64)
+        };
+        self.pendulum_max_deg = self.pendulum_max_deg.max(pendulum_deg);
         self.history.push_back(Sample {
             time_s,
             formation_error_m: metrics.mean_follower_error_m(self.leader) as f64,
-            pendulum_deg: if metrics.pendulum_deg.is_finite() {
-                metrics.pendulum_deg as f64
-            } else {
-                // A recording made before the metric existed: from the state.
-                let holding = vec![true; state.drones.len()];
-                crate::metrics::pendulum_angle_rad(&state, &holding)
-                    .map_or(0.0, |a| a.to_degrees() as f64)
-            },
+            pendulum_deg,
             reward: reward as f64,
         });
         while self
@@ -269,6 +374,32 @@ impl Dashboard {
             r.cables_taut.clone(),
         );
         self.settled_since_s = r.settled_since_s;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_settle_log_keeps_means_per_mode_and_the_latest_models_ratio() {
+        let mut log = SettleLog::default();
+        assert!(log.line(None).contains("no whole episode"));
+        log.record("PID", 9.0);
+        log.record("PID", 11.0);
+        log.record("MPC model-1", 8.0);
+        for _ in 0..RECENT_EPISODES + 2 {
+            log.record("MPC model-2", 5.0);
+        }
+        log.record("MPC model-2", 10.0);
+        let m2 = log.get("MPC model-2").unwrap();
+        assert_eq!(m2.episodes, RECENT_EPISODES as u64 + 3);
+        assert_eq!(m2.recent_s.len(), RECENT_EPISODES);
+        assert!((m2.recent_mean_s() - (5.0 * 4.0 + 10.0) / 5.0).abs() < 1e-12);
+        let line = log.line(Some("MPC model-2"));
+        assert!(line.starts_with("settle PID 10.0 s ×2"), "{line}");
+        assert!(line.contains("MPC model-2 5.6 s ×8, 0.60× PID"), "{line}");
+        assert!(!line.contains("model-1"), "{line}");
     }
 }
 

@@ -16,6 +16,9 @@ pub const MIN_WIDTH: u16 = 80;
 /// The smallest terminal the dashboard draws in.
 pub const MIN_HEIGHT: u16 = 24;
 
+/// Lines of the status block under the charts.
+const STATUS_LINES: u16 = 7;
+
 /// Key help of the live dashboard (fits 80 columns).
 pub const LIVE_KEYS: &str =
     "wasd←→↑↓ fly·␣ hover·g wpt·tcm mode·l learn·p pause·. step·+- speed·n new·q quit";
@@ -52,12 +55,16 @@ pub fn draw(frame: &mut Frame, d: &Dashboard, keys: &str) {
         );
         return;
     }
-    let chart_height = if area.height >= 34 { 10 } else { 7 };
+    let chart_height = match area.height {
+        34.. => 10,
+        28.. => 7,
+        _ => 6,
+    };
     let [title, views, charts, status, help] = Layout::vertical([
         Constraint::Length(1),
         Constraint::Min(8),
         Constraint::Length(chart_height),
-        Constraint::Length(4),
+        Constraint::Length(STATUS_LINES),
         Constraint::Length(1),
     ])
     .areas(area);
@@ -329,8 +336,27 @@ fn chart(
 }
 
 fn draw_status(frame: &mut Frame, area: Rect, d: &Dashboard) {
-    let leader = d.state.drones.get(d.leader);
-    let lead = leader
+    let (goal_err, pendulum, formation) = match &d.metrics {
+        Some(m) => (
+            format!("{:.2} m", m.goal_error_m),
+            format!("{:.1}° (max {:.1}°)", m.pendulum_deg, d.pendulum_max_deg),
+            format!("{:.2} m", m.mean_follower_error_m(d.leader)),
+        ),
+        None => ("–".into(), "–".into(), "–".into()),
+    };
+    let pendulum = if d.state.payload.is_some() {
+        format!(" · pendulum {pendulum}")
+    } else {
+        String::new()
+    };
+    let settled = match d.settled_since_s {
+        Some(t) => format!("settled at {t:.1} s"),
+        None => "settling".into(),
+    };
+    let lead = d
+        .state
+        .drones
+        .get(d.leader)
         .map(|l| {
             format!(
                 "leader ({:+.1}, {:+.1}, {:+.1}) m",
@@ -338,44 +364,38 @@ fn draw_status(frame: &mut Frame, area: Rect, d: &Dashboard) {
             )
         })
         .unwrap_or_default();
-    let (goal_err, swing, formation) = match &d.metrics {
-        Some(m) => (
-            format!("{:.2} m", m.goal_error_m),
-            format!("{:.1}°", m.max_swing_deg()),
-            format!("{:.2} m", m.mean_follower_error_m(d.leader)),
-        ),
-        None => ("–".into(), "–".into(), "–".into()),
-    };
-    let settled = match d.settled_since_s {
-        Some(t) => format!("settled {t:.1} s"),
-        None => "settling".into(),
-    };
     let [ax_r, ax_p, ax_y, ax_c] = d.teleop_axes;
     let grey = Style::default().fg(Color::DarkGray);
     let recording = std::path::Path::new(&d.recording)
         .file_name()
         .map(|f| f.to_string_lossy().into_owned())
         .unwrap_or_else(|| d.recording.clone());
+    // A replay shows one recording's episodes, not a session's modes side by side.
+    let settles = if d.mode == "REPLAY" {
+        String::new()
+    } else {
+        d.settles.line(d.mpc_label.as_deref())
+    };
     let lines = vec![
         Line::from(vec![
             Span::styled("mode ", grey),
             Span::styled(d.mode.clone(), Style::default().fg(mode_color(&d.mode)).bold()),
             Span::raw(format!(
-                "  rt {:.2}× (speed {})  plan {:.2} ms  return {:.1}  sticks r{ax_r:+.2} p{ax_p:+.2} y{ax_y:+.2} c{ax_c:+.2}",
-                d.realtime_factor, d.speed, d.planning_ms, d.return_
+                "  rt {:.2}× ({})  plan {:.2} ms  sticks r{ax_r:+.2} p{ax_p:+.2} y{ax_y:+.2} c{ax_c:+.2}",
+                d.realtime_factor, d.speed, d.planning_ms
             )),
         ]),
         Line::from(format!(
-            "goal err {goal_err} · {settled} · cable swing {swing} · formation {formation} · {lead}"
+            "goal {goal_err} · {settled}{pendulum} · formation {formation}"
         )),
+        Line::from(Span::styled(settles, Style::default().fg(Color::LightCyan))),
         Line::from(vec![
-            Span::styled("learning ", grey),
-            Span::raw(d.learning.clone()),
+            Span::raw(format!("{lead}  return {:.1}", d.return_)),
             Span::styled("  rec ", grey),
             Span::raw(recording),
-            Span::styled("  zenoh ", grey),
-            Span::raw(d.zenoh.clone()),
         ]),
+        Line::from(vec![Span::styled("learning ", grey), Span::raw(d.learning.clone())]),
+        Line::from(vec![Span::styled("zenoh ", grey), Span::raw(d.zenoh.clone())]),
         Line::from(if d.faults.is_empty() {
             Span::styled(d.message.clone(), Style::default().fg(Color::LightYellow))
         } else {

@@ -185,6 +185,7 @@ pub fn simulation_loop(
             Ok(m) => format!("model {} (m: MPC)", m.label),
             Err(_) => "no model".into(),
         };
+        d.mpc_label = opts.mpc.as_ref().ok().map(|_| mode_label(Mode::Mpc));
     }
 
     let mut axes = TeleopAxes::default();
@@ -198,6 +199,7 @@ pub fn simulation_loop(
     let mut realtime_factor = 0.0;
     let mut sim_elapsed = 0.0f64;
     let mut quit = false;
+    let mut episode_flown = EpisodeModes::default();
     // What `l` learns from: every transition flown in the session.
     let window_rows = (opts.learning.window_s / s.world.control_dt_s as f64).ceil() as usize;
     let mut flown = crate::pets::dataset::DatasetBuilder::new(s).keeping_latest(window_rows);
@@ -338,8 +340,16 @@ pub fn simulation_loop(
                 pending.extend(script.at(episode, step).into_iter().map(|i| (i, "script")));
             }
             let before = session.runner().sim().true_state();
+            // A new waypoint mid-episode: its settle time no longer says how a mode flies.
+            if pending
+                .iter()
+                .any(|(i, _)| matches!(i, OperatorInput::Waypoint { .. }))
+            {
+                episode_flown.mixed = true;
+            }
             let started = Instant::now();
             let report = session.step(&pending)?;
+            episode_flown.step(settle_label(&session));
             let planning_ms = started.elapsed().as_secs_f64() * 1e3;
             flown.push(&before, &report.actions, &report.state);
             pending.clear();
@@ -375,6 +385,12 @@ pub fn simulation_loop(
         }
         if session.episode_done() {
             let summary = session.end_episode()?;
+            let whole = std::mem::take(&mut episode_flown).whole();
+            if let (Some(label), true) = (whole, summary.termination != "interrupted") {
+                let mut d = dashboard.lock().expect("dashboard lock");
+                d.settles.record(&label, summary.transport.settle_s);
+                d.version += 1;
+            }
             if message != "episode reset" {
                 message = format!(
                     "episode {} ended: {} · success {} · held at end {} · final error {:.2} m",
@@ -407,7 +423,7 @@ pub fn simulation_loop(
                 match event {
                     super::learning::TrainerEvent::Epoch(p) => {
                         d.learning = format!(
-                            "training {} · epoch {}/{} · validation {:.3} vs constant {:.3} · {} rows",
+                            "training {} · epoch {}/{} · val mse {:.3} (constant {:.3}) · {} rows",
                             super::learning::model_name(t.k),
                             p.epoch,
                             p.epochs,
@@ -444,7 +460,7 @@ pub fn simulation_loop(
                                     Err(why) => format!("{name} not saved: {why}"),
                                 };
                                 let text = format!(
-                                    "{name} flies MPC (m) · validation {:.3} vs constant {:.3} · {rows} rows",
+                                    "{name} flies MPC (m) · val mse {:.3} (constant {:.3}) · {rows} rows",
                                     report.validation_mse, report.constant_baseline_mse
                                 );
                                 (text, Ok((name, rows)))
@@ -455,6 +471,9 @@ pub fn simulation_loop(
                             }
                         };
                         let mut d = dashboard.lock().expect("dashboard lock");
+                        if let Ok((name, _)) = &text.1 {
+                            d.mpc_label = Some(format!("{} {name}", mode_label(Mode::Mpc)));
+                        }
                         (d.learning, d.learned) = (text.0, Some(text.1));
                         d.version += 1;
                         break;
@@ -478,6 +497,42 @@ pub fn simulation_loop(
         }
     }
     Ok(session.finish("the operator quit")?)
+}
+
+/// The settle log's label of what flies now: `TELEOP`, `PID`, `MPC` (the session's starting
+/// model) or `MPC model-K` (one learned with `l`).
+fn settle_label(session: &Session) -> String {
+    let mode = mode_label(session.mode());
+    match (session.mode(), session.controller().planner_name()) {
+        (Mode::Mpc, Some(name)) if name != crate::control::modal::START_PLANNER => {
+            format!("{mode} {name}")
+        }
+        _ => mode,
+    }
+}
+
+/// Which modes flew the episode so far: one label from its first step to its end makes a whole
+/// episode of that mode ([`super::dashboard::SettleLog`]).
+#[derive(Debug, Default)]
+struct EpisodeModes {
+    label: Option<String>,
+    mixed: bool,
+}
+
+impl EpisodeModes {
+    /// A step flown by `label`.
+    fn step(&mut self, label: String) {
+        match &self.label {
+            None => self.label = Some(label),
+            Some(l) if *l != label => self.mixed = true,
+            Some(_) => {}
+        }
+    }
+
+    /// The episode's one mode, unless several (or a new waypoint) shared it.
+    fn whole(self) -> Option<String> {
+        self.label.filter(|_| !self.mixed)
+    }
 }
 
 /// Starts learning model `k` on what the session flew; returns what to tell the operator.
