@@ -185,8 +185,34 @@ fn the_shipped_model_flies_from_any_directory() {
     let summary: serde_json::Value =
         serde_json::from_slice(out.stdout.split(|b| *b == b'\n').next().unwrap()).unwrap();
     assert_eq!(summary["controller"], "mpc", "{summary}");
-    // A scenario with no shipped model is a clear error that says where it looked.
+    // The quad's model is shipped too.
     let quad = format!("{}/scenarios/quad.toml", env!("CARGO_MANIFEST_DIR"));
+    let out = skyhaul()
+        .current_dir(dir.path())
+        .args([
+            "fly",
+            "--controller",
+            "mpc",
+            "--episodes",
+            "1",
+            "--duration",
+            "0.5",
+            "--no-record",
+            "--no-zenoh",
+            "--scenario",
+            &quad,
+        ])
+        .env("XDG_DATA_HOME", dir.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    // A team of the user's own with no model is a clear error that says where it looked and
+    // how to make one.
+    let pair = format!(
+        "{}/tests/fixtures/pair_bar.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
     let out = skyhaul()
         .current_dir(dir.path())
         .args([
@@ -198,7 +224,7 @@ fn the_shipped_model_flies_from_any_directory() {
             "--no-record",
             "--no-zenoh",
             "--scenario",
-            &quad,
+            &pair,
         ])
         .env("XDG_DATA_HOME", dir.path())
         .output()
@@ -206,7 +232,9 @@ fn the_shipped_model_flies_from_any_directory() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("none is shipped") && err.contains("skyhaul/models/quad.safetensors"),
+        err.contains("none is shipped")
+            && err.contains("skyhaul/models/pair_bar.safetensors")
+            && err.contains("skyhaul learn --scenario FILE -o"),
         "{err}"
     );
 }

@@ -216,11 +216,14 @@ fn mpc_without_a_fitting_model_says_why() {
         "--controller",
         "mpc",
         "--scenario",
-        concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/quad.toml"),
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/tests/fixtures/pentagon_heavy.toml"
+        ),
     ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(
-        text(&out).contains("no model fits scenario `quad`: none is shipped for it"),
+        text(&out).contains("no model fits scenario `pentagon_heavy`: none is shipped for it"),
         "{}",
         text(&out)
     );

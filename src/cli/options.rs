@@ -135,13 +135,18 @@ pub fn load_model(
                 let Some(found) = found else {
                     anyhow::bail!(
                         "no model fits scenario `{}`: none is shipped for it, and none is in {}; \
-                         learn one with `skyhaul learn` and pass --model",
+                         learn one with `skyhaul learn --scenario FILE -o {}` (it is found \
+                         there) or pass --model",
                         scenario.name,
                         places
                             .iter()
                             .map(|d| d.join(&file_name).display().to_string())
                             .collect::<Vec<_>>()
-                            .join(" or ")
+                            .join(" or "),
+                        places
+                            .first()
+                            .map(|d| d.join(&file_name).display().to_string())
+                            .unwrap_or(file_name.clone())
                     );
                 };
                 eprintln!("using the model {}", found.display());

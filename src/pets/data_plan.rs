@@ -157,7 +157,9 @@ impl DataPlan {
         const WINDS: [([f32; 2], f32); 2] = [([1.5, -1.5], 1.5), ([-2.5, 1.5], 1.25)];
         // Two payloads: × 13/9 and × 35/18 (default: 1.3 and 1.75 kg), to 10 g.
         const PAYLOADS: [f32; 2] = [13.0 / 9.0, 35.0 / 18.0];
-        let round = |x: f32, step: f32| (x / step).round() * step;
+        // Divided by the count per unit (not × the step): the nearest f32 to the decimal, as a plan
+        // file's TOML would give it (2.89, not 2.8899999).
+        let round = |x: f32, per_unit: f32| (x * per_unit).round() / per_unit;
         let mut segments = vec![PlanSegment {
             label: "the scenario's PID".into(),
             seed: 1000,
@@ -167,8 +169,8 @@ impl DataPlan {
         }];
         let (v0, a0) = (s.pid.reference_speed_m_s, s.pid.reference_accel_m_s2);
         for (k, (fv, fa)) in REFERENCES.into_iter().enumerate() {
-            let v = round((fv * v0).min(plan_limits.max_speed_m_s), 0.1);
-            let a = round((fa * a0).min(plan_limits.max_accel_m_s2), 0.1);
+            let v = round((fv * v0).min(plan_limits.max_speed_m_s), 10.0);
+            let a = round((fa * a0).min(plan_limits.max_accel_m_s2), 10.0);
             segments.push(PlanSegment {
                 label: format!("reference {v} m/s, {a} m/s²"),
                 seed: 2000 + 100 * k as u64,
@@ -183,11 +185,11 @@ impl DataPlan {
         let w = &s.wind;
         for (k, (shift, gusts)) in WINDS.into_iter().enumerate() {
             let mean = [
-                round(w.mean_m_s[0] + shift[0], 0.1),
-                round(w.mean_m_s[1] + shift[1], 0.1),
+                round(w.mean_m_s[0] + shift[0], 10.0),
+                round(w.mean_m_s[1] + shift[1], 10.0),
                 w.mean_m_s[2],
             ];
-            let std = round(w.gust_std_m_s * gusts, 0.1);
+            let std = round(w.gust_std_m_s * gusts, 10.0);
             segments.push(PlanSegment {
                 label: format!("wind {mean:?} m/s, gusts {std}"),
                 seed: 2400 + 100 * k as u64,
@@ -202,7 +204,7 @@ impl DataPlan {
         }
         if s.payload.enabled {
             for (k, factor) in PAYLOADS.into_iter().enumerate() {
-                let m = round(s.payload.mass_kg * factor, 0.01);
+                let m = round(s.payload.mass_kg * factor, 100.0);
                 segments.push(PlanSegment {
                     label: format!("payload {m} kg, masses and cables randomized"),
                     seed: 2600 + 100 * k as u64,
@@ -325,6 +327,20 @@ set = ["pid.reference_speed_m_s=1.5"]
             let s = single.with_overrides(&seg.set).unwrap();
             assert!(s.pid.reference_speed_m_s <= 3.0, "{}", seg.label);
         }
+        // Rounded values are the nearest f32 to their decimal (regression: the quad's heavier
+        // payload was written `payload.mass_kg=2.8899999`).
+        let quad = Scenario::from_toml_str(include_str!("../../scenarios/quad.toml"), "quad.toml")
+            .unwrap();
+        let sets: Vec<String> = DataPlan::recipe(&quad)
+            .segments
+            .into_iter()
+            .flat_map(|seg| seg.set)
+            .collect();
+        assert!(
+            sets.contains(&"payload.mass_kg=2.89".to_string()),
+            "{sets:?}"
+        );
+        assert!(sets.iter().all(|s| !s.contains("99999")), "{sets:?}");
     }
 
     #[test]

@@ -28,6 +28,10 @@ const SHIPPED: &[(&str, &[u8])] = &[
         "single",
         include_bytes!("../../assets/models/single.safetensors"),
     ),
+    (
+        "quad",
+        include_bytes!("../../assets/models/quad.safetensors"),
+    ),
 ];
 
 /// The training loss.
