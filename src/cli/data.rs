@@ -261,7 +261,10 @@ pub(super) fn train_cmd(args: TrainArgs) -> anyhow::Result<ExitCode> {
     let scenario = load_scenario(args.scenario.as_ref())?;
     let data = joined_datasets(&args.data, &[])?.expect("clap requires --data");
     let cfg = args.train.config(args.seed, args.threads.unwrap_or(0))?;
-    let b = bar(cfg.epochs as u64, "train");
+    let b = bar(
+        cfg.for_rows(data.len(), cfg.min_steps).epochs as u64,
+        "train",
+    );
     let (model, report) = crate::pets::trainer::train(&data, &scenario, &cfg, &mut |p| {
         b.inc(1);
         b.set_message(format!("mse {:.3}", p.validation_mse));

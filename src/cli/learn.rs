@@ -29,12 +29,14 @@ pub struct LearnArgs {
     /// Exploration noise on the leader's stick while collecting the initial PID data.
     #[arg(long, default_value_t = 0.1)]
     pub action_noise: f32,
-    /// Aggregation iterations K.
-    #[arg(long, default_value_t = 1)]
-    pub iterations: usize,
-    /// Simulated seconds of MPC flight per iteration.
-    #[arg(long, default_value_t = 600.0)]
-    pub iteration_s: f64,
+    /// Aggregation iterations K [default: 1; 8 when the initial data is under 30 min of
+    /// flight, a keyboard session, say].
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// Simulated seconds of MPC flight per iteration [default: 600; 200 when the initial data
+    /// is under 30 min of flight].
+    #[arg(long)]
+    pub iteration_s: Option<f64>,
     /// Length of each episode, s (default: the scenario's).
     #[arg(long)]
     pub episode_s: Option<f32>,
@@ -47,6 +49,24 @@ pub struct LearnArgs {
     /// The final model file.
     #[arg(short, long)]
     pub output: PathBuf,
+}
+
+/// Initial data under this much simulated flight, s, is a small start.
+const SMALL_DATA_S: f64 = 1800.0;
+/// Iterations and seconds of MPC flight per iteration after a small start.
+const SMALL_DATA_SCHEDULE: (usize, f64) = (8, 200.0);
+/// The same after a large one (the recipe, a data plan): one iteration of the swing planner.
+const LARGE_DATA_SCHEDULE: (usize, f64) = (1, 600.0);
+
+/// The iterations and seconds of MPC flight per iteration after `given_s` seconds of initial
+/// data (the recipe's or a plan's included), each unless given.
+fn schedule(given_s: f64, iterations: Option<usize>, iteration_s: Option<f64>) -> (usize, f64) {
+    let (k, s) = if given_s < SMALL_DATA_S {
+        SMALL_DATA_SCHEDULE
+    } else {
+        LARGE_DATA_SCHEDULE
+    };
+    (iterations.unwrap_or(k), iteration_s.unwrap_or(s))
 }
 
 pub(super) fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
@@ -82,6 +102,18 @@ pub(super) fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
         );
         initial_data.push((label, d));
     }
+    // A small start (minutes of keyboard flight) learns in more, shorter iterations: each
+    // model flies where the last one was wrong (docs/experiments.md, 2026-12-25).
+    let given_s: f64 = initial_data
+        .iter()
+        .map(|(_, d)| d.header.sim_time_s)
+        .sum::<f64>()
+        + initial_s;
+    let (iterations, iteration_s) = schedule(given_s, args.iterations, args.iteration_s);
+    anyhow::ensure!(
+        iteration_s > 0.0 && iteration_s.is_finite(),
+        "--iteration-s: {iteration_s} is not a duration"
+    );
     let plan = LearnPlan {
         seed: args.seed,
         initial_data,
@@ -91,8 +123,8 @@ pub(super) fn learn_cmd(args: LearnArgs) -> anyhow::Result<ExitCode> {
             (initial_s / per_episode).floor().max(1.0) as u64
         },
         action_noise: args.action_noise,
-        iterations: args.iterations,
-        mpc_episodes: (args.iteration_s / per_episode).floor().max(1.0) as u64,
+        iterations,
+        mpc_episodes: (iteration_s / per_episode).floor().max(1.0) as u64,
         // `--threads` serves the planner and the training alike.
         train: args
             .train
@@ -163,4 +195,21 @@ fn initial_data(
         anyhow::ensure!(!d.is_empty(), "{source}: no transitions");
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_small_start_learns_in_more_shorter_iterations_unless_told() {
+        // 2 min of keyboard flight; the recipe's 6,490 s; given values win.
+        assert_eq!(schedule(120.0, None, None), SMALL_DATA_SCHEDULE);
+        assert_eq!(schedule(6490.0, None, None), LARGE_DATA_SCHEDULE);
+        assert_eq!(schedule(120.0, Some(3), None), (3, SMALL_DATA_SCHEDULE.1));
+        assert_eq!(schedule(6490.0, None, Some(60.0)), (1, 60.0));
+        // The budget the keyboard loop is held to: 30 simulated minutes in all.
+        let (k, s) = SMALL_DATA_SCHEDULE;
+        assert!(120.0 + k as f64 * s <= 1800.0);
+    }
 }

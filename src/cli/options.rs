@@ -281,9 +281,10 @@ pub struct TrainOpts {
     /// Units per hidden layer.
     #[arg(long, default_value_t = 128)]
     pub units: usize,
-    /// Passes over the data.
-    #[arg(long, default_value_t = 40)]
-    pub epochs: usize,
+    /// Passes over the data [default: 40, or more for a small dataset: at least 4,000
+    /// gradient steps per member].
+    #[arg(long)]
+    pub epochs: Option<usize>,
     /// Rows per gradient step and member.
     #[arg(long, default_value_t = 256)]
     pub batch: usize,
@@ -318,12 +319,17 @@ impl TrainOpts {
             loss,
             learning_rate: self.learning_rate,
             batch_size: self.batch,
-            epochs: self.epochs,
+            epochs: self.epochs.unwrap_or(40),
             holdout_fraction: 0.1,
             seed,
             trainer: self.trainer,
             kernel: None,
             threads,
+            // Given epochs are the epochs; left out, a small dataset gets enough steps.
+            min_steps: match self.epochs {
+                Some(_) => 0,
+                None => crate::pets::model::MIN_GRADIENT_STEPS,
+            },
         })
     }
 }

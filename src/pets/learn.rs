@@ -174,11 +174,11 @@ pub fn learn(
         empty.header.state_dim,
         empty.header.action_dim
     );
-    let epochs = plan.train.epochs as u64;
+    let epochs = |rows: usize| plan.train.for_rows(rows, plan.train.min_steps).epochs as u64;
     for k in 1..=plan.iterations {
         progress(LearnProgress::Begin {
             phase: &format!("train {k}"),
-            total: epochs,
+            total: epochs(data.len()),
         });
         let (model, report) = train(&data, s, &plan.train, &mut |_| {
             progress(LearnProgress::Tick)
@@ -230,7 +230,7 @@ pub fn learn(
     // The final model learns from everything gathered.
     progress(LearnProgress::Begin {
         phase: "final train",
-        total: epochs,
+        total: epochs(data.len()),
     });
     let (model, _) = train(&data, s, &plan.train, &mut |_| {
         progress(LearnProgress::Tick)

@@ -99,6 +99,11 @@ pub struct TrainConfig {
     /// bits for any count.
     #[serde(skip)]
     pub threads: usize,
+    /// Gradient steps per member that raise `epochs` for a small dataset (0: none; the CLI's
+    /// default without `--epochs` is [`MIN_GRADIENT_STEPS`]). Not saved: the file keeps the
+    /// epochs it was trained for.
+    #[serde(skip)]
+    pub min_steps: usize,
 }
 
 impl Default for TrainConfig {
@@ -116,6 +121,32 @@ impl Default for TrainConfig {
             trainer: Trainer::default(),
             kernel: None,
             threads: 0,
+            min_steps: 0,
+        }
+    }
+}
+
+/// Gradient steps per member that `learn`, `train` and the dashboard's `l` give a small dataset
+/// at least (when `--epochs` is not given): 40 epochs of 2,400 keyboard rows are 340 steps, far
+/// from the 20,000 of the shipped models' 130,000 rows (docs/experiments.md, 2026-12-25).
+pub const MIN_GRADIENT_STEPS: usize = 4000;
+
+impl TrainConfig {
+    /// These settings for `rows` rows of data, with at least `min_steps` gradient steps per
+    /// member (0: the epochs as they are): the epochs raised to reach them, never lowered.
+    pub fn for_rows(&self, rows: usize, min_steps: usize) -> TrainConfig {
+        if rows == 0 {
+            return self.clone();
+        }
+        // As the trainer splits them: the held-out rows, then full batches of the rest.
+        let holdout = ((rows as f32 * self.holdout_fraction).round() as usize).clamp(1, rows / 2);
+        let train_rows = rows.saturating_sub(holdout).max(1);
+        let batch = self.batch_size.min(train_rows).max(1);
+        let per_epoch = (train_rows / batch).max(1);
+        TrainConfig {
+            epochs: self.epochs.max(min_steps.div_ceil(per_epoch)),
+            min_steps: 0,
+            ..self.clone()
         }
     }
 }
@@ -331,5 +362,21 @@ impl Ensemble {
     /// the episode length; [`super::dataset::same_world`]).
     pub fn same_scenario(&self, s: &Scenario) -> bool {
         super::dataset::same_world(self.scenario_hash, s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_datasets_get_more_epochs_and_large_ones_keep_theirs() {
+        let cfg = TrainConfig::default();
+        // 2,400 rows: 240 held out, 2,160 in 8 batches of 256 → 500 epochs for 4,000 steps.
+        assert_eq!(cfg.for_rows(2400, 4000).epochs, 500);
+        // 130,000 rows: 457 batches, 40 epochs are 18,280 steps already.
+        assert_eq!(cfg.for_rows(130_000, 4000).epochs, 40);
+        assert_eq!(cfg.for_rows(2400, 0).epochs, 40);
+        assert_eq!(cfg.for_rows(2400, 4000).batch_size, cfg.batch_size);
     }
 }

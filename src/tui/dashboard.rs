@@ -377,6 +377,9 @@ impl Dashboard {
     }
 }
 
+/// Each cable's two anchors in the world frame.
+pub use crate::metrics::cable_anchors_world as cable_segments;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -402,6 +405,3 @@ mod tests {
         assert!(!line.contains("model-1"), "{line}");
     }
 }
-
-/// Each cable's two anchors in the world frame.
-pub use crate::metrics::cable_anchors_world as cable_segments;

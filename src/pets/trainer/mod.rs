@@ -313,6 +313,8 @@ pub fn train(
 ) -> super::Result<(Ensemble, TrainReport)> {
     let h = &data.header;
     super::ensure!(data.len() >= 20, "too few rows to train on: {}", data.len());
+    // A small dataset's epochs raised to `min_steps` gradient steps (recorded in the model).
+    let cfg = &cfg.for_rows(data.len(), cfg.min_steps);
     super::ensure!(
         cfg.ensemble >= 1 && cfg.hidden_layers >= 1 && cfg.hidden_units >= 1,
         "empty network"
