@@ -285,6 +285,10 @@ pub struct TrainOpts {
     /// gradient steps per member].
     #[arg(long)]
     pub epochs: Option<usize>,
+    /// Gradient steps per member a small dataset trains to at least, its epochs raised
+    /// [default: 4,000 without `--epochs`, 0 with it].
+    #[arg(long)]
+    pub min_steps: Option<usize>,
     /// Rows per gradient step and member.
     #[arg(long, default_value_t = 256)]
     pub batch: usize,
@@ -326,9 +330,10 @@ impl TrainOpts {
             kernel: None,
             threads,
             // Given epochs are the epochs; left out, a small dataset gets enough steps.
-            min_steps: match self.epochs {
-                Some(_) => 0,
-                None => crate::pets::model::MIN_GRADIENT_STEPS,
+            min_steps: match (self.min_steps, self.epochs) {
+                (Some(n), _) => n,
+                (None, Some(_)) => 0,
+                (None, None) => crate::pets::model::MIN_GRADIENT_STEPS,
             },
         })
     }
