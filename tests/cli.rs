@@ -160,75 +160,53 @@ fn bench_without_mpc_episodes_is_a_clear_error_not_a_panic() {
     assert!(!err.contains("panicked"), "{err}");
 }
 
+/// `fly --controller mpc` for one short episode of `scenario` (the default if None) from `dir`,
+/// with no models folder beside it.
+fn fly_one_mpc_episode_in(dir: &std::path::Path, scenario: Option<&str>) -> std::process::Output {
+    let mut args = vec![
+        "fly",
+        "--controller",
+        "mpc",
+        "--episodes",
+        "1",
+        "--duration",
+        "0.5",
+        "--no-record",
+        "--no-zenoh",
+        "--json",
+    ];
+    let path = scenario.map(|s| format!("{}/{s}", env!("CARGO_MANIFEST_DIR")));
+    if let Some(path) = &path {
+        args.extend(["--scenario", path]);
+    }
+    skyhaul()
+        .current_dir(dir)
+        .args(&args)
+        .env("XDG_DATA_HOME", dir)
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn the_shipped_model_flies_from_any_directory() {
     // The model is inside the binary: no assets/ folder beside the working directory.
     let dir = tempfile::tempdir().unwrap();
-    let out = skyhaul()
-        .current_dir(dir.path())
-        .args([
-            "fly",
-            "--controller",
-            "mpc",
-            "--episodes",
-            "1",
-            "--duration",
-            "1",
-            "--no-record",
-            "--no-zenoh",
-            "--json",
-        ])
-        .output()
-        .unwrap();
+    let out = fly_one_mpc_episode_in(dir.path(), None);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     let summary: serde_json::Value =
         serde_json::from_slice(out.stdout.split(|b| *b == b'\n').next().unwrap()).unwrap();
     assert_eq!(summary["controller"], "mpc", "{summary}");
     // The quad's model is shipped too.
-    let quad = format!("{}/scenarios/quad.toml", env!("CARGO_MANIFEST_DIR"));
-    let out = skyhaul()
-        .current_dir(dir.path())
-        .args([
-            "fly",
-            "--controller",
-            "mpc",
-            "--episodes",
-            "1",
-            "--duration",
-            "0.5",
-            "--no-record",
-            "--no-zenoh",
-            "--scenario",
-            &quad,
-        ])
-        .env("XDG_DATA_HOME", dir.path())
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
+    let out = fly_one_mpc_episode_in(dir.path(), Some("scenarios/quad.toml"));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // A team of the user's own with no model is a clear error that says where it looked and
     // how to make one.
-    let pair = format!(
-        "{}/tests/fixtures/pair_bar.toml",
-        env!("CARGO_MANIFEST_DIR")
-    );
-    let out = skyhaul()
-        .current_dir(dir.path())
-        .args([
-            "fly",
-            "--controller",
-            "mpc",
-            "--episodes",
-            "1",
-            "--no-record",
-            "--no-zenoh",
-            "--scenario",
-            &pair,
-        ])
-        .env("XDG_DATA_HOME", dir.path())
-        .output()
-        .unwrap();
+    let out = fly_one_mpc_episode_in(dir.path(), Some("tests/fixtures/pair_bar.toml"));
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
