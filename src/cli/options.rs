@@ -133,20 +133,17 @@ pub fn load_model(
                     .map(|d| d.join(&file_name))
                     .find(|p| p.exists());
                 let Some(found) = found else {
+                    let paths: Vec<String> = places
+                        .iter()
+                        .map(|d| d.join(&file_name).display().to_string())
+                        .collect();
                     anyhow::bail!(
                         "no model fits scenario `{}`: none is shipped for it, and none is in {}; \
                          learn one with `skyhaul learn --scenario FILE -o {}` (it is found \
                          there) or pass --model",
                         scenario.name,
-                        places
-                            .iter()
-                            .map(|d| d.join(&file_name).display().to_string())
-                            .collect::<Vec<_>>()
-                            .join(" or "),
-                        places
-                            .first()
-                            .map(|d| d.join(&file_name).display().to_string())
-                            .unwrap_or(file_name.clone())
+                        paths.join(" or "),
+                        paths.first().unwrap_or(&file_name)
                     );
                 };
                 eprintln!("using the model {}", found.display());

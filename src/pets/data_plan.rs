@@ -160,27 +160,28 @@ impl DataPlan {
         // Divided by the count per unit (not × the step): the nearest f32 to the decimal, as a plan
         // file's TOML would give it (2.89, not 2.8899999).
         let round = |x: f32, per_unit: f32| (x * per_unit).round() / per_unit;
-        let mut segments = vec![PlanSegment {
-            label: "the scenario's PID".into(),
-            seed: 1000,
-            episodes: 96,
-            set: Vec::new(),
+        // A segment at the plan's noise.
+        let segment = |label: String, seed: u64, episodes: u64, set: Vec<String>| PlanSegment {
+            label,
+            seed,
+            episodes,
+            set,
             action_noise: None,
-        }];
+        };
+        let mut segments = vec![segment("the scenario's PID".into(), 1000, 96, Vec::new())];
         let (v0, a0) = (s.pid.reference_speed_m_s, s.pid.reference_accel_m_s2);
         for (k, (fv, fa)) in REFERENCES.into_iter().enumerate() {
             let v = round((fv * v0).min(plan_limits.max_speed_m_s), 10.0);
             let a = round((fa * a0).min(plan_limits.max_accel_m_s2), 10.0);
-            segments.push(PlanSegment {
-                label: format!("reference {v} m/s, {a} m/s²"),
-                seed: 2000 + 100 * k as u64,
-                episodes: 24,
-                set: vec![
+            segments.push(segment(
+                format!("reference {v} m/s, {a} m/s²"),
+                2000 + 100 * k as u64,
+                24,
+                vec![
                     format!("pid.reference_speed_m_s={v}"),
                     format!("pid.reference_accel_m_s2={a}"),
                 ],
-                action_noise: None,
-            });
+            ));
         }
         let w = &s.wind;
         for (k, (shift, gusts)) in WINDS.into_iter().enumerate() {
@@ -190,31 +191,29 @@ impl DataPlan {
                 w.mean_m_s[2],
             ];
             let std = round(w.gust_std_m_s * gusts, 10.0);
-            segments.push(PlanSegment {
-                label: format!("wind {mean:?} m/s, gusts {std}"),
-                seed: 2400 + 100 * k as u64,
-                episodes: 24,
-                set: vec![
+            segments.push(segment(
+                format!("wind {mean:?} m/s, gusts {std}"),
+                2400 + 100 * k as u64,
+                24,
+                vec![
                     "wind.enabled=true".into(),
                     format!("wind.mean_m_s=[{:?},{:?},{:?}]", mean[0], mean[1], mean[2]),
                     format!("wind.gust_std_m_s={std}"),
                 ],
-                action_noise: None,
-            });
+            ));
         }
         if s.payload.enabled {
             for (k, factor) in PAYLOADS.into_iter().enumerate() {
                 let m = round(s.payload.mass_kg * factor, 100.0);
-                segments.push(PlanSegment {
-                    label: format!("payload {m} kg, masses and cables randomized"),
-                    seed: 2600 + 100 * k as u64,
-                    episodes: 24,
-                    set: vec![
+                segments.push(segment(
+                    format!("payload {m} kg, masses and cables randomized"),
+                    2600 + 100 * k as u64,
+                    24,
+                    vec![
                         format!("payload.mass_kg={m}"),
                         "randomization.enabled=true".into(),
                     ],
-                    action_noise: None,
-                });
+                ));
             }
         }
         DataPlan {

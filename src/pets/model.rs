@@ -132,17 +132,24 @@ impl Default for TrainConfig {
 pub const MIN_GRADIENT_STEPS: usize = 4000;
 
 impl TrainConfig {
+    /// The rows of `rows` held out for validation.
+    pub(crate) fn holdout_rows(&self, rows: usize) -> usize {
+        ((rows as f32 * self.holdout_fraction).round() as usize).clamp(1, rows / 2)
+    }
+
+    /// The batch size and batches per epoch over `train_rows` training rows (full batches).
+    pub(crate) fn batches(&self, train_rows: usize) -> (usize, usize) {
+        let batch = self.batch_size.min(train_rows).max(1);
+        (batch, (train_rows / batch).max(1))
+    }
+
     /// These settings for `rows` rows of data, with at least `min_steps` gradient steps per
     /// member (0: the epochs as they are): the epochs raised to reach them, never lowered.
     pub fn for_rows(&self, rows: usize, min_steps: usize) -> TrainConfig {
         if rows == 0 {
             return self.clone();
         }
-        // As the trainer splits them: the held-out rows, then full batches of the rest.
-        let holdout = ((rows as f32 * self.holdout_fraction).round() as usize).clamp(1, rows / 2);
-        let train_rows = rows.saturating_sub(holdout).max(1);
-        let batch = self.batch_size.min(train_rows).max(1);
-        let per_epoch = (train_rows / batch).max(1);
+        let (_, per_epoch) = self.batches(rows - self.holdout_rows(rows));
         TrainConfig {
             epochs: self.epochs.max(min_steps.div_ceil(per_epoch)),
             min_steps: 0,

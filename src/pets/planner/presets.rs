@@ -16,8 +16,11 @@ pub const SWING_REFERENCE_PLAN: ReferencePlan = ReferencePlan {
 };
 
 /// What a planned reference is clipped to when a command line turns one on (as the flags did
-/// before presets): 2 m/s², 3 m/s.
-const PLANNED_REFERENCE_LIMITS: (f32, f32) = (2.0, 3.0);
+/// before presets): the swing planner's 2 m/s², 3 m/s.
+const PLANNED_REFERENCE_LIMITS: (f32, f32) = (
+    SWING_REFERENCE_PLAN.max_accel_m_s2,
+    SWING_REFERENCE_PLAN.max_speed_m_s,
+);
 
 /// The observer's hold when only its gain is given, s.
 const DEFAULT_DISTURBANCE_HOLD_S: f32 = 2.0;

@@ -325,8 +325,7 @@ pub fn train(
     for i in (1..order.len()).rev() {
         order.swap(i, rng.random_range(0..=i));
     }
-    let holdout =
-        ((data.len() as f32 * cfg.holdout_fraction).round() as usize).clamp(1, data.len() / 2);
+    let holdout = cfg.holdout_rows(data.len());
     let (val_rows, train_rows) = order.split_at(holdout);
     let train_rows = train_rows.to_vec();
     // Normalizers from the training rows only.
@@ -410,8 +409,7 @@ pub fn train(
     let baseline =
         validation.y.iter().map(|v| v * v).sum::<f32>() / validation.y.len().max(1) as f32;
 
-    let batch = cfg.batch_size.min(train_rows.len()).max(1);
-    let batches = (train_rows.len() / batch).max(1);
+    let (batch, batches) = cfg.batches(train_rows.len());
     let mut t = 0i32;
     let started = std::time::Instant::now();
     let mut samples = 0usize;
